@@ -1,0 +1,77 @@
+//! Benchmarks behind `multigrasp bench NAME`: each returns figures (metric, value, unit)
+//! measured on the real code paths, as medians over several runs. Build with `--release`.
+//!
+//! Files: `store` (write + commit throughput, query latency). Later areas add theirs here.
+
+mod store;
+
+/// One measured figure.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Figure {
+    /// Benchmark name.
+    pub bench: String,
+    /// What was measured.
+    pub metric: String,
+    /// The value.
+    pub value: f64,
+    /// Its unit.
+    pub unit: String,
+}
+
+impl Figure {
+    /// A figure of benchmark `bench`.
+    pub fn new(bench: &str, metric: &str, value: f64, unit: &str) -> Figure {
+        Figure {
+            bench: bench.to_string(),
+            metric: metric.to_string(),
+            value,
+            unit: unit.to_string(),
+        }
+    }
+}
+
+/// Settings common to every benchmark.
+#[derive(Debug, Clone)]
+pub struct BenchOptions {
+    /// Repetitions; figures are medians.
+    pub runs: usize,
+    /// Problem size, when the benchmark has one (rows for `store`).
+    pub size: Option<u64>,
+    /// Worker threads (default: all cores).
+    pub jobs: Option<usize>,
+    /// Scratch directory (default: the system temp directory).
+    pub dir: Option<std::path::PathBuf>,
+    /// Progress lines on stderr.
+    pub verbose: bool,
+}
+
+/// Benchmark names with one line each.
+pub const BENCHES: &[(&str, &str)] = &[(
+    "store",
+    "write + commit 1,000,000 grasp-like rows; filter + group-by query over them",
+)];
+
+/// Runs benchmark `name`.
+pub fn run(name: &str, opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
+    match name {
+        "store" => store::bench(opts),
+        _ => anyhow::bail!(
+            "unknown benchmark {name:?} (benchmarks: {})",
+            BENCHES.iter().map(|b| b.0).collect::<Vec<_>>().join(", ")
+        ),
+    }
+}
+
+/// The median of some values (the mean of the middle two for an even count).
+pub fn median(values: &mut [f64]) -> f64 {
+    values.sort_by(f64::total_cmp);
+    let n = values.len();
+    if n == 0 {
+        return f64::NAN;
+    }
+    if n % 2 == 1 {
+        values[n / 2]
+    } else {
+        0.5 * (values[n / 2 - 1] + values[n / 2])
+    }
+}

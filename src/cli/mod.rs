@@ -1,0 +1,140 @@
+//! The `multigrasp` command line: flags defined once with clap, one file per subcommand.
+//!
+//! Exit status is a contract: 0 success, 2 any error (bad input, refused or failed work),
+//! with a message on stderr that names the file and field at fault. A closed stdout
+//! (`multigrasp query ... | head`) is not an error.
+
+mod bench;
+mod lineage;
+mod query;
+mod run;
+mod show;
+mod stages;
+mod status;
+mod verify;
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Multi-object dexterous grasps: synthesize, store, learn, generate and evaluate.
+#[derive(Debug, Parser)]
+#[command(name = "multigrasp", version, about, long_about = None)]
+pub struct Cli {
+    /// The subcommand.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// Subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run the stale stages of a pipeline (fresh ones are skipped).
+    Run(run::RunArgs),
+    /// Show each stage of a pipeline as fresh, stale or missing, and why; runs nothing.
+    Status(status::StatusArgs),
+    /// Run one shard of a stage in this process (for cluster job arrays); no commit.
+    RunShard(run::RunShardArgs),
+    /// Publish a stage whose shards were all computed by `run-shard`.
+    Commit(run::CommitArgs),
+    /// Run SQL over the committed tables of a dataset.
+    Query(query::QueryArgs),
+    /// Show the stage, parameters and inputs behind a table, up to the sources.
+    Lineage(lineage::LineageArgs),
+    /// List the tables (rows, files, size) and snapshots of a dataset.
+    Show(show::ShowArgs),
+    /// Rehash every committed file; name missing, corrupt or unlisted files.
+    Verify(verify::VerifyArgs),
+    /// List the stage kinds and table schemas this program knows.
+    Stages(stages::StagesArgs),
+    /// Run a benchmark (build with --release).
+    Bench(bench::BenchArgs),
+}
+
+/// Parses the process arguments and runs the command.
+pub fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            let code = if e.use_stderr() { 2 } else { 0 };
+            let _ = e.print();
+            return ExitCode::from(code);
+        }
+    };
+    match execute(cli) {
+        Ok(code) => code,
+        Err(e) => {
+            if is_broken_pipe(&e) {
+                return ExitCode::SUCCESS;
+            }
+            let mut err = std::io::stderr().lock();
+            let _ = write!(err, "error: {e}");
+            for cause in e.chain().skip(1) {
+                let _ = write!(err, ": {cause}");
+            }
+            let _ = writeln!(err);
+            ExitCode::from(2)
+        }
+    }
+}
+
+/// Runs a parsed command.
+pub fn execute(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.command {
+        Command::Run(a) => run::run(a),
+        Command::Status(a) => status::status(a),
+        Command::RunShard(a) => run::run_shard(a),
+        Command::Commit(a) => run::commit(a),
+        Command::Query(a) => query::query(a),
+        Command::Lineage(a) => lineage::lineage(a),
+        Command::Show(a) => show::show(a),
+        Command::Verify(a) => verify::verify(a),
+        Command::Stages(a) => stages::stages(a),
+        Command::Bench(a) => bench::bench(a),
+    }
+}
+
+fn is_broken_pipe(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    })
+}
+
+/// Arguments shared by the commands that take a pipeline file.
+#[derive(Debug, clap::Args)]
+pub struct PipelineArg {
+    /// Pipeline file (TOML), e.g. pipelines/quick.toml.
+    pub pipeline: PathBuf,
+    /// Use this dataset directory instead of the one the pipeline file names.
+    #[arg(long, value_name = "DIR")]
+    pub dataset: Option<PathBuf>,
+}
+
+impl PipelineArg {
+    /// Loads and resolves the pipeline against the built-in stage kinds.
+    pub fn load(&self) -> anyhow::Result<crate::pipeline::Pipeline> {
+        let registry = crate::pipeline::Registry::builtin();
+        Ok(crate::pipeline::load(
+            &self.pipeline,
+            &registry,
+            self.dataset.as_deref(),
+        )?)
+    }
+}
+
+/// Formats a byte count for people.
+pub(crate) fn human_bytes(bytes: u64) -> String {
+    let b = bytes as f64;
+    if b >= 1e9 {
+        format!("{:.2} GB", b / 1e9)
+    } else if b >= 1e6 {
+        format!("{:.1} MB", b / 1e6)
+    } else if b >= 1e3 {
+        format!("{:.1} kB", b / 1e3)
+    } else {
+        format!("{bytes} B")
+    }
+}

@@ -1,0 +1,22 @@
+//! multigrasp: synthesize, store, learn, generate and physically evaluate grasps in which
+//! one dexterous hand holds several objects at once, after the MultiGrasp paper.
+//!
+//! The crate is a dataflow pipeline over an on-disk Parquet dataset with lineage:
+//!
+//! - [`store`]: the dataset directory, Parquet tables checked against `schemas/`,
+//!   snapshots, the writer lock, crash recovery, verification and SQL queries;
+//! - [`pipeline`]: pipeline files, stage kinds, stage keys, freshness and execution;
+//! - [`synthetic`]: grasp-like tables for benchmarks and smoke tests;
+//! - [`math`]: shared numeric building blocks;
+//! - [`bench`]: the benchmarks of `multigrasp bench`;
+//! - [`cli`]: the `multigrasp` command line.
+//!
+//! Modules depend downward only: `cli -> pipeline -> stages -> store, math`.
+#![warn(missing_docs)]
+
+pub mod bench;
+pub mod cli;
+pub mod math;
+pub mod pipeline;
+pub mod store;
+pub mod synthetic;

@@ -1,0 +1,493 @@
+//! The `Stage` trait, the registry of stage kinds, and what a stage sees while it runs.
+//!
+//! A stage kind is a Rust type with a serde parameter struct (`deny_unknown_fields`), an
+//! explicit `CODE_VERSION` and a `run_shard` function. The pipeline engine deserialises and
+//! checks the parameters before any work, computes the stage key from them, and calls
+//! `run_shard` once per shard, possibly on several threads or in several processes.
+//! A stage only reads its inputs and writes batches through the [`ShardContext`]; where
+//! the files go and when they become visible is the engine's business.
+
+use std::any::Any;
+use std::collections::BTreeMap;
+use std::ops::Range;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use arrow::record_batch::RecordBatch;
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+use toml::Spanned;
+use toml::de::DeValue;
+
+use crate::store::{StoreError, TableSchema, TableWriter, WrittenFile, read_parquet_files};
+
+/// An input slot a stage kind reads.
+#[derive(Debug, Clone)]
+pub struct InputSlot {
+    /// Slot name, as written in the pipeline's `inputs = { name = "stage" }`.
+    pub name: &'static str,
+    /// Schema the input table must have (`None`: any).
+    pub schema: Option<&'static str>,
+    /// Whether the pipeline must connect it.
+    pub required: bool,
+}
+
+/// A table a stage writes.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct OutputDecl {
+    /// Output name, also the default table name.
+    pub name: String,
+    /// Schema (a file in `schemas/`).
+    pub schema: String,
+    /// Hive-style partition `(key, value)` of the table this stage fills, if any.
+    pub partition: Option<(String, String)>,
+}
+
+impl OutputDecl {
+    /// An unpartitioned output whose table is named like the output.
+    pub fn new(name: &str, schema: &str) -> OutputDecl {
+        OutputDecl {
+            name: name.to_string(),
+            schema: schema.to_string(),
+            partition: None,
+        }
+    }
+}
+
+/// A parameter that is well-formed TOML but not acceptable (NaN, out of range, ...).
+#[derive(Debug, Clone, thiserror::Error)]
+#[error("{field}: {message}")]
+pub struct ParamError {
+    /// The parameter.
+    pub field: String,
+    /// What is wrong with it.
+    pub message: String,
+}
+
+impl ParamError {
+    /// A new error for `field`.
+    pub fn new(field: &str, message: impl Into<String>) -> ParamError {
+        ParamError {
+            field: field.to_string(),
+            message: message.into(),
+        }
+    }
+}
+
+/// Errors a stage reports while running.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum StageError {
+    /// Reading or writing a table failed.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// The stage asked for an input slot it does not have.
+    #[error("no input slot {slot:?}")]
+    NoInput {
+        /// The slot.
+        slot: String,
+    },
+    /// The stage wrote to an output it did not declare.
+    #[error("no output {output:?}")]
+    NoOutput {
+        /// The output.
+        output: String,
+    },
+    /// Anything else, in words.
+    #[error("{0}")]
+    Failed(String),
+    /// The run was cancelled.
+    #[error("cancelled")]
+    Cancelled,
+}
+
+impl StageError {
+    /// A failure described in words.
+    pub fn msg(message: impl Into<String>) -> StageError {
+        StageError::Failed(message.into())
+    }
+}
+
+/// A stage kind.
+pub trait Stage: Send + Sync + 'static {
+    /// Parameters, from the pipeline file's `params` table.
+    type Params: Serialize + DeserializeOwned + Send + Sync + 'static;
+    /// Name used as `kind = "..."` in pipeline files.
+    const KIND: &'static str;
+    /// Bump it whenever the stage computes something different for the same inputs:
+    /// every table it wrote before becomes stale.
+    const CODE_VERSION: u32;
+    /// One line for `multigrasp stages` and error messages.
+    const ABOUT: &'static str;
+
+    /// Input slots.
+    fn inputs(&self) -> Vec<InputSlot>;
+    /// Tables written for these parameters.
+    fn outputs(&self, params: &Self::Params) -> Vec<OutputDecl>;
+    /// Checks values that types cannot (NaN, ranges); the default accepts everything.
+    fn check(&self, params: &Self::Params) -> Result<(), ParamError> {
+        let _ = params;
+        Ok(())
+    }
+    /// Computes one shard.
+    fn run_shard(
+        &self,
+        params: &Self::Params,
+        ctx: &mut ShardContext<'_>,
+    ) -> Result<(), StageError>;
+}
+
+/// Parameters deserialised and checked, with their canonical JSON form.
+#[derive(Clone)]
+pub struct Prepared {
+    /// Canonical parameters: every field, defaults filled in, keys sorted.
+    pub canonical: serde_json::Value,
+    /// Outputs for these parameters.
+    pub outputs: Vec<OutputDecl>,
+    typed: Arc<dyn Any + Send + Sync>,
+}
+
+/// Why parameters were refused, with the position in the pipeline file when known.
+#[derive(Debug, Clone)]
+pub struct ParamsError {
+    /// Byte range in the pipeline file.
+    pub span: Option<Range<usize>>,
+    /// The parameter, when known.
+    pub field: Option<String>,
+    /// The message.
+    pub message: String,
+}
+
+/// The object-safe face of a [`Stage`], used by the registry and the engine.
+pub trait DynStage: Send + Sync {
+    /// See [`Stage::KIND`].
+    fn kind(&self) -> &'static str;
+    /// See [`Stage::CODE_VERSION`].
+    fn code_version(&self) -> u32;
+    /// See [`Stage::ABOUT`].
+    fn about(&self) -> &'static str;
+    /// See [`Stage::inputs`].
+    fn inputs(&self) -> Vec<InputSlot>;
+    /// Deserialises and checks parameters (`None`: all defaults).
+    fn prepare(&self, params: Option<Spanned<DeValue<'_>>>) -> Result<Prepared, ParamsError>;
+    /// Runs one shard with prepared parameters.
+    fn run_shard(&self, params: &Prepared, ctx: &mut ShardContext<'_>) -> Result<(), StageError>;
+}
+
+struct Registered<S>(S);
+
+impl<S: Stage> DynStage for Registered<S> {
+    fn kind(&self) -> &'static str {
+        S::KIND
+    }
+
+    fn code_version(&self) -> u32 {
+        S::CODE_VERSION
+    }
+
+    fn about(&self) -> &'static str {
+        S::ABOUT
+    }
+
+    fn inputs(&self) -> Vec<InputSlot> {
+        self.0.inputs()
+    }
+
+    fn prepare(&self, params: Option<Spanned<DeValue<'_>>>) -> Result<Prepared, ParamsError> {
+        let span = params.as_ref().map(|p| p.span());
+        if let Some(p) = &params
+            && let Some((field, span)) = first_non_finite(p, "")
+        {
+            return Err(ParamsError {
+                span: Some(span),
+                field: Some(field),
+                message: "must be a finite number, not nan or inf".into(),
+            });
+        }
+        let typed: S::Params = match params {
+            Some(v) => {
+                serde::Deserialize::deserialize(serde::de::IntoDeserializer::into_deserializer(v))
+            }
+            None => S::Params::deserialize_empty(),
+        }
+        .map_err(|e: toml::de::Error| ParamsError {
+            span: e.span().or(span.clone()),
+            field: None,
+            message: e.message().to_string(),
+        })?;
+        self.0.check(&typed).map_err(|e| ParamsError {
+            span: span.clone(),
+            field: Some(e.field.clone()),
+            message: e.message,
+        })?;
+        let canonical = serde_json::to_value(&typed).map_err(|e| ParamsError {
+            span,
+            field: None,
+            message: format!("parameters do not serialise: {e}"),
+        })?;
+        Ok(Prepared {
+            canonical,
+            outputs: self.0.outputs(&typed),
+            typed: Arc::new(typed),
+        })
+    }
+
+    fn run_shard(&self, params: &Prepared, ctx: &mut ShardContext<'_>) -> Result<(), StageError> {
+        let typed = params
+            .typed
+            .downcast_ref::<S::Params>()
+            .expect("parameters prepared by the same stage");
+        self.0.run_shard(typed, ctx)
+    }
+}
+
+/// The first float in a TOML value that is `nan` or `inf`, with its path and position.
+fn first_non_finite(v: &Spanned<DeValue<'_>>, path: &str) -> Option<(String, Range<usize>)> {
+    match v.get_ref() {
+        DeValue::Float(f) => {
+            let text = f.as_str().trim_start_matches(['+', '-']);
+            (text == "nan" || text == "inf").then(|| (path.to_string(), v.span()))
+        }
+        DeValue::Table(t) => t.iter().find_map(|(k, v)| {
+            let p = if path.is_empty() {
+                k.get_ref().to_string()
+            } else {
+                format!("{path}.{}", k.get_ref())
+            };
+            first_non_finite(v, &p)
+        }),
+        DeValue::Array(a) => a
+            .iter()
+            .enumerate()
+            .find_map(|(i, v)| first_non_finite(v, &format!("{path}[{i}]"))),
+        _ => None,
+    }
+}
+
+/// Deserialising parameters from an empty table (no `params` in the pipeline file).
+trait DeserializeEmpty: Sized {
+    fn deserialize_empty() -> Result<Self, toml::de::Error>;
+}
+
+impl<T: DeserializeOwned> DeserializeEmpty for T {
+    fn deserialize_empty() -> Result<Self, toml::de::Error> {
+        let de = toml::de::ValueDeserializer::parse("{}")?;
+        T::deserialize(de)
+    }
+}
+
+/// Stage kinds by name.
+#[derive(Clone, Default)]
+pub struct Registry {
+    kinds: BTreeMap<&'static str, Arc<dyn DynStage>>,
+}
+
+impl Registry {
+    /// An empty registry (tests fill their own).
+    pub fn new() -> Registry {
+        Registry::default()
+    }
+
+    /// Every stage kind this program ships.
+    pub fn builtin() -> Registry {
+        let mut r = Registry::new();
+        crate::synthetic::register(&mut r);
+        r
+    }
+
+    /// Adds a stage kind, replacing one of the same name.
+    pub fn register<S: Stage>(&mut self, stage: S) -> &mut Self {
+        self.kinds.insert(S::KIND, Arc::new(Registered(stage)));
+        self
+    }
+
+    /// Looks up a kind.
+    pub fn get(&self, kind: &str) -> Option<&Arc<dyn DynStage>> {
+        self.kinds.get(kind)
+    }
+
+    /// Kind names, sorted.
+    pub fn kinds(&self) -> impl Iterator<Item = &'static str> + '_ {
+        self.kinds.keys().copied()
+    }
+
+    /// All kinds with their stage objects.
+    pub fn iter(&self) -> impl Iterator<Item = (&'static str, &Arc<dyn DynStage>)> {
+        self.kinds.iter().map(|(k, v)| (*k, v))
+    }
+}
+
+/// Which part of the work a shard does.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ShardInfo {
+    /// Shard number, from 0.
+    pub index: u32,
+    /// Number of shards.
+    pub count: u32,
+    /// For stages sharded `over` an input: the rows of that input this shard owns.
+    pub rows: Option<Range<u64>>,
+}
+
+impl ShardInfo {
+    /// The part of `0..total` this shard owns when work is split evenly.
+    pub fn split(&self, total: u64) -> Range<u64> {
+        let n = u64::from(self.count.max(1));
+        let i = u64::from(self.index);
+        (total * i / n)..(total * (i + 1) / n)
+    }
+}
+
+/// A committed table connected to an input slot.
+#[derive(Debug, Clone)]
+pub struct InputTable {
+    /// The slot.
+    pub slot: String,
+    /// Table folder in the dataset.
+    pub dir: String,
+    /// Logical table name.
+    pub table: String,
+    /// Schema name.
+    pub schema: String,
+    /// Version id of the contents.
+    pub version: String,
+    /// Snapshot that committed this version.
+    pub snapshot: u64,
+    /// Total rows.
+    pub rows: u64,
+    /// Files (absolute paths) with their row counts, in order.
+    pub files: Vec<(PathBuf, u64)>,
+}
+
+impl InputTable {
+    /// Reads all rows.
+    pub fn read_all(&self) -> Result<Vec<RecordBatch>, StageError> {
+        Ok(read_parquet_files(&self.files, None)?)
+    }
+
+    /// Reads rows `range` (row numbers across the table's files).
+    pub fn read_rows(&self, range: Range<u64>) -> Result<Vec<RecordBatch>, StageError> {
+        Ok(read_parquet_files(&self.files, Some(range))?)
+    }
+}
+
+/// Where one output of a shard goes.
+#[derive(Debug, Clone)]
+pub(crate) struct OutputTarget {
+    pub decl: OutputDecl,
+    pub table: String,
+    pub dir: String,
+    pub schema: Arc<TableSchema>,
+    pub file: PathBuf,
+    pub metadata: BTreeMap<String, String>,
+}
+
+/// What a running shard can see and do.
+pub struct ShardContext<'a> {
+    /// The stage id in the pipeline.
+    pub stage_id: &'a str,
+    /// This shard.
+    pub shard: ShardInfo,
+    /// The pipeline seed.
+    pub pipeline_seed: u64,
+    stage_seed: u64,
+    inputs: &'a BTreeMap<String, InputTable>,
+    targets: &'a [OutputTarget],
+    writers: BTreeMap<String, TableWriter>,
+    cancel: &'a AtomicBool,
+}
+
+impl<'a> ShardContext<'a> {
+    pub(crate) fn new(
+        stage_id: &'a str,
+        shard: ShardInfo,
+        pipeline_seed: u64,
+        inputs: &'a BTreeMap<String, InputTable>,
+        targets: &'a [OutputTarget],
+        cancel: &'a AtomicBool,
+    ) -> ShardContext<'a> {
+        ShardContext {
+            stage_id,
+            shard,
+            pipeline_seed,
+            stage_seed: stage_seed(pipeline_seed, stage_id),
+            inputs,
+            targets,
+            writers: BTreeMap::new(),
+            cancel,
+        }
+    }
+
+    /// The table connected to input slot `slot`.
+    pub fn input(&self, slot: &str) -> Result<&InputTable, StageError> {
+        self.inputs.get(slot).ok_or_else(|| StageError::NoInput {
+            slot: slot.to_string(),
+        })
+    }
+
+    /// A seed for item `index` of this stage: a function of (pipeline seed, stage id,
+    /// index) only, so results do not depend on sharding or threads.
+    pub fn item_seed(&self, index: u64) -> u64 {
+        mix_seed(self.stage_seed, index)
+    }
+
+    /// Whether the run is being cancelled; long shards should check it now and then.
+    pub fn cancelled(&self) -> bool {
+        self.cancel.load(Ordering::Relaxed)
+    }
+
+    /// Appends a batch to output `output`.
+    pub fn write(&mut self, output: &str, batch: &RecordBatch) -> Result<(), StageError> {
+        self.writer(output)?.write(batch)?;
+        Ok(())
+    }
+
+    /// The writer of output `output` (for settings such as vector lengths).
+    pub fn writer(&mut self, output: &str) -> Result<&mut TableWriter, StageError> {
+        if !self.writers.contains_key(output) {
+            let t = self
+                .targets
+                .iter()
+                .find(|t| t.decl.name == output)
+                .ok_or_else(|| StageError::NoOutput {
+                    output: output.to_string(),
+                })?;
+            let w = TableWriter::new(&t.file, &t.table, t.schema.clone(), t.metadata.clone());
+            self.writers.insert(output.to_string(), w);
+        }
+        Ok(self.writers.get_mut(output).expect("inserted above"))
+    }
+
+    /// Finishes every output (an output that got no rows gets an empty file).
+    pub(crate) fn finish(mut self) -> Result<Vec<(String, WrittenFile)>, StageError> {
+        let mut done = Vec::new();
+        for t in self.targets {
+            let w = match self.writers.remove(&t.decl.name) {
+                Some(w) => w,
+                None => TableWriter::new(&t.file, &t.table, t.schema.clone(), t.metadata.clone()),
+            };
+            done.push((t.dir.clone(), w.finish()?));
+        }
+        Ok(done)
+    }
+}
+
+/// A 64-bit seed from (pipeline seed, stage id, index), stable across versions.
+pub fn derive_seed(pipeline_seed: u64, stage_id: &str, index: u64) -> u64 {
+    mix_seed(stage_seed(pipeline_seed, stage_id), index)
+}
+
+/// The seed of a stage: BLAKE3 of (pipeline seed, stage id).
+pub fn stage_seed(pipeline_seed: u64, stage_id: &str) -> u64 {
+    let mut h = blake3::Hasher::new();
+    h.update(b"multigrasp-seed-v1");
+    h.update(&pipeline_seed.to_le_bytes());
+    h.update(stage_id.as_bytes());
+    let bytes = h.finalize();
+    u64::from_le_bytes(bytes.as_bytes()[..8].try_into().expect("8 bytes"))
+}
+
+/// Item `index` of a stream seeded `seed` (SplitMix64's finaliser: cheap, well mixed).
+pub fn mix_seed(seed: u64, index: u64) -> u64 {
+    crate::math::splitmix64(seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15))
+}

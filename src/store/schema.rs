@@ -1,0 +1,364 @@
+//! Table schemas, read from the files in `schemas/` (one TOML file per table).
+//!
+//! The files are the single source of truth for what a table holds: column names, types,
+//! units and meanings, and a schema version. They are embedded in the binary (so the
+//! program works from any directory) and every batch a stage writes is checked against
+//! its schema before it reaches a Parquet file.
+//!
+//! Column types are written as `bool`, `int32`, `int64`, `uint32`, `uint64`, `float32`,
+//! `float64`, `utf8`, or a fixed-size vector `float32[N]` (Arrow `FixedSizeList<Float32, N>`).
+//! `float32[*]` is a vector whose length the stage chooses at write time (for example the
+//! number of joints of the hand in use); each file records the length in its Arrow schema.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use arrow::datatypes::{DataType, Field, Schema};
+use arrow::record_batch::RecordBatch;
+use serde::Deserialize;
+
+use super::StoreError;
+
+/// The type of one column.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum ColumnType {
+    /// Arrow `Boolean`.
+    Bool,
+    /// Arrow `Int32`.
+    Int32,
+    /// Arrow `Int64`.
+    Int64,
+    /// Arrow `UInt32`.
+    UInt32,
+    /// Arrow `UInt64`.
+    UInt64,
+    /// Arrow `Float32`.
+    Float32,
+    /// Arrow `Float64`.
+    Float64,
+    /// Arrow `Utf8`.
+    Utf8,
+    /// Arrow `FixedSizeList<Float32, N>`; `None` means the length is chosen at write time.
+    Float32Vec(Option<usize>),
+}
+
+impl ColumnType {
+    /// Parses the spelling used in schema files.
+    pub fn parse(text: &str) -> Option<ColumnType> {
+        let t = text.trim();
+        Some(match t {
+            "bool" => ColumnType::Bool,
+            "int32" => ColumnType::Int32,
+            "int64" => ColumnType::Int64,
+            "uint32" => ColumnType::UInt32,
+            "uint64" => ColumnType::UInt64,
+            "float32" => ColumnType::Float32,
+            "float64" => ColumnType::Float64,
+            "utf8" => ColumnType::Utf8,
+            _ => {
+                let inner = t.strip_prefix("float32[")?.strip_suffix(']')?;
+                if inner == "*" {
+                    ColumnType::Float32Vec(None)
+                } else {
+                    let n: usize = inner.parse().ok()?;
+                    if n == 0 {
+                        return None;
+                    }
+                    ColumnType::Float32Vec(Some(n))
+                }
+            }
+        })
+    }
+
+    /// Whether an Arrow type is an instance of this column type.
+    pub fn matches(&self, dt: &DataType) -> bool {
+        match (self, dt) {
+            (ColumnType::Bool, DataType::Boolean)
+            | (ColumnType::Int32, DataType::Int32)
+            | (ColumnType::Int64, DataType::Int64)
+            | (ColumnType::UInt32, DataType::UInt32)
+            | (ColumnType::UInt64, DataType::UInt64)
+            | (ColumnType::Float32, DataType::Float32)
+            | (ColumnType::Float64, DataType::Float64)
+            | (ColumnType::Utf8, DataType::Utf8) => true,
+            (ColumnType::Float32Vec(n), DataType::FixedSizeList(item, len)) => {
+                item.data_type() == &DataType::Float32
+                    && n.is_none_or(|n| usize::try_from(*len).is_ok_and(|len| len == n))
+            }
+            _ => false,
+        }
+    }
+
+    /// The Arrow type; `vec_len` is used for `float32[*]` columns.
+    pub fn arrow_type(&self, vec_len: Option<usize>) -> DataType {
+        match self {
+            ColumnType::Bool => DataType::Boolean,
+            ColumnType::Int32 => DataType::Int32,
+            ColumnType::Int64 => DataType::Int64,
+            ColumnType::UInt32 => DataType::UInt32,
+            ColumnType::UInt64 => DataType::UInt64,
+            ColumnType::Float32 => DataType::Float32,
+            ColumnType::Float64 => DataType::Float64,
+            ColumnType::Utf8 => DataType::Utf8,
+            ColumnType::Float32Vec(n) => {
+                let len = n.or(vec_len).unwrap_or(1);
+                DataType::FixedSizeList(Arc::new(vector_item_field()), len as i32)
+            }
+        }
+    }
+}
+
+impl std::fmt::Display for ColumnType {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ColumnType::Bool => f.write_str("bool"),
+            ColumnType::Int32 => f.write_str("int32"),
+            ColumnType::Int64 => f.write_str("int64"),
+            ColumnType::UInt32 => f.write_str("uint32"),
+            ColumnType::UInt64 => f.write_str("uint64"),
+            ColumnType::Float32 => f.write_str("float32"),
+            ColumnType::Float64 => f.write_str("float64"),
+            ColumnType::Utf8 => f.write_str("utf8"),
+            ColumnType::Float32Vec(Some(n)) => write!(f, "float32[{n}]"),
+            ColumnType::Float32Vec(None) => f.write_str("float32[*]"),
+        }
+    }
+}
+
+/// The child field of every vector column: non-null `Float32` named `item`.
+pub fn vector_item_field() -> Field {
+    Field::new("item", DataType::Float32, false)
+}
+
+/// One column of a table schema.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ColumnSchema {
+    /// Column name.
+    pub name: String,
+    /// Column type.
+    pub ty: ColumnType,
+    /// Physical unit (`m`, `rad`, `mm`, ...); empty when dimensionless or not numeric.
+    pub unit: String,
+    /// What the column means.
+    pub meaning: String,
+    /// Whether nulls are allowed.
+    pub nullable: bool,
+}
+
+/// A table schema: the contents of one file in `schemas/`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TableSchema {
+    /// Schema name (the file name without `.toml`).
+    pub name: String,
+    /// Schema version; bump it whenever the columns change.
+    pub version: u32,
+    /// One line on what the table is.
+    pub description: String,
+    /// The columns, in file order.
+    pub columns: Vec<ColumnSchema>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawSchema {
+    name: String,
+    version: u32,
+    #[serde(default)]
+    description: String,
+    columns: Vec<RawColumn>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawColumn {
+    name: String,
+    #[serde(rename = "type")]
+    ty: String,
+    #[serde(default)]
+    unit: String,
+    #[serde(default)]
+    meaning: String,
+    #[serde(default)]
+    nullable: bool,
+}
+
+impl TableSchema {
+    /// Parses a schema file; `file` names it in errors.
+    pub fn parse(file: &str, text: &str) -> Result<TableSchema, StoreError> {
+        let bad = |field: String, message: String| StoreError::Schema {
+            file: file.to_string(),
+            field,
+            message,
+        };
+        let raw: RawSchema = toml::from_str(text).map_err(|e| bad(String::new(), e.to_string()))?;
+        if raw.columns.is_empty() {
+            return Err(bad(
+                "columns".into(),
+                "a table needs at least one column".into(),
+            ));
+        }
+        let mut columns = Vec::with_capacity(raw.columns.len());
+        for (i, c) in raw.columns.into_iter().enumerate() {
+            let field = format!("columns[{i}] ({})", c.name);
+            let ty = ColumnType::parse(&c.ty)
+                .ok_or_else(|| bad(field.clone(), format!("unknown column type {:?}", c.ty)))?;
+            if columns.iter().any(|x: &ColumnSchema| x.name == c.name) {
+                return Err(bad(field, "duplicate column name".into()));
+            }
+            columns.push(ColumnSchema {
+                name: c.name,
+                ty,
+                unit: c.unit,
+                meaning: c.meaning,
+                nullable: c.nullable,
+            });
+        }
+        Ok(TableSchema {
+            name: raw.name,
+            version: raw.version,
+            description: raw.description,
+            columns,
+        })
+    }
+
+    /// The Arrow schema; `vec_lens` gives the length of each `float32[*]` column by name.
+    pub fn arrow_schema(&self, vec_lens: &BTreeMap<String, usize>) -> Schema {
+        Schema::new(
+            self.columns
+                .iter()
+                .map(|c| {
+                    Field::new(
+                        &c.name,
+                        c.ty.arrow_type(vec_lens.get(&c.name).copied()),
+                        c.nullable,
+                    )
+                })
+                .collect::<Vec<_>>(),
+        )
+    }
+
+    /// Checks that a batch has exactly this schema's columns, in order, with matching types
+    /// and no nulls where none are allowed.
+    pub fn check_batch(&self, batch: &RecordBatch) -> Result<(), String> {
+        let schema = batch.schema();
+        let fields = schema.fields();
+        if fields.len() != self.columns.len() {
+            let got: Vec<&str> = fields.iter().map(|f| f.name().as_str()).collect();
+            let want: Vec<&str> = self.columns.iter().map(|c| c.name.as_str()).collect();
+            return Err(format!(
+                "columns {got:?} do not match the schema's {want:?}"
+            ));
+        }
+        for (i, (f, c)) in fields.iter().zip(&self.columns).enumerate() {
+            if f.name() != &c.name {
+                return Err(format!(
+                    "column {i} is named {:?}, the schema says {:?}",
+                    f.name(),
+                    c.name
+                ));
+            }
+            if !c.ty.matches(f.data_type()) {
+                return Err(format!(
+                    "column {:?} has type {}, the schema says {}",
+                    c.name,
+                    f.data_type(),
+                    c.ty
+                ));
+            }
+            if !c.nullable && batch.column(i).null_count() > 0 {
+                return Err(format!(
+                    "column {:?} has nulls, the schema forbids them",
+                    c.name
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The schema of a column by name.
+    pub fn column(&self, name: &str) -> Option<&ColumnSchema> {
+        self.columns.iter().find(|c| c.name == name)
+    }
+}
+
+/// The schema files of `schemas/`, compiled into the binary.
+const EMBEDDED: &[(&str, &str)] = &[
+    (
+        "synthetic_grasps",
+        include_str!("../../schemas/synthetic_grasps.toml"),
+    ),
+    (
+        "table_summary",
+        include_str!("../../schemas/table_summary.toml"),
+    ),
+];
+
+/// All known table schemas by name.
+#[derive(Debug, Clone, Default)]
+pub struct SchemaSet {
+    schemas: BTreeMap<String, Arc<TableSchema>>,
+}
+
+impl SchemaSet {
+    /// The schemas shipped in `schemas/`.
+    pub fn builtin() -> &'static SchemaSet {
+        static SET: std::sync::OnceLock<SchemaSet> = std::sync::OnceLock::new();
+        SET.get_or_init(|| {
+            let mut set = SchemaSet::default();
+            for (name, text) in EMBEDDED {
+                let file = format!("schemas/{name}.toml");
+                let schema = TableSchema::parse(&file, text)
+                    .unwrap_or_else(|e| panic!("embedded schema is invalid: {e}"));
+                assert_eq!(&schema.name, name, "{file}: name must match the file name");
+                set.insert(schema);
+            }
+            set
+        })
+    }
+
+    /// Adds (or replaces) a schema.
+    pub fn insert(&mut self, schema: TableSchema) {
+        self.schemas.insert(schema.name.clone(), Arc::new(schema));
+    }
+
+    /// Looks up a schema.
+    pub fn get(&self, name: &str) -> Option<&Arc<TableSchema>> {
+        self.schemas.get(name)
+    }
+
+    /// Schema names, sorted.
+    pub fn names(&self) -> impl Iterator<Item = &str> {
+        self.schemas.keys().map(String::as_str)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_vector_types() {
+        assert_eq!(
+            ColumnType::parse("float32[31]"),
+            Some(ColumnType::Float32Vec(Some(31)))
+        );
+        assert_eq!(
+            ColumnType::parse("float32[*]"),
+            Some(ColumnType::Float32Vec(None))
+        );
+        assert_eq!(ColumnType::parse("float32[0]"), None);
+        assert_eq!(ColumnType::parse("float33"), None);
+    }
+
+    #[test]
+    fn builtin_schemas_load() {
+        let set = SchemaSet::builtin();
+        let g = set.get("synthetic_grasps").unwrap();
+        assert_eq!(
+            g.column("state").unwrap().ty,
+            ColumnType::Float32Vec(Some(31))
+        );
+        assert_eq!(g.columns.len(), 14);
+    }
+}

@@ -1,0 +1,243 @@
+//! Bad input, one test each: a message that names the file and the line or field, exit
+//! status 2, and the dataset byte-for-byte unchanged.
+
+use std::path::Path;
+
+use multigrasp::pipeline::{Registry, RunOptions};
+
+use crate::common::*;
+
+/// A dataset with committed tables, and its digest.
+fn committed_dataset(
+    s: &Scratch,
+) -> (
+    std::path::PathBuf,
+    std::collections::BTreeMap<String, String>,
+) {
+    let ds = s.join("ds");
+    let file = write_pipeline(&s.path, "good", &gen_and_summary("good", &ds, 2000, 2));
+    run_in_process(&load(&file, &Registry::builtin()), &RunOptions::default());
+    let digest = tree_digest(&ds);
+    (ds, digest)
+}
+
+/// Runs `multigrasp run` on pipeline text; checks exit 2, the message, and no change.
+fn refused(name: &str, body: &str, expect: &[&str]) {
+    let s = Scratch::new(name);
+    let (ds, before) = committed_dataset(&s);
+    let text = format!("{}{body}", header(name, &ds, 7));
+    let file = write_pipeline(&s.path, name, &text);
+    for cmd in ["run", "status"] {
+        let out = cli(&s.path, &[cmd, file.to_str().unwrap()]);
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(2), "{cmd}: {err}");
+        assert!(
+            err.contains(&format!("{name}.toml")),
+            "{cmd}: names the file: {err}"
+        );
+        for e in expect {
+            assert!(err.contains(e), "{cmd}: expected {e:?} in: {err}");
+        }
+    }
+    assert_eq!(tree_digest(&ds), before, "the dataset changed");
+}
+
+#[test]
+fn unknown_stage_kind() {
+    refused(
+        "unknown_kind",
+        "[[stage]]\nid = \"a\"\nkind = \"synthetic_grasp\"\n",
+        &[
+            ":8:",
+            "stage \"a\".kind",
+            "unknown stage kind \"synthetic_grasp\"",
+            "synthetic_grasps",
+        ],
+    );
+}
+
+#[test]
+fn unknown_param() {
+    refused(
+        "unknown_param",
+        "[[stage]]\nid = \"a\"\nkind = \"synthetic_grasps\"\nparams = { rows = 10, rowz = 3 }\n",
+        &[":9:", "stage \"a\".params.rowz", "unknown field `rowz`"],
+    );
+}
+
+#[test]
+fn mistyped_param() {
+    refused(
+        "mistyped_param",
+        "[[stage]]\nid = \"a\"\nkind = \"synthetic_grasps\"\n\n[stage.params]\nper_placement = 4\nrows = \"many\"\n",
+        &[
+            ":12:",
+            "stage \"a\".params.rows",
+            "invalid type: string \"many\"",
+        ],
+    );
+}
+
+#[test]
+fn nan_param() {
+    refused(
+        "nan_param",
+        "[[stage]]\nid = \"a\"\nkind = \"synthetic_grasps\"\nparams = { accept_below = nan }\n",
+        &[":9:", "stage \"a\".params.accept_below", "finite"],
+    );
+}
+
+#[test]
+fn missing_input_stage() {
+    refused(
+        "missing_input",
+        "[[stage]]\nid = \"sum\"\nkind = \"table_summary\"\ninputs = { rows = \"gen\" }\n",
+        &[
+            ":9:",
+            "stage \"sum\".inputs.rows",
+            "missing input: no stage \"gen\"",
+        ],
+    );
+}
+
+#[test]
+fn missing_input_slot() {
+    refused(
+        "missing_slot",
+        "[[stage]]\nid = \"sum\"\nkind = \"table_summary\"\n",
+        &[
+            ":7:",
+            "stage \"sum\".inputs",
+            "missing input: kind table_summary needs input \"rows\"",
+        ],
+    );
+}
+
+#[test]
+fn cycle() {
+    refused(
+        "cycle",
+        "[[stage]]\nid = \"a\"\nkind = \"table_summary\"\ninputs = { rows = \"b\" }\n\n\
+         [[stage]]\nid = \"b\"\nkind = \"table_summary\"\ninputs = { rows = \"a\" }\n",
+        &["cycle: a -> b -> a", ":7:", "stage \"a\".inputs"],
+    );
+}
+
+#[test]
+fn duplicate_stage_id() {
+    refused(
+        "duplicate_id",
+        "[[stage]]\nid = \"a\"\nkind = \"synthetic_grasps\"\n\n[[stage]]\nid = \"a\"\nkind = \"synthetic_grasps\"\n",
+        &[
+            ":11:",
+            "stage \"a\".id",
+            "duplicate stage id (first defined on line 7)",
+        ],
+    );
+}
+
+#[test]
+fn not_toml() {
+    refused(
+        "not_toml",
+        "[[stage]\nid = \"a\"\n",
+        &[":6:", "unclosed array table"],
+    );
+    let s = Scratch::new("binary");
+    let file = s.join("binary.toml");
+    std::fs::write(&file, [0xffu8, 0xfe, 0x00, 0x12]).unwrap();
+    let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("binary.toml"), "{}", stderr(&out));
+}
+
+#[test]
+fn stage_param_out_of_range() {
+    refused(
+        "zero_per_placement",
+        "[[stage]]\nid = \"a\"\nkind = \"synthetic_grasps\"\nparams = { per_placement = 0 }\n",
+        &[":9:", "stage \"a\".params.per_placement", "at least 1"],
+    );
+}
+
+#[test]
+fn dataset_path_is_a_file() {
+    let s = Scratch::new("dsfile");
+    let ds = s.join("not-a-dir");
+    std::fs::write(&ds, b"hello").unwrap();
+    let file = write_pipeline(&s.path, "p", &gen_and_summary("p", &ds, 10, 1));
+    for args in [
+        vec!["run", file.to_str().unwrap()],
+        vec!["query", ds.to_str().unwrap(), "SELECT 1"],
+        vec!["show", ds.to_str().unwrap()],
+        vec!["verify", ds.to_str().unwrap()],
+    ] {
+        let out = cli(&s.path, &args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        assert!(
+            stderr(&out).contains(&format!("dataset path {} is a file", ds.display())),
+            "{args:?}: {}",
+            stderr(&out)
+        );
+    }
+    assert_eq!(std::fs::read(&ds).unwrap(), b"hello");
+}
+
+fn corrupt_then_refuse(name: &str, damage: impl Fn(&Path)) {
+    let s = Scratch::new(name);
+    let (ds, _) = committed_dataset(&s);
+    let snap = multigrasp::store::Dataset::open(&ds)
+        .unwrap()
+        .latest()
+        .unwrap();
+    let victim = snap.tables["grasps"].files[1].path.clone();
+    damage(&ds.join(&victim));
+    let before = tree_digest(&ds);
+    // A query over the table names the file.
+    let out = cli(
+        &s.path,
+        &["query", ds.to_str().unwrap(), "SELECT count(*) FROM grasps"],
+    );
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains(&victim), "query: {}", stderr(&out));
+    // A run whose stale stage reads the table names the file and writes nothing.
+    let file = write_pipeline(
+        &s.path,
+        "downstream",
+        &format!(
+            "{}[[stage]]\nid = \"gen\"\nkind = \"synthetic_grasps\"\nparams = {{ rows = 2000 }}\n\
+             shards = {{ count = 2 }}\n\n[[stage]]\nid = \"sum\"\nkind = \"table_summary\"\n\
+             inputs = {{ rows = \"gen\" }}\nparams = {{ max_energy = 1.0 }}\n",
+            header("good", &ds, 7)
+        ),
+    );
+    let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains(&victim), "run: {}", stderr(&out));
+    assert_eq!(tree_digest(&ds), before, "the dataset changed");
+}
+
+#[test]
+fn truncated_parquet_file() {
+    corrupt_then_refuse("truncated", |f| {
+        let len = std::fs::metadata(f).unwrap().len();
+        std::fs::OpenOptions::new()
+            .write(true)
+            .open(f)
+            .unwrap()
+            .set_len(len / 2)
+            .unwrap();
+    });
+}
+
+#[test]
+fn corrupted_parquet_file() {
+    corrupt_then_refuse("corrupted", |f| {
+        let mut bytes = std::fs::read(f).unwrap();
+        let n = bytes.len();
+        for b in &mut bytes[n / 3..n / 3 + 64] {
+            *b = !*b;
+        }
+        std::fs::write(f, bytes).unwrap();
+    });
+}

@@ -1,0 +1,155 @@
+//! Helpers shared by the integration tests: scratch directories, pipeline files, runs of
+//! the real binary, and digests of whole directory trees.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use multigrasp::pipeline::{self, Collect, Event, Pipeline, Registry, RunOptions, RunSummary};
+
+/// A scratch directory removed on drop.
+pub struct Scratch {
+    pub path: PathBuf,
+}
+
+impl Scratch {
+    pub fn new(name: &str) -> Scratch {
+        static N: AtomicUsize = AtomicUsize::new(0);
+        let path = std::env::temp_dir().join(format!(
+            "multigrasp-it-{name}-{}-{}",
+            std::process::id(),
+            N.fetch_add(1, Ordering::Relaxed)
+        ));
+        let _ = std::fs::remove_dir_all(&path);
+        std::fs::create_dir_all(&path).unwrap();
+        Scratch { path }
+    }
+
+    pub fn join(&self, p: &str) -> PathBuf {
+        self.path.join(p)
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.path);
+    }
+}
+
+/// The `multigrasp` binary built with these tests.
+pub fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_multigrasp")
+}
+
+/// Runs the binary with arguments in `cwd`.
+pub fn cli(cwd: &Path, args: &[&str]) -> Output {
+    Command::new(bin())
+        .args(args)
+        .current_dir(cwd)
+        .output()
+        .expect("the binary runs")
+}
+
+pub fn stdout(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+pub fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// A pipeline header for dataset `dataset`.
+pub fn header(name: &str, dataset: &Path, seed: u64) -> String {
+    format!(
+        "[pipeline]\nname = \"{name}\"\ndataset = \"{}\"\nseed = {seed}\n\n",
+        dataset.display()
+    )
+}
+
+/// Writes a pipeline file and returns its path.
+pub fn write_pipeline(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(format!("{name}.toml"));
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// Loads a pipeline against a registry.
+pub fn load(file: &Path, registry: &Registry) -> Pipeline {
+    pipeline::load(file, registry, None).unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// Runs a pipeline in process and returns the summary and every event.
+pub fn run_in_process(p: &Pipeline, opts: &RunOptions) -> (RunSummary, Vec<Event>) {
+    let events = Collect::default();
+    let summary = pipeline::run(p, opts, &events).unwrap_or_else(|e| panic!("run failed: {e}"));
+    let events = events.0.into_inner().unwrap();
+    (summary, events)
+}
+
+/// Ids of the stages that started (ran) according to some events.
+pub fn started(events: &[Event]) -> Vec<String> {
+    events
+        .iter()
+        .filter_map(|e| match e {
+            Event::StageStart { stage, .. } => Some(stage.clone()),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Ids of the stages skipped as fresh.
+pub fn skipped(events: &[Event]) -> Vec<String> {
+    events
+        .iter()
+        .filter_map(|e| match e {
+            Event::StageSkip { stage, .. } => Some(stage.clone()),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Every file and directory under `dir` with a hash of its bytes (directories: "dir").
+pub fn tree_digest(dir: &Path) -> BTreeMap<String, String> {
+    let mut out = BTreeMap::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let e = e.unwrap();
+            let rel = e
+                .path()
+                .strip_prefix(dir)
+                .unwrap()
+                .to_string_lossy()
+                .into_owned();
+            if e.file_type().unwrap().is_dir() {
+                out.insert(rel, "dir".into());
+                stack.push(e.path());
+            } else {
+                let bytes = std::fs::read(e.path()).unwrap();
+                out.insert(rel, blake3::hash(&bytes).to_hex().to_string());
+            }
+        }
+    }
+    out
+}
+
+/// Parquet files under the table folders of a dataset (not `_meta`), relative paths.
+pub fn visible_parquet(dataset: &Path) -> Vec<String> {
+    let mut v: Vec<String> = tree_digest(dataset)
+        .into_keys()
+        .filter(|k| !k.starts_with("_meta") && k.ends_with(".parquet"))
+        .collect();
+    v.sort();
+    v
+}
+
+/// A small two-stage pipeline: synthetic grasps (sharded) and their per-split summary.
+pub fn gen_and_summary(name: &str, dataset: &Path, rows: u64, shards: u32) -> String {
+    format!(
+        "{}[[stage]]\nid = \"gen\"\nkind = \"synthetic_grasps\"\nparams = {{ rows = {rows} }}\n\
+         shards = {{ count = {shards} }}\n\n\
+         [[stage]]\nid = \"sum\"\nkind = \"table_summary\"\ninputs = {{ rows = \"gen\" }}\n",
+        header(name, dataset, 7)
+    )
+}
