@@ -3,6 +3,7 @@
 //!
 //! The crate is a dataflow pipeline over an on-disk Parquet dataset with lineage:
 //!
+//! - [`hand`]: URDF hands, batched forward kinematics with analytic gradients, surface points;
 //! - [`store`]: the dataset directory, Parquet tables checked against `schemas/`,
 //!   snapshots, the writer lock, crash recovery, verification and SQL queries;
 //! - [`pipeline`]: pipeline files, stage kinds, stage keys, freshness and execution;
@@ -13,9 +14,12 @@
 //!
 //! Modules depend downward only: `cli -> pipeline -> stages -> store, math`.
 #![warn(missing_docs)]
+// Numeric kernels index several arrays by one loop variable; iterator chains read worse there.
+#![allow(clippy::needless_range_loop)]
 
 pub mod bench;
 pub mod cli;
+pub mod hand;
 pub mod math;
 pub mod pipeline;
 pub mod store;

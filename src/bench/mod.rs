@@ -1,8 +1,11 @@
 //! Benchmarks behind `multigrasp bench NAME`: each returns figures (metric, value, unit)
 //! measured on the real code paths, as medians over several runs. Build with `--release`.
 //!
-//! Files: `store` (write + commit throughput, query latency). Later areas add theirs here.
+//! Files: `store` (write + commit throughput, query latency), `kinematics` (hand FK and
+//! gradient), `alloc` (allocation counting). Later areas add theirs here.
 
+pub mod alloc;
+mod kinematics;
 mod store;
 
 /// One measured figure.
@@ -46,15 +49,22 @@ pub struct BenchOptions {
 }
 
 /// Benchmark names with one line each.
-pub const BENCHES: &[(&str, &str)] = &[(
-    "store",
-    "write + commit 1,000,000 grasp-like rows; filter + group-by query over them",
-)];
+pub const BENCHES: &[(&str, &str)] = &[
+    (
+        "store",
+        "write + commit 1,000,000 grasp-like rows; filter + group-by query over them",
+    ),
+    (
+        "kinematics",
+        "Shadow Hand FK + 1,500 link points + full gradient to (p, rot6d, q), one thread",
+    ),
+];
 
 /// Runs benchmark `name`.
 pub fn run(name: &str, opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
     match name {
         "store" => store::bench(opts),
+        "kinematics" => kinematics::bench(opts),
         _ => anyhow::bail!(
             "unknown benchmark {name:?} (benchmarks: {})",
             BENCHES.iter().map(|b| b.0).collect::<Vec<_>>().join(", ")

@@ -5,6 +5,7 @@
 //! (`multigrasp query ... | head`) is not an error.
 
 mod bench;
+mod hand;
 mod lineage;
 mod query;
 mod run;
@@ -49,6 +50,8 @@ pub enum Command {
     Verify(verify::VerifyArgs),
     /// List the stage kinds and table schemas this program knows.
     Stages(stages::StagesArgs),
+    /// Inspect a hand (URDF): joints, limits, points, forward kinematics.
+    Hand(hand::HandArgs),
     /// Run a benchmark (build with --release).
     Bench(bench::BenchArgs),
 }
@@ -92,6 +95,7 @@ pub fn execute(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Show(a) => show::show(a),
         Command::Verify(a) => verify::verify(a),
         Command::Stages(a) => stages::stages(a),
+        Command::Hand(a) => hand::hand(a),
         Command::Bench(a) => bench::bench(a),
     }
 }

@@ -193,13 +193,14 @@ impl Observer for EventLog {
 pub struct Progress {
     multi: MultiProgress,
     bars: Mutex<BTreeMap<String, (ProgressBar, u32, u32)>>,
-    live: bool,
+    enabled: bool,
 }
 
 impl Progress {
     /// Progress on stderr; `quiet` prints nothing.
     pub fn stderr(quiet: bool) -> Progress {
         let live = !quiet && std::io::stderr().is_terminal();
+        // Not a terminal: no bars, but still one line per stage (logs, CI).
         let target = if live {
             ProgressDrawTarget::stderr()
         } else {
@@ -208,12 +209,12 @@ impl Progress {
         Progress {
             multi: MultiProgress::with_draw_target(target),
             bars: Mutex::new(BTreeMap::new()),
-            live: live || !quiet,
+            enabled: !quiet,
         }
     }
 
     fn println(&self, text: String) {
-        if !self.live {
+        if !self.enabled {
             return;
         }
         if self.multi.is_hidden() {
