@@ -4,6 +4,7 @@
 //! The crate is a dataflow pipeline over an on-disk Parquet dataset with lineage:
 //!
 //! - [`hand`]: URDF hands, batched forward kinematics with analytic gradients, surface points;
+//! - [`object`]: objects with signed distances, resting poses and tabletop placements;
 //! - [`store`]: the dataset directory, Parquet tables checked against `schemas/`,
 //!   snapshots, the writer lock, crash recovery, verification and SQL queries;
 //! - [`pipeline`]: pipeline files, stage kinds, stage keys, freshness and execution;
@@ -21,6 +22,7 @@ pub mod bench;
 pub mod cli;
 pub mod hand;
 pub mod math;
+pub mod object;
 pub mod pipeline;
 pub mod store;
 pub mod synthetic;

@@ -2,10 +2,12 @@
 //! measured on the real code paths, as medians over several runs. Build with `--release`.
 //!
 //! Files: `store` (write + commit throughput, query latency), `kinematics` (hand FK and
-//! gradient), `alloc` (allocation counting). Later areas add theirs here.
+//! gradient), `sdf` (object distance queries), `alloc` (allocation counting). Later areas
+//! add theirs here.
 
 pub mod alloc;
 mod kinematics;
+mod sdf;
 mod store;
 
 /// One measured figure.
@@ -58,6 +60,10 @@ pub const BENCHES: &[(&str, &str)] = &[
         "kinematics",
         "Shadow Hand FK + 1,500 link points + full gradient to (p, rot6d, q), one thread",
     ),
+    (
+        "sdf",
+        "signed distance + gradient: mesh grid (trilinear) and analytic composites, one thread",
+    ),
 ];
 
 /// Runs benchmark `name`.
@@ -65,6 +71,7 @@ pub fn run(name: &str, opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
     match name {
         "store" => store::bench(opts),
         "kinematics" => kinematics::bench(opts),
+        "sdf" => sdf::bench(opts),
         _ => anyhow::bail!(
             "unknown benchmark {name:?} (benchmarks: {})",
             BENCHES.iter().map(|b| b.0).collect::<Vec<_>>().join(", ")

@@ -700,6 +700,7 @@ impl<'a> StageRun<'a> {
             seed: self.pipeline.spec.seed,
             inputs: self.key.inputs.clone(),
             shards: n,
+            files: self.key.files.clone(),
             key: self.key.key.clone(),
             outputs: Vec::new(),
             committed_in: 0,

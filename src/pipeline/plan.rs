@@ -14,7 +14,7 @@ use toml::de::DeTable;
 
 use super::spec::{PipelineSpec, Sharding, SpecError, line_of};
 use super::stage::{DynStage, OutputDecl, Prepared, Registry};
-use crate::store::{InputRef, SchemaSet, Snapshot, StageRecord, TableSchema, hash_hex};
+use crate::store::{InputRef, SchemaSet, Snapshot, StageRecord, TableSchema, hash_file, hash_hex};
 
 /// An input slot connected to a table of an upstream stage.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -77,6 +77,8 @@ pub struct StageKey {
     pub shards: u32,
     /// Inputs as committed.
     pub inputs: BTreeMap<String, InputRef>,
+    /// BLAKE3 of each external file the stage reads.
+    pub files: BTreeMap<String, String>,
 }
 
 /// Freshness of a stage with respect to a snapshot.
@@ -320,6 +322,10 @@ impl Pipeline {
                         )
                     })?,
                     None if ups.len() == 1 => &ups[0],
+                    // Several outputs: the one named like the slot.
+                    None if ups.iter().any(|u| &u.decl.name == slot) => {
+                        ups.iter().find(|u| &u.decl.name == slot).expect("checked")
+                    }
                     None => {
                         return Err(at(
                             input.line,
@@ -425,7 +431,13 @@ impl Pipeline {
             .map(|(k, v)| (k.as_str(), v.version.as_str()))
             .collect();
         let outputs: Vec<&str> = stage.outputs.iter().map(|o| o.dir.as_str()).collect();
-        let doc = serde_json::json!({
+        let mut files = BTreeMap::new();
+        for f in &stage.params.files {
+            let (hash, _) =
+                hash_file(f).map_err(|e| format!("cannot read {}: {e}", f.display()))?;
+            files.insert(f.display().to_string(), hash);
+        }
+        let mut doc = serde_json::json!({
             "kind": stage.kind,
             "code_version": stage.stage.code_version(),
             "params": stage.params.canonical,
@@ -434,10 +446,14 @@ impl Pipeline {
             "shards": shards,
             "outputs": outputs,
         });
+        if !files.is_empty() {
+            doc["files"] = serde_json::to_value(&files).expect("json");
+        }
         Ok(StageKey {
             key: hash_hex(doc.to_string().as_bytes()),
             shards,
             inputs,
+            files,
         })
     }
 
@@ -539,6 +555,18 @@ impl Pipeline {
         for slot in rec.inputs.keys() {
             if !key.inputs.contains_key(slot) {
                 why.push(format!("inputs: {slot} was removed"));
+            }
+        }
+        for (f, h) in &key.files {
+            match rec.files.get(f) {
+                Some(was) if was == h => {}
+                Some(_) => why.push(format!("files: {f} changed")),
+                None => why.push(format!("files: {f} is new")),
+            }
+        }
+        for f in rec.files.keys() {
+            if !key.files.contains_key(f) {
+                why.push(format!("files: {f} is no longer read"));
             }
         }
         if rec.shards != key.shards {

@@ -11,7 +11,9 @@
 //! [[stage]]
 //! id = "placements"
 //! kind = "placements"
-//! inputs = { objects = "objects" }          # slot = "stage" or "stage.output"
+//! inputs = { objects = "objects" }          # slot = "stage" or "stage.output"; a bare
+//!                                           # stage with several outputs means the one
+//!                                           # named like the slot
 //! params = { combos = "pairs", per_combo = 4 }
 //! shards = { over = "placements", size = 8 }  # or { count = 4 }
 //! outputs = { placements = "placements" }   # optional: output -> table name

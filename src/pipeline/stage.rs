@@ -125,10 +125,16 @@ pub trait Stage: Send + Sync + 'static {
     fn inputs(&self) -> Vec<InputSlot>;
     /// Tables written for these parameters.
     fn outputs(&self, params: &Self::Params) -> Vec<OutputDecl>;
-    /// Checks values that types cannot (NaN, ranges); the default accepts everything.
+    /// Checks values that types cannot (NaN, ranges, files); the default accepts everything.
     fn check(&self, params: &Self::Params) -> Result<(), ParamError> {
         let _ = params;
         Ok(())
+    }
+    /// Files outside the dataset that the stage reads (meshes, URDFs): their contents are
+    /// part of the stage key, so editing one makes the stage stale.
+    fn external_files(&self, params: &Self::Params) -> Vec<std::path::PathBuf> {
+        let _ = params;
+        Vec::new()
     }
     /// Computes one shard.
     fn run_shard(
@@ -145,6 +151,8 @@ pub struct Prepared {
     pub canonical: serde_json::Value,
     /// Outputs for these parameters.
     pub outputs: Vec<OutputDecl>,
+    /// Files outside the dataset the stage reads.
+    pub files: Vec<std::path::PathBuf>,
     typed: Arc<dyn Any + Send + Sync>,
 }
 
@@ -229,6 +237,7 @@ impl<S: Stage> DynStage for Registered<S> {
         Ok(Prepared {
             canonical,
             outputs: self.0.outputs(&typed),
+            files: self.0.external_files(&typed),
             typed: Arc::new(typed),
         })
     }
@@ -293,6 +302,7 @@ impl Registry {
     pub fn builtin() -> Registry {
         let mut r = Registry::new();
         crate::synthetic::register(&mut r);
+        crate::object::register(&mut r);
         r
     }
 

@@ -35,10 +35,13 @@ pub use dataset::{Dataset, Problem, TableCommit, VerifyReport, WriterLock, mtime
 pub use fsutil::{sync_dir, write_atomic};
 pub use hash::{HashingWriter, hash_file, hash_hex};
 pub use query::{OutputFormat, QueryResult, query_dataset, write_result};
-pub use schema::{ColumnSchema, ColumnType, SchemaSet, TableSchema, vector_item_field};
+pub use schema::{
+    ColumnSchema, ColumnType, Elem, SchemaSet, TableSchema, item_field, vector_item_field,
+};
 pub use snapshot::{FileEntry, InputRef, Snapshot, StageRecord, TableEntry};
 pub use table::{
-    FileMetadata, TableWriter, WrittenFile, read_file_metadata, read_parquet_files, vector_column,
+    FileMetadata, TableWriter, WrittenFile, int32_vector_column, read_file_metadata,
+    read_parquet_files, uint64_vector_column, vector_column,
 };
 pub use time::{now_rfc3339, now_unix_ms};
 

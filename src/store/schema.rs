@@ -6,9 +6,10 @@
 //! its schema before it reaches a Parquet file.
 //!
 //! Column types are written as `bool`, `int32`, `int64`, `uint32`, `uint64`, `float32`,
-//! `float64`, `utf8`, or a fixed-size vector `float32[N]` (Arrow `FixedSizeList<Float32, N>`).
-//! `float32[*]` is a vector whose length the stage chooses at write time (for example the
-//! number of joints of the hand in use); each file records the length in its Arrow schema.
+//! `float64`, `utf8`, or a fixed-size vector `float32[N]`, `int32[N]`, `uint64[N]` (Arrow
+//! `FixedSizeList<_, N>`). `float32[*]` is a vector whose length the stage chooses at write
+//! time (for example the number of joints of the hand in use); each file records the length
+//! in its Arrow schema.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -18,6 +19,35 @@ use arrow::record_batch::RecordBatch;
 use serde::Deserialize;
 
 use super::StoreError;
+
+/// The element type of a vector column.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Elem {
+    /// `float32`.
+    Float32,
+    /// `int32`.
+    Int32,
+    /// `uint64`.
+    UInt64,
+}
+
+impl Elem {
+    fn arrow(&self) -> DataType {
+        match self {
+            Elem::Float32 => DataType::Float32,
+            Elem::Int32 => DataType::Int32,
+            Elem::UInt64 => DataType::UInt64,
+        }
+    }
+
+    fn name(&self) -> &'static str {
+        match self {
+            Elem::Float32 => "float32",
+            Elem::Int32 => "int32",
+            Elem::UInt64 => "uint64",
+        }
+    }
+}
 
 /// The type of one column.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -39,8 +69,8 @@ pub enum ColumnType {
     Float64,
     /// Arrow `Utf8`.
     Utf8,
-    /// Arrow `FixedSizeList<Float32, N>`; `None` means the length is chosen at write time.
-    Float32Vec(Option<usize>),
+    /// Arrow `FixedSizeList<elem, N>`; `None` means the length is chosen at write time.
+    Vector(Elem, Option<usize>),
 }
 
 impl ColumnType {
@@ -57,15 +87,22 @@ impl ColumnType {
             "float64" => ColumnType::Float64,
             "utf8" => ColumnType::Utf8,
             _ => {
-                let inner = t.strip_prefix("float32[")?.strip_suffix(']')?;
+                let (elem, rest) = t.split_once('[')?;
+                let elem = match elem {
+                    "float32" => Elem::Float32,
+                    "int32" => Elem::Int32,
+                    "uint64" => Elem::UInt64,
+                    _ => return None,
+                };
+                let inner = rest.strip_suffix(']')?;
                 if inner == "*" {
-                    ColumnType::Float32Vec(None)
+                    ColumnType::Vector(elem, None)
                 } else {
                     let n: usize = inner.parse().ok()?;
                     if n == 0 {
                         return None;
                     }
-                    ColumnType::Float32Vec(Some(n))
+                    ColumnType::Vector(elem, Some(n))
                 }
             }
         })
@@ -82,8 +119,8 @@ impl ColumnType {
             | (ColumnType::Float32, DataType::Float32)
             | (ColumnType::Float64, DataType::Float64)
             | (ColumnType::Utf8, DataType::Utf8) => true,
-            (ColumnType::Float32Vec(n), DataType::FixedSizeList(item, len)) => {
-                item.data_type() == &DataType::Float32
+            (ColumnType::Vector(elem, n), DataType::FixedSizeList(item, len)) => {
+                item.data_type() == &elem.arrow()
                     && n.is_none_or(|n| usize::try_from(*len).is_ok_and(|len| len == n))
             }
             _ => false,
@@ -101,9 +138,9 @@ impl ColumnType {
             ColumnType::Float32 => DataType::Float32,
             ColumnType::Float64 => DataType::Float64,
             ColumnType::Utf8 => DataType::Utf8,
-            ColumnType::Float32Vec(n) => {
+            ColumnType::Vector(elem, n) => {
                 let len = n.or(vec_len).unwrap_or(1);
-                DataType::FixedSizeList(Arc::new(vector_item_field()), len as i32)
+                DataType::FixedSizeList(Arc::new(item_field(elem.arrow())), len as i32)
             }
         }
     }
@@ -120,15 +157,20 @@ impl std::fmt::Display for ColumnType {
             ColumnType::Float32 => f.write_str("float32"),
             ColumnType::Float64 => f.write_str("float64"),
             ColumnType::Utf8 => f.write_str("utf8"),
-            ColumnType::Float32Vec(Some(n)) => write!(f, "float32[{n}]"),
-            ColumnType::Float32Vec(None) => f.write_str("float32[*]"),
+            ColumnType::Vector(e, Some(n)) => write!(f, "{}[{n}]", e.name()),
+            ColumnType::Vector(e, None) => write!(f, "{}[*]", e.name()),
         }
     }
 }
 
-/// The child field of every vector column: non-null `Float32` named `item`.
+/// The child field of every float vector column: non-null `Float32` named `item`.
 pub fn vector_item_field() -> Field {
-    Field::new("item", DataType::Float32, false)
+    item_field(DataType::Float32)
+}
+
+/// The child field of a vector column: non-null, named `item`.
+pub fn item_field(dt: DataType) -> Field {
+    Field::new("item", dt, false)
 }
 
 /// One column of a table schema.
@@ -285,6 +327,13 @@ impl TableSchema {
 /// The schema files of `schemas/`, compiled into the binary.
 const EMBEDDED: &[(&str, &str)] = &[
     (
+        "object_points",
+        include_str!("../../schemas/object_points.toml"),
+    ),
+    ("objects", include_str!("../../schemas/objects.toml")),
+    ("placements", include_str!("../../schemas/placements.toml")),
+    ("rest_poses", include_str!("../../schemas/rest_poses.toml")),
+    (
         "synthetic_grasps",
         include_str!("../../schemas/synthetic_grasps.toml"),
     ),
@@ -341,12 +390,17 @@ mod tests {
     fn parses_vector_types() {
         assert_eq!(
             ColumnType::parse("float32[31]"),
-            Some(ColumnType::Float32Vec(Some(31)))
+            Some(ColumnType::Vector(Elem::Float32, Some(31)))
         );
         assert_eq!(
             ColumnType::parse("float32[*]"),
-            Some(ColumnType::Float32Vec(None))
+            Some(ColumnType::Vector(Elem::Float32, None))
         );
+        assert_eq!(
+            ColumnType::parse("uint64[5]"),
+            Some(ColumnType::Vector(Elem::UInt64, Some(5)))
+        );
+        assert_eq!(ColumnType::parse("bool[3]"), None);
         assert_eq!(ColumnType::parse("float32[0]"), None);
         assert_eq!(ColumnType::parse("float33"), None);
     }
@@ -357,7 +411,7 @@ mod tests {
         let g = set.get("synthetic_grasps").unwrap();
         assert_eq!(
             g.column("state").unwrap().ty,
-            ColumnType::Float32Vec(Some(31))
+            ColumnType::Vector(Elem::Float32, Some(31))
         );
         assert_eq!(g.columns.len(), 14);
     }

@@ -85,6 +85,9 @@ pub struct StageRecord {
     pub inputs: BTreeMap<String, InputRef>,
     /// Number of shards.
     pub shards: u32,
+    /// BLAKE3 of each external file it read (meshes, URDFs).
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub files: BTreeMap<String, String>,
     /// The stage key.
     pub key: String,
     /// Table folders it wrote.

@@ -289,3 +289,31 @@ pub fn vector_column(values: Vec<f32>, len: usize) -> arrow::array::FixedSizeLis
         None,
     )
 }
+
+/// A `FixedSizeList<UInt64, len>` column from row-major values.
+pub fn uint64_vector_column(values: Vec<u64>, len: usize) -> arrow::array::FixedSizeListArray {
+    assert!(
+        len > 0 && values.len().is_multiple_of(len),
+        "values must fill whole vectors"
+    );
+    arrow::array::FixedSizeListArray::new(
+        Arc::new(super::schema::item_field(DataType::UInt64)),
+        len as i32,
+        Arc::new(arrow::array::UInt64Array::from(values)),
+        None,
+    )
+}
+
+/// A `FixedSizeList<Int32, len>` column from row-major values.
+pub fn int32_vector_column(values: Vec<i32>, len: usize) -> arrow::array::FixedSizeListArray {
+    assert!(
+        len > 0 && values.len().is_multiple_of(len),
+        "values must fill whole vectors"
+    );
+    arrow::array::FixedSizeListArray::new(
+        Arc::new(super::schema::item_field(DataType::Int32)),
+        len as i32,
+        Arc::new(arrow::array::Int32Array::from(values)),
+        None,
+    )
+}

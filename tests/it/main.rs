@@ -9,6 +9,7 @@ mod crash;
 mod external;
 mod hand;
 mod incremental;
+mod objects;
 mod store;
 
 /// Counts heap allocations of the current thread, for tests of allocation-free loops.

@@ -1,0 +1,646 @@
+//! Triangle meshes: OBJ (tobj) and STL (stl_io) loading, vertex welding, checks for
+//! watertightness and face orientation, volume and centre of mass, and exact signed
+//! distance through a bounding-volume hierarchy with the sign from angle-weighted
+//! pseudo-normals (Baerentzen and Aanaes 2005), which is correct for closed, consistently
+//! oriented meshes and is why the checks refuse everything else.
+
+use std::collections::HashMap;
+use std::path::Path;
+
+use nalgebra::Vector3;
+
+use super::ObjectError;
+
+/// A closed, consistently oriented triangle mesh with outward normals.
+#[derive(Debug, Clone)]
+pub struct TriMesh {
+    /// Vertex positions.
+    pub vertices: Vec<Vector3<f64>>,
+    /// Triangles (counter-clockwise seen from outside).
+    pub faces: Vec<[u32; 3]>,
+    face_normals: Vec<Vector3<f64>>,
+    vertex_normals: Vec<Vector3<f64>>,
+    edge_normals: HashMap<(u32, u32), Vector3<f64>>,
+    bvh: Vec<BvhNode>,
+    order: Vec<u32>,
+}
+
+/// What the checks found in a mesh.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct MeshReport {
+    /// Triangles after welding.
+    pub faces: usize,
+    /// Vertices after welding.
+    pub vertices: usize,
+    /// Triangles with (almost) zero area, dropped.
+    pub degenerate_faces: usize,
+    /// Edges used by one triangle only (holes).
+    pub boundary_edges: usize,
+    /// Edges used by more than two triangles.
+    pub nonmanifold_edges: usize,
+    /// Edges whose two triangles run them in the same direction (flipped faces).
+    pub misoriented_edges: usize,
+    /// Signed volume before any fix (negative: all faces point inward).
+    pub volume: f64,
+    /// Whether every face was flipped because all pointed inward.
+    pub flipped: bool,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct BvhNode {
+    lo: Vector3<f64>,
+    hi: Vector3<f64>,
+    /// Leaf: start into `order`, count > 0. Inner: left child index, count == 0.
+    start: u32,
+    count: u32,
+}
+
+/// Vertex positions and triangles as read from a file.
+pub type MeshData = (Vec<Vector3<f64>>, Vec<[u32; 3]>);
+
+/// Reads an OBJ or STL file (by extension) into positions and triangles (scaled).
+pub fn read_mesh_file(path: &Path, scale: f64) -> Result<MeshData, ObjectError> {
+    let bad = |message: String| ObjectError::Mesh {
+        path: path.to_path_buf(),
+        message,
+    };
+    if !path.is_file() {
+        return Err(ObjectError::MissingFile {
+            path: path.to_path_buf(),
+        });
+    }
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default();
+    let (positions, faces): (Vec<Vector3<f64>>, Vec<[u32; 3]>) = match ext.as_str() {
+        "obj" => {
+            let opts = tobj::LoadOptions {
+                triangulate: true,
+                single_index: true,
+                ignore_points: true,
+                ignore_lines: true,
+            };
+            let (models, _) = tobj::load_obj(path, &opts)
+                .map_err(|e| bad(format!("not a readable OBJ file: {e}")))?;
+            let mut pos = Vec::new();
+            let mut faces = Vec::new();
+            for m in models {
+                let base = pos.len() as u32;
+                for c in m.mesh.positions.chunks_exact(3) {
+                    pos.push(Vector3::new(
+                        f64::from(c[0]),
+                        f64::from(c[1]),
+                        f64::from(c[2]),
+                    ));
+                }
+                for t in m.mesh.indices.chunks_exact(3) {
+                    faces.push([base + t[0], base + t[1], base + t[2]]);
+                }
+            }
+            (pos, faces)
+        }
+        "stl" => {
+            let mut f = std::fs::File::open(path).map_err(|e| bad(e.to_string()))?;
+            let mesh = stl_io::read_stl(&mut f)
+                .map_err(|e| bad(format!("not a readable STL file: {e}")))?;
+            let pos = mesh
+                .vertices
+                .iter()
+                .map(|v| Vector3::new(f64::from(v[0]), f64::from(v[1]), f64::from(v[2])))
+                .collect();
+            let faces = mesh
+                .faces
+                .iter()
+                .map(|t| {
+                    [
+                        t.vertices[0] as u32,
+                        t.vertices[1] as u32,
+                        t.vertices[2] as u32,
+                    ]
+                })
+                .collect();
+            (pos, faces)
+        }
+        other => {
+            return Err(bad(format!(
+                "unknown mesh format {other:?}: use .obj or .stl"
+            )));
+        }
+    };
+    if positions.iter().any(|p| !p.iter().all(|v| v.is_finite())) {
+        return Err(bad(
+            "a vertex has a coordinate that is not a finite number".into()
+        ));
+    }
+    if faces
+        .iter()
+        .flatten()
+        .any(|&i| i as usize >= positions.len())
+    {
+        return Err(bad("a face refers to a vertex that does not exist".into()));
+    }
+    let positions = positions.into_iter().map(|p| p * scale).collect();
+    Ok((positions, faces))
+}
+
+impl TriMesh {
+    /// Welds, checks and indexes a mesh. `name` labels errors (usually the file path).
+    pub fn new(
+        path: &Path,
+        positions: Vec<Vector3<f64>>,
+        faces: Vec<[u32; 3]>,
+    ) -> Result<(TriMesh, MeshReport), ObjectError> {
+        let bad = |message: String| ObjectError::Mesh {
+            path: path.to_path_buf(),
+            message,
+        };
+        if faces.is_empty() || positions.is_empty() {
+            return Err(bad("the mesh is empty (no triangles)".into()));
+        }
+        // Weld vertices that coincide up to 1e-9 of the mesh size.
+        let (lo, hi) = positions.iter().fold(
+            (
+                Vector3::repeat(f64::INFINITY),
+                Vector3::repeat(f64::NEG_INFINITY),
+            ),
+            |(lo, hi), p| (lo.inf(p), hi.sup(p)),
+        );
+        let size = (hi - lo).norm();
+        if size <= 0.0 {
+            return Err(bad("degenerate: all vertices are at one point".into()));
+        }
+        let q = size * 1e-9;
+        let mut map: HashMap<[i64; 3], u32> = HashMap::new();
+        let mut remap = Vec::with_capacity(positions.len());
+        let mut vertices = Vec::new();
+        for p in &positions {
+            let key = [
+                ((p.x - lo.x) / q).round() as i64,
+                ((p.y - lo.y) / q).round() as i64,
+                ((p.z - lo.z) / q).round() as i64,
+            ];
+            let id = *map.entry(key).or_insert_with(|| {
+                vertices.push(*p);
+                (vertices.len() - 1) as u32
+            });
+            remap.push(id);
+        }
+        let mut report = MeshReport::default();
+        let mut tris = Vec::with_capacity(faces.len());
+        for f in &faces {
+            let t = [
+                remap[f[0] as usize],
+                remap[f[1] as usize],
+                remap[f[2] as usize],
+            ];
+            let area2 = (vertices[t[1] as usize] - vertices[t[0] as usize])
+                .cross(&(vertices[t[2] as usize] - vertices[t[0] as usize]))
+                .norm();
+            if t[0] == t[1] || t[1] == t[2] || t[0] == t[2] || area2 <= size * size * 1e-14 {
+                report.degenerate_faces += 1;
+                continue;
+            }
+            tris.push(t);
+        }
+        if tris.is_empty() {
+            return Err(bad(format!(
+                "degenerate: all {} triangles have zero area",
+                faces.len()
+            )));
+        }
+        // Edge use: undirected counts and directed duplicates.
+        let mut undirected: HashMap<(u32, u32), u32> = HashMap::new();
+        let mut directed: HashMap<(u32, u32), u32> = HashMap::new();
+        for t in &tris {
+            for k in 0..3 {
+                let (a, b) = (t[k], t[(k + 1) % 3]);
+                *undirected.entry((a.min(b), a.max(b))).or_default() += 1;
+                *directed.entry((a, b)).or_default() += 1;
+            }
+        }
+        report.boundary_edges = undirected.values().filter(|&&c| c == 1).count();
+        report.nonmanifold_edges = undirected.values().filter(|&&c| c > 2).count();
+        report.misoriented_edges = directed.values().filter(|&&c| c > 1).count();
+        report.faces = tris.len();
+        report.vertices = vertices.len();
+        let volume: f64 = tris
+            .iter()
+            .map(|t| {
+                vertices[t[0] as usize]
+                    .dot(&vertices[t[1] as usize].cross(&vertices[t[2] as usize]))
+                    / 6.0
+            })
+            .sum();
+        report.volume = volume;
+        if report.boundary_edges > 0 {
+            let (a, b) = undirected
+                .iter()
+                .filter(|(_, c)| **c == 1)
+                .map(|(e, _)| *e)
+                .min()
+                .expect("counted");
+            return Err(bad(format!(
+                "not watertight: {} edges belong to one triangle only (a hole), e.g. between vertices {a} and {b}",
+                report.boundary_edges
+            )));
+        }
+        if report.nonmanifold_edges > 0 {
+            return Err(bad(format!(
+                "not a manifold: {} edges are shared by more than two triangles",
+                report.nonmanifold_edges
+            )));
+        }
+        if report.misoriented_edges > 0 {
+            return Err(bad(format!(
+                "inconsistent face orientation: {} edges are run in the same direction by both of their triangles (flipped faces)",
+                report.misoriented_edges
+            )));
+        }
+        if volume.abs() <= size * size * size * 1e-12 {
+            return Err(bad("degenerate: the mesh encloses no volume".into()));
+        }
+        if volume < 0.0 {
+            // Consistently inward: flip every face (safe, and reported).
+            for t in &mut tris {
+                t.swap(1, 2);
+            }
+            report.flipped = true;
+        }
+        let mesh = TriMesh::index(vertices, tris);
+        Ok((mesh, report))
+    }
+
+    fn index(vertices: Vec<Vector3<f64>>, faces: Vec<[u32; 3]>) -> TriMesh {
+        let face_normals: Vec<Vector3<f64>> = faces
+            .iter()
+            .map(|t| {
+                let (a, b, c) = (
+                    vertices[t[0] as usize],
+                    vertices[t[1] as usize],
+                    vertices[t[2] as usize],
+                );
+                (b - a).cross(&(c - a)).normalize()
+            })
+            .collect();
+        // Angle-weighted vertex normals and edge normals (sum of the two face normals).
+        let mut vertex_normals = vec![Vector3::zeros(); vertices.len()];
+        let mut edge_normals: HashMap<(u32, u32), Vector3<f64>> = HashMap::new();
+        for (t, n) in faces.iter().zip(&face_normals) {
+            for k in 0..3 {
+                let (i, j, l) = (
+                    t[k] as usize,
+                    t[(k + 1) % 3] as usize,
+                    t[(k + 2) % 3] as usize,
+                );
+                let e1 = (vertices[j] - vertices[i]).normalize();
+                let e2 = (vertices[l] - vertices[i]).normalize();
+                let angle = e1.dot(&e2).clamp(-1.0, 1.0).acos();
+                vertex_normals[i] += n * angle;
+                let (a, b) = (t[k].min(t[(k + 1) % 3]), t[k].max(t[(k + 1) % 3]));
+                *edge_normals.entry((a, b)).or_insert_with(Vector3::zeros) += n;
+            }
+        }
+        let mut mesh = TriMesh {
+            vertices,
+            faces,
+            face_normals,
+            vertex_normals,
+            edge_normals,
+            bvh: Vec::new(),
+            order: Vec::new(),
+        };
+        mesh.build_bvh();
+        mesh
+    }
+
+    fn tri(&self, f: usize) -> [Vector3<f64>; 3] {
+        let t = self.faces[f];
+        [
+            self.vertices[t[0] as usize],
+            self.vertices[t[1] as usize],
+            self.vertices[t[2] as usize],
+        ]
+    }
+
+    fn build_bvh(&mut self) {
+        let n = self.faces.len();
+        self.order = (0..n as u32).collect();
+        let centroids: Vec<Vector3<f64>> = (0..n)
+            .map(|f| {
+                let [a, b, c] = self.tri(f);
+                (a + b + c) / 3.0
+            })
+            .collect();
+        self.bvh.clear();
+        self.bvh.push(BvhNode {
+            lo: Vector3::zeros(),
+            hi: Vector3::zeros(),
+            start: 0,
+            count: 0,
+        });
+        let mut stack = vec![(0usize, 0usize, n)];
+        while let Some((node, start, end)) = stack.pop() {
+            let (mut lo, mut hi) = (
+                Vector3::repeat(f64::INFINITY),
+                Vector3::repeat(f64::NEG_INFINITY),
+            );
+            for &f in &self.order[start..end] {
+                for v in self.tri(f as usize) {
+                    lo = lo.inf(&v);
+                    hi = hi.sup(&v);
+                }
+            }
+            if end - start <= 4 {
+                self.bvh[node] = BvhNode {
+                    lo,
+                    hi,
+                    start: start as u32,
+                    count: (end - start) as u32,
+                };
+                continue;
+            }
+            // Split at the median centroid along the longest axis.
+            let ext = hi - lo;
+            let axis = if ext.x >= ext.y && ext.x >= ext.z {
+                0
+            } else if ext.y >= ext.z {
+                1
+            } else {
+                2
+            };
+            let mid = (start + end) / 2;
+            self.order[start..end].select_nth_unstable_by(mid - start, |a, b| {
+                centroids[*a as usize][axis].total_cmp(&centroids[*b as usize][axis])
+            });
+            let left = self.bvh.len();
+            let blank = BvhNode {
+                lo: Vector3::zeros(),
+                hi: Vector3::zeros(),
+                start: 0,
+                count: 0,
+            };
+            self.bvh.push(blank);
+            self.bvh.push(blank);
+            self.bvh[node] = BvhNode {
+                lo,
+                hi,
+                start: left as u32,
+                count: 0,
+            };
+            stack.push((left, start, mid));
+            stack.push((left + 1, mid, end));
+        }
+    }
+
+    /// Signed distance (negative inside) and the unit direction from the closest surface
+    /// point to `p` (the gradient), exact.
+    pub fn signed_distance(&self, p: &Vector3<f64>) -> (f64, Vector3<f64>) {
+        let mut best_d2 = f64::INFINITY;
+        let mut best: (Vector3<f64>, Vector3<f64>) = (Vector3::zeros(), Vector3::z());
+        let mut stack: [u32; 64] = [0; 64];
+        let mut sp = 1usize;
+        while sp > 0 {
+            sp -= 1;
+            let node = self.bvh[stack[sp] as usize];
+            if box_dist2(p, &node.lo, &node.hi) >= best_d2 {
+                continue;
+            }
+            if node.count > 0 {
+                for &f in &self.order[node.start as usize..(node.start + node.count) as usize] {
+                    let (c, feature) = closest_on_triangle(p, &self.tri(f as usize));
+                    let d2 = (p - c).norm_squared();
+                    if d2 < best_d2 {
+                        best_d2 = d2;
+                        best = (c, self.feature_normal(f as usize, feature));
+                    }
+                }
+            } else {
+                let (l, r) = (node.start, node.start + 1);
+                let dl = {
+                    let n = self.bvh[l as usize];
+                    box_dist2(p, &n.lo, &n.hi)
+                };
+                let dr = {
+                    let n = self.bvh[r as usize];
+                    box_dist2(p, &n.lo, &n.hi)
+                };
+                // Nearer child last, so it is popped first.
+                let (first, second) = if dl < dr { (r, l) } else { (l, r) };
+                if sp + 2 <= stack.len() {
+                    stack[sp] = first;
+                    stack[sp + 1] = second;
+                    sp += 2;
+                }
+            }
+        }
+        let (c, normal) = best;
+        let diff = p - c;
+        let d = best_d2.sqrt();
+        let inside = diff.dot(&normal) < 0.0;
+        let dir = if d > 1e-12 {
+            diff / d
+        } else {
+            normal.normalize()
+        };
+        if inside { (-d, -dir) } else { (d, dir) }
+    }
+
+    fn feature_normal(&self, f: usize, feature: Feature) -> Vector3<f64> {
+        let t = self.faces[f];
+        match feature {
+            Feature::Face => self.face_normals[f],
+            Feature::Vertex(k) => self.vertex_normals[t[k] as usize],
+            Feature::Edge(k) => {
+                let (a, b) = (t[k], t[(k + 1) % 3]);
+                self.edge_normals[&(a.min(b), a.max(b))]
+            }
+        }
+    }
+
+    /// Volume and centre of mass of the enclosed solid (uniform density).
+    pub fn volume_and_centroid(&self) -> (f64, Vector3<f64>) {
+        let mut vol = 0.0;
+        let mut c = Vector3::zeros();
+        for f in 0..self.faces.len() {
+            let [a, b, d] = self.tri(f);
+            let v = a.dot(&b.cross(&d)) / 6.0;
+            vol += v;
+            c += (a + b + d) * (v / 4.0);
+        }
+        (vol, c / vol)
+    }
+
+    /// Total surface area.
+    pub fn area(&self) -> f64 {
+        (0..self.faces.len())
+            .map(|f| {
+                let [a, b, c] = self.tri(f);
+                0.5 * (b - a).cross(&(c - a)).norm()
+            })
+            .sum()
+    }
+
+    /// `n` points spread over the surface (area-weighted, deterministic for a seed), with
+    /// their face normals.
+    pub fn sample_surface(&self, n: usize, seed: u64) -> Vec<(Vector3<f64>, Vector3<f64>)> {
+        let mut cum = Vec::with_capacity(self.faces.len());
+        let mut total = 0.0;
+        for f in 0..self.faces.len() {
+            let [a, b, c] = self.tri(f);
+            total += 0.5 * (b - a).cross(&(c - a)).norm();
+            cum.push(total);
+        }
+        let mut rng = crate::math::Rng::new(seed);
+        (0..n)
+            .map(|_| {
+                let u = rng.uniform() * total;
+                let f = cum.partition_point(|&x| x < u).min(self.faces.len() - 1);
+                let [a, b, c] = self.tri(f);
+                let (mut r1, mut r2) = (rng.uniform(), rng.uniform());
+                if r1 + r2 > 1.0 {
+                    r1 = 1.0 - r1;
+                    r2 = 1.0 - r2;
+                }
+                (a + (b - a) * r1 + (c - a) * r2, self.face_normals[f])
+            })
+            .collect()
+    }
+
+    /// Axis-aligned bounds.
+    pub fn bounds(&self) -> (Vector3<f64>, Vector3<f64>) {
+        (self.bvh[0].lo, self.bvh[0].hi)
+    }
+}
+
+#[inline]
+fn box_dist2(p: &Vector3<f64>, lo: &Vector3<f64>, hi: &Vector3<f64>) -> f64 {
+    let mut d2 = 0.0;
+    for k in 0..3 {
+        let v = if p[k] < lo[k] {
+            lo[k] - p[k]
+        } else if p[k] > hi[k] {
+            p[k] - hi[k]
+        } else {
+            0.0
+        };
+        d2 += v * v;
+    }
+    d2
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Feature {
+    Face,
+    /// Vertex k of the triangle.
+    Vertex(usize),
+    /// Edge from vertex k to k+1.
+    Edge(usize),
+}
+
+/// The closest point of a triangle to `p` and the feature it lies on (Ericson, Real-Time
+/// Collision Detection, 5.1.5).
+fn closest_on_triangle(p: &Vector3<f64>, t: &[Vector3<f64>; 3]) -> (Vector3<f64>, Feature) {
+    let (a, b, c) = (t[0], t[1], t[2]);
+    let ab = b - a;
+    let ac = c - a;
+    let ap = p - a;
+    let d1 = ab.dot(&ap);
+    let d2 = ac.dot(&ap);
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return (a, Feature::Vertex(0));
+    }
+    let bp = p - b;
+    let d3 = ab.dot(&bp);
+    let d4 = ac.dot(&bp);
+    if d3 >= 0.0 && d4 <= d3 {
+        return (b, Feature::Vertex(1));
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        let v = d1 / (d1 - d3);
+        return (a + ab * v, Feature::Edge(0));
+    }
+    let cp = p - c;
+    let d5 = ab.dot(&cp);
+    let d6 = ac.dot(&cp);
+    if d6 >= 0.0 && d5 <= d6 {
+        return (c, Feature::Vertex(2));
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        let w = d2 / (d2 - d6);
+        return (a + ac * w, Feature::Edge(2));
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+        let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
+        return (b + (c - b) * w, Feature::Edge(1));
+    }
+    let denom = 1.0 / (va + vb + vc);
+    let v = vb * denom;
+    let w = vc * denom;
+    (a + ab * v + ac * w, Feature::Face)
+}
+
+/// An icosphere: the icosahedron subdivided `levels` times, projected onto a sphere.
+pub fn icosphere(radius: f64, levels: usize) -> MeshData {
+    let t = (1.0 + 5f64.sqrt()) / 2.0;
+    let mut v: Vec<Vector3<f64>> = [
+        (-1.0, t, 0.0),
+        (1.0, t, 0.0),
+        (-1.0, -t, 0.0),
+        (1.0, -t, 0.0),
+        (0.0, -1.0, t),
+        (0.0, 1.0, t),
+        (0.0, -1.0, -t),
+        (0.0, 1.0, -t),
+        (t, 0.0, -1.0),
+        (t, 0.0, 1.0),
+        (-t, 0.0, -1.0),
+        (-t, 0.0, 1.0),
+    ]
+    .iter()
+    .map(|&(x, y, z)| Vector3::new(x, y, z).normalize())
+    .collect();
+    let mut f: Vec<[u32; 3]> = vec![
+        [0, 11, 5],
+        [0, 5, 1],
+        [0, 1, 7],
+        [0, 7, 10],
+        [0, 10, 11],
+        [1, 5, 9],
+        [5, 11, 4],
+        [11, 10, 2],
+        [10, 7, 6],
+        [7, 1, 8],
+        [3, 9, 4],
+        [3, 4, 2],
+        [3, 2, 6],
+        [3, 6, 8],
+        [3, 8, 9],
+        [4, 9, 5],
+        [2, 4, 11],
+        [6, 2, 10],
+        [8, 6, 7],
+        [9, 8, 1],
+    ];
+    for _ in 0..levels {
+        let mut mid: HashMap<(u32, u32), u32> = HashMap::new();
+        let mut next = Vec::with_capacity(f.len() * 4);
+        let mut midpoint = |a: u32, b: u32, v: &mut Vec<Vector3<f64>>| -> u32 {
+            *mid.entry((a.min(b), a.max(b))).or_insert_with(|| {
+                v.push(((v[a as usize] + v[b as usize]) / 2.0).normalize());
+                (v.len() - 1) as u32
+            })
+        };
+        for [a, b, c] in f {
+            let ab = midpoint(a, b, &mut v);
+            let bc = midpoint(b, c, &mut v);
+            let ca = midpoint(c, a, &mut v);
+            next.extend([[a, ab, ca], [b, bc, ab], [c, ca, bc], [ab, bc, ca]]);
+        }
+        f = next;
+    }
+    (v.into_iter().map(|p| p * radius).collect(), f)
+}

@@ -1,0 +1,70 @@
+//! Objects: analytic shapes and meshes with signed distances, mass properties, surface
+//! point clouds, resting poses, and tabletop placements of object combinations.
+//!
+//! - `shapes`: [`ShapeSpec`] (what pipeline files and tables say) and [`Sdf`] (compiled:
+//!   distance and gradient) for primitives and composites;
+//! - `mesh`: OBJ/STL loading, watertightness and orientation checks, exact mesh distance;
+//! - `sdf`: voxel grids with trilinear value and gradient (meshes are queried through them);
+//! - `model`: an object compiled with volume, mass, centre, radius, samples, rest poses;
+//! - `rest`: stable resting poses from the convex hull;
+//! - `catalog`: the default objects and the held-out geometries;
+//! - `placement`: combinations, placements without overlap, splits;
+//! - `stages`: stage kinds `objects` and `placements`.
+
+mod catalog;
+mod mesh;
+mod model;
+mod placement;
+mod rest;
+mod sdf;
+mod shapes;
+mod stages;
+
+pub use catalog::{default_held_out_pairs, default_objects, held_out_objects};
+pub use mesh::{MeshReport, TriMesh, icosphere, read_mesh_file};
+pub use model::{CompileOptions, ObjectDef, ObjectModel, ObjectSplit, integrate, surface_samples};
+pub use placement::{PlacedObject, multisets, place, split_of, too_close};
+pub use rest::{Hull, RestPose, convex_hull, rest_poses};
+pub use sdf::VoxelGrid;
+pub use shapes::{Sdf, ShapeSpec};
+pub use stages::{
+    Catalog, MAX_OBJECTS, ObjectsParams, ObjectsStage, PlacementsParams, PlacementsStage,
+    StoredObject, content_id, load_objects, object_point_cloud,
+};
+
+use std::path::PathBuf;
+
+/// Errors of object definitions and meshes; each names the object, field or file.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ObjectError {
+    /// A definition has a bad value.
+    #[error("object {object:?}: {field}: {message}")]
+    Invalid {
+        /// The object.
+        object: String,
+        /// The field (`shape.parts[1].radius`).
+        field: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// A mesh file does not exist.
+    #[error("mesh file {} not found", path.display())]
+    MissingFile {
+        /// The file.
+        path: PathBuf,
+    },
+    /// A mesh file is unreadable, empty, degenerate, open or inconsistently oriented.
+    #[error("mesh {}: {message}", path.display())]
+    Mesh {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// Adds this module's stage kinds.
+pub fn register(registry: &mut crate::pipeline::Registry) {
+    registry.register(ObjectsStage).register(PlacementsStage);
+}

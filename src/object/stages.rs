@@ -1,0 +1,743 @@
+//! Stage kinds `objects` (the objects, their resting poses and surface point clouds) and
+//! `placements` (tabletop layouts of object combinations, with splits).
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, OnceLock};
+
+use arrow::array::{Array, ArrayRef, Float32Array, Int32Array, StringArray, UInt64Array};
+use arrow::record_batch::RecordBatch;
+use serde::{Deserialize, Serialize};
+
+use super::catalog::{default_held_out_pairs, default_objects, held_out_objects};
+use super::model::{CompileOptions, ObjectDef, ObjectModel};
+use super::placement::{multisets, place, split_of};
+use crate::pipeline::{InputSlot, OutputDecl, ParamError, ShardContext, Stage, StageError};
+use crate::store::{SchemaSet, int32_vector_column, uint64_vector_column, vector_column};
+
+/// Most objects in one placement (the width of the fixed-size columns).
+pub const MAX_OBJECTS: usize = 5;
+
+/// Stage kind `objects`.
+pub struct ObjectsStage;
+
+/// Which catalog objects to include.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Catalog {
+    /// The eight training objects and the four held-out geometries.
+    Default,
+    /// Only the eight training objects.
+    Train,
+    /// None (only `objects` given in the pipeline file).
+    None,
+}
+
+/// Parameters of `objects`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ObjectsParams {
+    /// Catalog objects to start from.
+    pub catalog: Catalog,
+    /// Keep only these catalog objects (by name).
+    pub names: Option<Vec<String>>,
+    /// More objects: analytic shapes or meshes (paths relative to the current directory).
+    pub objects: Vec<ObjectDef>,
+    /// Points in each object's surface point cloud (for the learned models).
+    pub points: usize,
+    /// Mesh SDF grid nodes along the longest side.
+    pub grid_resolution: usize,
+    /// Surface samples used for stability, radius and collision checks.
+    pub surface_samples: usize,
+}
+
+impl Default for ObjectsParams {
+    fn default() -> Self {
+        ObjectsParams {
+            catalog: Catalog::Default,
+            names: None,
+            objects: Vec::new(),
+            points: 1024,
+            grid_resolution: 64,
+            surface_samples: 2000,
+        }
+    }
+}
+
+impl ObjectsParams {
+    /// The object definitions these parameters select, in order.
+    pub fn definitions(&self) -> Result<Vec<ObjectDef>, ParamError> {
+        let mut defs = match self.catalog {
+            Catalog::Default => {
+                let mut d = default_objects();
+                d.extend(held_out_objects());
+                d
+            }
+            Catalog::Train => default_objects(),
+            Catalog::None => Vec::new(),
+        };
+        if let Some(names) = &self.names {
+            for n in names {
+                if !defs.iter().any(|d| &d.name == n) {
+                    return Err(ParamError::new(
+                        "names",
+                        format!(
+                            "unknown object {n:?} (catalog: {})",
+                            defs.iter()
+                                .map(|d| d.name.as_str())
+                                .collect::<Vec<_>>()
+                                .join(", ")
+                        ),
+                    ));
+                }
+            }
+            defs.retain(|d| names.contains(&d.name));
+        }
+        for o in &self.objects {
+            if defs.iter().any(|d| d.name == o.name) {
+                return Err(ParamError::new(
+                    "objects",
+                    format!("object name {:?} is used twice", o.name),
+                ));
+            }
+            defs.push(o.clone());
+        }
+        if defs.is_empty() {
+            return Err(ParamError::new("names", "no objects selected"));
+        }
+        Ok(defs)
+    }
+
+    fn compile_options(&self) -> CompileOptions {
+        CompileOptions {
+            grid_resolution: self.grid_resolution,
+            surface_samples: self.surface_samples,
+        }
+    }
+}
+
+/// What the objects table's `params` column holds: enough to rebuild the object exactly.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StoredObject {
+    /// The definition.
+    pub def: ObjectDef,
+    /// Grid resolution used for meshes.
+    pub grid_resolution: usize,
+    /// Surface samples used.
+    pub surface_samples: usize,
+}
+
+impl StoredObject {
+    /// Compiles (once per process for identical definitions).
+    pub fn compile(&self) -> Result<Arc<ObjectModel>, StageError> {
+        static CACHE: OnceLock<Mutex<HashMap<String, Arc<ObjectModel>>>> = OnceLock::new();
+        let key = serde_json::to_string(self).expect("json");
+        let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
+        if let Some(m) = cache.lock().expect("not poisoned").get(&key) {
+            return Ok(m.clone());
+        }
+        let m = Arc::new(
+            self.def
+                .compile(
+                    Path::new("."),
+                    &CompileOptions {
+                        grid_resolution: self.grid_resolution,
+                        surface_samples: self.surface_samples,
+                    },
+                )
+                .map_err(|e| StageError::msg(e.to_string()))?,
+        );
+        cache.lock().expect("not poisoned").insert(key, m.clone());
+        Ok(m)
+    }
+}
+
+/// A stable id: BLAKE3 of a tag and text, first 8 bytes.
+pub fn content_id(tag: &str, text: &str) -> u64 {
+    let mut h = blake3::Hasher::new();
+    h.update(tag.as_bytes());
+    h.update(&[0]);
+    h.update(text.as_bytes());
+    u64::from_le_bytes(h.finalize().as_bytes()[..8].try_into().expect("8 bytes"))
+}
+
+impl Stage for ObjectsStage {
+    type Params = ObjectsParams;
+    const KIND: &'static str = "objects";
+    const CODE_VERSION: u32 = 1;
+    const ABOUT: &'static str =
+        "objects (catalog, shapes, meshes) with mass, resting poses and point clouds";
+
+    fn inputs(&self) -> Vec<InputSlot> {
+        Vec::new()
+    }
+
+    fn outputs(&self, _: &ObjectsParams) -> Vec<OutputDecl> {
+        vec![
+            OutputDecl::new("objects", "objects"),
+            OutputDecl::new("rest_poses", "rest_poses"),
+            OutputDecl::new("object_points", "object_points"),
+        ]
+    }
+
+    fn check(&self, p: &ObjectsParams) -> Result<(), ParamError> {
+        if p.points == 0 {
+            return Err(ParamError::new("points", "must be at least 1"));
+        }
+        if !(8..=512).contains(&p.grid_resolution) {
+            return Err(ParamError::new("grid_resolution", "must be in 8..=512"));
+        }
+        if p.surface_samples < 100 {
+            return Err(ParamError::new("surface_samples", "must be at least 100"));
+        }
+        let defs = p.definitions()?;
+        // Check every definition now (meshes are loaded and checked), so bad input is
+        // refused before any work and with the dataset untouched.
+        for (i, d) in p.objects.iter().enumerate() {
+            let field = format!("objects[{i}] ({})", d.name);
+            d.validate(Path::new("."))
+                .map_err(|e| ParamError::new(&field, e.to_string()))?;
+            if !d.mesh_files(Path::new(".")).is_empty() {
+                d.compile(Path::new("."), &p.compile_options())
+                    .map_err(|e| ParamError::new(&field, e.to_string()))?;
+            }
+        }
+        let _ = defs;
+        Ok(())
+    }
+
+    fn external_files(&self, p: &ObjectsParams) -> Vec<PathBuf> {
+        p.objects
+            .iter()
+            .flat_map(|d| d.mesh_files(Path::new(".")))
+            .collect()
+    }
+
+    fn run_shard(&self, p: &ObjectsParams, ctx: &mut ShardContext<'_>) -> Result<(), StageError> {
+        let defs = p
+            .definitions()
+            .map_err(|e| StageError::msg(e.to_string()))?;
+        let mine = ctx.shard.split(defs.len() as u64);
+        let n = p.points;
+        let mut rows = ObjectRows::default();
+        for d in &defs[mine.start as usize..mine.end as usize] {
+            let stored = StoredObject {
+                def: d.clone(),
+                grid_resolution: p.grid_resolution,
+                surface_samples: p.surface_samples,
+            };
+            let params = serde_json::to_string(&stored).expect("json");
+            let m = stored.compile()?;
+            let id = content_id(
+                "object",
+                &format!("{params}/{}", m.mesh_hash.clone().unwrap_or_default()),
+            );
+            rows.push(id, &params, &m, n, ctx.item_seed(id));
+        }
+        let set = SchemaSet::builtin();
+        let schema = |name: &str| {
+            Arc::new(
+                set.get(name)
+                    .expect("shipped schema")
+                    .arrow_schema(&BTreeMap::new()),
+            )
+        };
+        let lens = BTreeMap::from([
+            ("points".to_string(), 3 * n),
+            ("normals".to_string(), 3 * n),
+        ]);
+        let pts_schema = Arc::new(
+            set.get("object_points")
+                .expect("shipped")
+                .arrow_schema(&lens),
+        );
+        let err = |e: arrow::error::ArrowError| StageError::msg(format!("building a batch: {e}"));
+        let (objects, rest, points) = rows.finish();
+        ctx.write(
+            "objects",
+            &RecordBatch::try_new(schema("objects"), objects).map_err(err)?,
+        )?;
+        ctx.write(
+            "rest_poses",
+            &RecordBatch::try_new(schema("rest_poses"), rest).map_err(err)?,
+        )?;
+        ctx.writer("object_points")?.set_vector_len("points", 3 * n);
+        ctx.writer("object_points")?
+            .set_vector_len("normals", 3 * n);
+        ctx.write(
+            "object_points",
+            &RecordBatch::try_new(pts_schema, points).map_err(err)?,
+        )?;
+        Ok(())
+    }
+}
+
+#[derive(Default)]
+struct ObjectRows {
+    id: Vec<u64>,
+    name: Vec<String>,
+    kind: Vec<&'static str>,
+    params: Vec<String>,
+    mesh_hash: Vec<String>,
+    scale: Vec<f32>,
+    density: Vec<f32>,
+    mass: Vec<f32>,
+    volume: Vec<f32>,
+    centre: Vec<f32>,
+    radius: Vec<f32>,
+    split: Vec<&'static str>,
+    n_rest: Vec<i32>,
+    // rest poses
+    r_id: Vec<u64>,
+    r_name: Vec<String>,
+    r_index: Vec<i32>,
+    r_rot: Vec<f32>,
+    r_height: Vec<f32>,
+    r_weight: Vec<f32>,
+    r_margin: Vec<f32>,
+    // point clouds
+    p_id: Vec<u64>,
+    p_name: Vec<String>,
+    p_points: Vec<f32>,
+    p_normals: Vec<f32>,
+}
+
+impl ObjectRows {
+    fn push(&mut self, id: u64, params: &str, m: &ObjectModel, n: usize, seed: u64) {
+        use super::shapes::ShapeSpec;
+        self.id.push(id);
+        self.name.push(m.def.name.clone());
+        self.kind.push(match &m.def.shape {
+            ShapeSpec::Mesh { .. } => "mesh",
+            ShapeSpec::Union { .. }
+            | ShapeSpec::SmoothUnion { .. }
+            | ShapeSpec::Transform { .. }
+            | ShapeSpec::Scale { .. } => "composite",
+            _ => "primitive",
+        });
+        self.params.push(params.to_string());
+        self.mesh_hash.push(m.mesh_hash.clone().unwrap_or_default());
+        self.scale.push(m.def.scale as f32);
+        self.density.push(m.def.density as f32);
+        self.mass.push(m.mass as f32);
+        self.volume.push(m.volume as f32);
+        self.centre.extend(m.centre.iter().map(|v| *v as f32));
+        self.radius.push(m.radius as f32);
+        self.split.push(m.def.split.as_str());
+        self.n_rest.push(m.rest.len() as i32);
+        for (i, r) in m.rest.iter().enumerate() {
+            self.r_id.push(id);
+            self.r_name.push(m.def.name.clone());
+            self.r_index.push(i as i32);
+            let q = r.rotation.quaternion();
+            self.r_rot
+                .extend([q.w as f32, q.i as f32, q.j as f32, q.k as f32]);
+            self.r_height.push(r.height as f32);
+            self.r_weight.push(r.weight as f32);
+            self.r_margin.push(r.margin as f32);
+        }
+        let cloud = object_point_cloud(m, n, seed);
+        self.p_id.push(id);
+        self.p_name.push(m.def.name.clone());
+        for (p, nn) in cloud {
+            self.p_points.extend(p.iter().map(|v| *v as f32));
+            self.p_normals.extend(nn.iter().map(|v| *v as f32));
+        }
+    }
+
+    #[allow(clippy::type_complexity)]
+    fn finish(self) -> (Vec<ArrayRef>, Vec<ArrayRef>, Vec<ArrayRef>) {
+        let n = self.p_points.len() / self.p_id.len().max(1);
+        let objects: Vec<ArrayRef> = vec![
+            Arc::new(UInt64Array::from(self.id)),
+            Arc::new(StringArray::from(self.name)),
+            Arc::new(StringArray::from(self.kind)),
+            Arc::new(StringArray::from(self.params)),
+            Arc::new(StringArray::from(self.mesh_hash)),
+            Arc::new(Float32Array::from(self.scale)),
+            Arc::new(Float32Array::from(self.density)),
+            Arc::new(Float32Array::from(self.mass)),
+            Arc::new(Float32Array::from(self.volume)),
+            Arc::new(vector_column(self.centre, 3)),
+            Arc::new(Float32Array::from(self.radius)),
+            Arc::new(StringArray::from(self.split)),
+            Arc::new(Int32Array::from(self.n_rest)),
+        ];
+        let rest: Vec<ArrayRef> = vec![
+            Arc::new(UInt64Array::from(self.r_id)),
+            Arc::new(StringArray::from(self.r_name)),
+            Arc::new(Int32Array::from(self.r_index)),
+            Arc::new(vector_column(self.r_rot, 4)),
+            Arc::new(Float32Array::from(self.r_height)),
+            Arc::new(Float32Array::from(self.r_weight)),
+            Arc::new(Float32Array::from(self.r_margin)),
+        ];
+        let points: Vec<ArrayRef> = vec![
+            Arc::new(UInt64Array::from(self.p_id)),
+            Arc::new(StringArray::from(self.p_name)),
+            Arc::new(vector_column(self.p_points, n.max(1))),
+            Arc::new(vector_column(self.p_normals, n.max(1))),
+        ];
+        (objects, rest, points)
+    }
+}
+
+/// `n` surface points with normals for the learned models: a farthest-point subset of the
+/// object's surface samples when it has enough, else fresh samples; deterministic.
+pub fn object_point_cloud(m: &ObjectModel, n: usize, seed: u64) -> Vec<([f64; 3], [f64; 3])> {
+    let pts = if m.surface.len() >= n {
+        super::model::farthest_point_sampling(&m.surface, n)
+    } else {
+        super::model::surface_samples(&m.sdf, n, seed)
+    };
+    pts.into_iter()
+        .map(|(p, q)| ([p.x, p.y, p.z], [q.x, q.y, q.z]))
+        .collect()
+}
+
+/// Stage kind `placements`.
+pub struct PlacementsStage;
+
+/// Parameters of `placements`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlacementsParams {
+    /// Combination sizes (1 = single objects, 2 = pairs, ... up to 5).
+    pub sizes: Vec<usize>,
+    /// Explicit combinations by object name (replaces `sizes`).
+    pub combos: Option<Vec<Vec<String>>>,
+    /// At most this many combinations per size (a seeded choice), when given.
+    pub max_per_size: Option<usize>,
+    /// Placements per combination.
+    pub per_combo: usize,
+    /// Half-width (m) of the square the centres of mass are drawn from, for pairs; larger
+    /// combinations get span * sqrt(n / 2).
+    pub span: f64,
+    /// Smallest gap between two objects (m).
+    pub clearance: f64,
+    /// Fraction of each training combination's placements held out as unseen placements.
+    pub test_fraction: f64,
+    /// Pairs held out as unseen combinations (default: each training object with the next).
+    pub held_out_pairs: Option<Vec<[String; 2]>>,
+    /// Tries per placement before giving up.
+    pub max_attempts: usize,
+}
+
+impl Default for PlacementsParams {
+    fn default() -> Self {
+        PlacementsParams {
+            sizes: vec![1, 2],
+            combos: None,
+            max_per_size: None,
+            per_combo: 4,
+            span: 0.0375,
+            clearance: 0.002,
+            test_fraction: 0.125,
+            held_out_pairs: None,
+            max_attempts: 5000,
+        }
+    }
+}
+
+/// The objects of a committed objects table, compiled, in table order.
+pub fn load_objects(
+    ctx: &ShardContext<'_>,
+    slot: &str,
+) -> Result<Vec<(u64, Arc<ObjectModel>)>, StageError> {
+    let input = ctx.input(slot)?;
+    let mut out = Vec::new();
+    for b in input.read_all()? {
+        let ids = column::<UInt64Array>(&b, "object_id")?;
+        let params = column::<StringArray>(&b, "params")?;
+        for i in 0..b.num_rows() {
+            let stored: StoredObject = serde_json::from_str(params.value(i))
+                .map_err(|e| StageError::msg(format!("objects table: params of row {i}: {e}")))?;
+            out.push((ids.value(i), stored.compile()?));
+        }
+    }
+    Ok(out)
+}
+
+fn column<'a, T: 'static>(b: &'a RecordBatch, name: &str) -> Result<&'a T, StageError> {
+    b.column_by_name(name)
+        .and_then(|c| c.as_any().downcast_ref::<T>())
+        .ok_or_else(|| StageError::msg(format!("input has no column {name} of the expected type")))
+}
+
+/// A placement job: combination (object indices) and index within it.
+struct Job {
+    combo: Vec<usize>,
+    index: usize,
+}
+
+impl PlacementsParams {
+    fn span_for(&self, n: usize) -> f64 {
+        if n <= 2 {
+            self.span
+        } else {
+            self.span * (n as f64 / 2.0).sqrt()
+        }
+    }
+
+    fn test_placements(&self) -> usize {
+        if self.per_combo < 2 || self.test_fraction <= 0.0 {
+            return 0;
+        }
+        ((self.per_combo as f64 * self.test_fraction).round() as usize).clamp(1, self.per_combo - 1)
+    }
+
+    /// Combinations (object indices) for objects named `names`.
+    fn combinations(
+        &self,
+        names: &[String],
+        stage_seed: u64,
+    ) -> Result<Vec<Vec<usize>>, StageError> {
+        if let Some(list) = &self.combos {
+            return list
+                .iter()
+                .map(|c| {
+                    let mut ix = c
+                        .iter()
+                        .map(|n| {
+                            names.iter().position(|x| x == n).ok_or_else(|| {
+                                StageError::msg(format!(
+                                    "combos: unknown object {n:?} (objects: {})",
+                                    names.join(", ")
+                                ))
+                            })
+                        })
+                        .collect::<Result<Vec<_>, _>>()?;
+                    ix.sort_unstable();
+                    Ok(ix)
+                })
+                .collect();
+        }
+        let mut out = Vec::new();
+        for &k in &self.sizes {
+            let mut all = multisets(names.len(), k);
+            if let Some(max) = self.max_per_size
+                && all.len() > max
+            {
+                let mut rng = crate::math::Rng::new(stage_seed ^ k as u64);
+                for i in (1..all.len()).rev() {
+                    let j = rng.below(i as u64 + 1) as usize;
+                    all.swap(i, j);
+                }
+                all.truncate(max);
+                all.sort();
+            }
+            out.extend(all);
+        }
+        Ok(out)
+    }
+}
+
+impl Stage for PlacementsStage {
+    type Params = PlacementsParams;
+    const KIND: &'static str = "placements";
+    const CODE_VERSION: u32 = 1;
+    const ABOUT: &'static str =
+        "tabletop placements of object combinations, with train/test splits";
+
+    fn inputs(&self) -> Vec<InputSlot> {
+        vec![InputSlot {
+            name: "objects",
+            schema: Some("objects"),
+            required: true,
+        }]
+    }
+
+    fn outputs(&self, _: &PlacementsParams) -> Vec<OutputDecl> {
+        vec![OutputDecl::new("placements", "placements")]
+    }
+
+    fn check(&self, p: &PlacementsParams) -> Result<(), ParamError> {
+        if p.sizes.is_empty() && p.combos.is_none() {
+            return Err(ParamError::new(
+                "sizes",
+                "give at least one combination size",
+            ));
+        }
+        if let Some(bad) = p.sizes.iter().find(|&&s| s == 0 || s > MAX_OBJECTS) {
+            return Err(ParamError::new(
+                "sizes",
+                format!("{bad} is not in 1..={MAX_OBJECTS}"),
+            ));
+        }
+        if let Some(c) = p
+            .combos
+            .as_ref()
+            .and_then(|c| c.iter().find(|c| c.is_empty() || c.len() > MAX_OBJECTS))
+        {
+            return Err(ParamError::new(
+                "combos",
+                format!("{c:?} must have 1..={MAX_OBJECTS} objects"),
+            ));
+        }
+        if p.per_combo == 0 {
+            return Err(ParamError::new("per_combo", "must be at least 1"));
+        }
+        if !(p.span.is_finite() && p.span > 0.0) {
+            return Err(ParamError::new(
+                "span",
+                format!("must be positive, got {}", p.span),
+            ));
+        }
+        if !(p.clearance.is_finite() && p.clearance >= 0.0) {
+            return Err(ParamError::new("clearance", "must be zero or positive"));
+        }
+        if !(0.0..1.0).contains(&p.test_fraction) {
+            return Err(ParamError::new("test_fraction", "must be in [0, 1)"));
+        }
+        if p.max_attempts == 0 {
+            return Err(ParamError::new("max_attempts", "must be at least 1"));
+        }
+        Ok(())
+    }
+
+    fn run_shard(
+        &self,
+        p: &PlacementsParams,
+        ctx: &mut ShardContext<'_>,
+    ) -> Result<(), StageError> {
+        let objects = load_objects(ctx, "objects")?;
+        let names: Vec<String> = objects.iter().map(|(_, m)| m.def.name.clone()).collect();
+        let models: Vec<&ObjectModel> = objects.iter().map(|(_, m)| m.as_ref()).collect();
+        let stage_seed = ctx.item_seed(u64::MAX);
+        let combos = p.combinations(&names, stage_seed)?;
+        let held_names = match &p.held_out_pairs {
+            Some(h) => h.clone(),
+            None => {
+                let train: Vec<&String> = names
+                    .iter()
+                    .zip(&models)
+                    .filter(|(_, m)| m.def.split == super::model::ObjectSplit::Train)
+                    .map(|(n, _)| n)
+                    .collect();
+                // The default pairs among the training objects present; else cyclic pairs.
+                let defaults: Vec<[String; 2]> = default_held_out_pairs()
+                    .into_iter()
+                    .filter(|[a, b]| train.contains(&a) && train.contains(&b))
+                    .collect();
+                if defaults.len() == 8 || train.len() < 3 {
+                    defaults
+                } else {
+                    (0..train.len())
+                        .map(|i| [train[i].clone(), train[(i + 1) % train.len()].clone()])
+                        .collect()
+                }
+            }
+        };
+        let held: Vec<[usize; 2]> = held_names
+            .iter()
+            .map(|[a, b]| {
+                let f = |n: &String| {
+                    names.iter().position(|x| x == n).ok_or_else(|| {
+                        StageError::msg(format!("held_out_pairs: unknown object {n:?}"))
+                    })
+                };
+                Ok([f(a)?, f(b)?])
+            })
+            .collect::<Result<_, StageError>>()?;
+        let jobs: Vec<Job> = combos
+            .iter()
+            .flat_map(|c| {
+                (0..p.per_combo).map(move |index| Job {
+                    combo: c.clone(),
+                    index,
+                })
+            })
+            .collect();
+        let mine = ctx.shard.split(jobs.len() as u64);
+        let test_n = p.test_placements();
+        let mut rows = PlacementRows::default();
+        for job in &jobs[mine.start as usize..mine.end as usize] {
+            if ctx.cancelled() {
+                return Err(StageError::Cancelled);
+            }
+            let combo_id = job
+                .combo
+                .iter()
+                .map(|&o| names[o].as_str())
+                .collect::<Vec<_>>()
+                .join("+");
+            let key = format!("{combo_id}#{}", job.index);
+            let id = content_id("placement", &format!("{}/{key}", ctx.pipeline_seed));
+            let seed = ctx.item_seed(id);
+            let span = p.span_for(job.combo.len());
+            let placed = place(&models, &job.combo, span, p.clearance, seed, p.max_attempts).ok_or_else(|| {
+                StageError::msg(format!(
+                    "could not place {combo_id} without overlap in {} tries (span {span} m); raise span or lower clearance",
+                    p.max_attempts
+                ))
+            })?;
+            let split = split_of(&job.combo, &models, &held, job.index, test_n, p.per_combo);
+            rows.id.push(id);
+            rows.combo.push(combo_id);
+            rows.n.push(job.combo.len() as i32);
+            rows.index.push(job.index as i32);
+            rows.split.push(split);
+            rows.seed.push(seed);
+            for slot in 0..MAX_OBJECTS {
+                match placed.get(slot) {
+                    Some(po) => {
+                        rows.object_ids.push(objects[po.object].0);
+                        let q = po.rotation.quaternion();
+                        rows.poses.extend(
+                            [
+                                po.position.x,
+                                po.position.y,
+                                po.position.z,
+                                q.w,
+                                q.i,
+                                q.j,
+                                q.k,
+                            ]
+                            .map(|v| v as f32),
+                        );
+                        rows.rest.push(po.rest as i32);
+                    }
+                    None => {
+                        rows.object_ids.push(0);
+                        rows.poses.extend([0.0f32; 7]);
+                        rows.rest.push(-1);
+                    }
+                }
+            }
+        }
+        let schema = SchemaSet::builtin()
+            .get("placements")
+            .expect("shipped schema")
+            .arrow_schema(&BTreeMap::new());
+        let batch = RecordBatch::try_new(
+            Arc::new(schema),
+            vec![
+                Arc::new(UInt64Array::from(rows.id)),
+                Arc::new(StringArray::from(rows.combo)),
+                Arc::new(Int32Array::from(rows.n)),
+                Arc::new(Int32Array::from(rows.index)),
+                Arc::new(uint64_vector_column(rows.object_ids, MAX_OBJECTS)),
+                Arc::new(vector_column(rows.poses, 7 * MAX_OBJECTS)),
+                Arc::new(int32_vector_column(rows.rest, MAX_OBJECTS)),
+                Arc::new(StringArray::from(rows.split)),
+                Arc::new(UInt64Array::from(rows.seed)),
+            ],
+        )
+        .map_err(|e| StageError::msg(format!("building a batch: {e}")))?;
+        ctx.write("placements", &batch)
+    }
+}
+
+#[derive(Default)]
+struct PlacementRows {
+    id: Vec<u64>,
+    combo: Vec<String>,
+    n: Vec<i32>,
+    index: Vec<i32>,
+    object_ids: Vec<u64>,
+    poses: Vec<f32>,
+    rest: Vec<i32>,
+    split: Vec<&'static str>,
+    seed: Vec<u64>,
+}
