@@ -8,6 +8,7 @@
 //! - [`store`]: the dataset directory, Parquet tables checked against `schemas/`,
 //!   snapshots, the writer lock, crash recovery, verification and SQL queries;
 //! - [`pipeline`]: pipeline files, stage kinds, stage keys, freshness and execution;
+//! - [`synth`]: multi-object grasp synthesis (augmented DFC energy, annealed Langevin);
 //! - [`synthetic`]: grasp-like tables for benchmarks and smoke tests;
 //! - [`math`]: shared numeric building blocks;
 //! - [`bench`]: the benchmarks of `multigrasp bench`;
@@ -25,4 +26,5 @@ pub mod math;
 pub mod object;
 pub mod pipeline;
 pub mod store;
+pub mod synth;
 pub mod synthetic;

@@ -2,13 +2,14 @@
 //! measured on the real code paths, as medians over several runs. Build with `--release`.
 //!
 //! Files: `store` (write + commit throughput, query latency), `kinematics` (hand FK and
-//! gradient), `sdf` (object distance queries), `alloc` (allocation counting). Later areas
-//! add theirs here.
+//! gradient), `sdf` (object distance queries), `synth` (grasp synthesis), `alloc`
+//! (allocation counting). Later areas add theirs here.
 
 pub mod alloc;
 mod kinematics;
 mod sdf;
 mod store;
+mod synth;
 
 /// One measured figure.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -64,6 +65,10 @@ pub const BENCHES: &[(&str, &str)] = &[
         "sdf",
         "signed distance + gradient: mesh grid (trilinear) and analytic composites, one thread",
     ),
+    (
+        "synth",
+        "grasp synthesis: hand-steps/s at batch 1,024; yield of a full 7,500-step run; memory",
+    ),
 ];
 
 /// Runs benchmark `name`.
@@ -72,6 +77,7 @@ pub fn run(name: &str, opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         "store" => store::bench(opts),
         "kinematics" => kinematics::bench(opts),
         "sdf" => sdf::bench(opts),
+        "synth" => synth::bench(opts),
         _ => anyhow::bail!(
             "unknown benchmark {name:?} (benchmarks: {})",
             BENCHES.iter().map(|b| b.0).collect::<Vec<_>>().join(", ")

@@ -225,6 +225,20 @@ impl Sdf {
         self.eval(p).0
     }
 
+    /// The step for derivatives of the gradient by central differences: tiny for analytic
+    /// shapes, half a cell for grids (whose gradient jumps between cells).
+    pub fn hvp_eps(&self) -> f64 {
+        match self {
+            Sdf::Grid(g) => 0.5 * g.cell,
+            Sdf::Union(parts) | Sdf::SmoothUnion(parts, _) => {
+                parts.iter().map(Sdf::hvp_eps).fold(1e-6, f64::max)
+            }
+            Sdf::Transform(_, _, inner) => inner.hvp_eps(),
+            Sdf::Scale(s, inner) => s * inner.hvp_eps(),
+            _ => 1e-6,
+        }
+    }
+
     /// An axis-aligned box (min, max) that contains the shape.
     pub fn bounds(&self) -> (Vector3<f64>, Vector3<f64>) {
         let cube = |h: f64| (Vector3::repeat(-h), Vector3::repeat(h));

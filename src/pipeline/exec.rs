@@ -677,6 +677,12 @@ impl<'a> StageRun<'a> {
             }
             files.sort_by(|a, b| a.path.cmp(&b.path));
             let rows = files.iter().map(|f| f.rows).sum();
+            let mut h = blake3::Hasher::new();
+            h.update(self.key.key.as_bytes());
+            for f in &files {
+                h.update(f.blake3.as_bytes());
+            }
+            let version = h.finalize().to_hex().to_string();
             total_rows += rows;
             tables.push(TableCommit {
                 dir: o.dir.clone(),
@@ -684,7 +690,8 @@ impl<'a> StageRun<'a> {
                     table: o.table.clone(),
                     schema: o.schema.name.clone(),
                     schema_version: o.schema.version,
-                    version: self.key.key.clone(),
+                    version,
+                    key: self.key.key.clone(),
                     stage: self.stage.id.clone(),
                     committed_in: 0,
                     rows,

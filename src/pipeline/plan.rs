@@ -3,9 +3,11 @@
 //! why) or missing with respect to a snapshot.
 //!
 //! Stage key = BLAKE3 of the canonical JSON of (kind, CODE_VERSION, canonical params,
-//! pipeline seed, input table versions, shard count, output folders). A table's version
-//! is the key of the stage that wrote it, so a change anywhere upstream reaches every
-//! dependant's key. The key of shard i of n is BLAKE3(stage key, i).
+//! pipeline seed, input table versions, shard count, output folders), so a change anywhere
+//! upstream reaches every
+//! dependant's key. A table's version is BLAKE3 of its stage key and its files' hashes: a
+//! forced rerun that writes other bytes makes its dependants stale, one that writes the
+//! same bytes does not. The key of shard i of n is BLAKE3(stage key, i).
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -513,7 +515,7 @@ impl Pipeline {
         let outputs_live = st.outputs.iter().all(|o| {
             snap.tables
                 .get(&o.dir)
-                .is_some_and(|t| t.version == key.key && t.stage == st.id)
+                .is_some_and(|t| t.key == rec.key && t.stage == st.id)
         });
         if rec.key == key.key && outputs_live {
             return StageState::Fresh;

@@ -303,6 +303,7 @@ impl Registry {
         let mut r = Registry::new();
         crate::synthetic::register(&mut r);
         crate::object::register(&mut r);
+        crate::synth::register(&mut r);
         r
     }
 

@@ -446,7 +446,7 @@ impl Dataset {
             if have == want {
                 continue;
             }
-            let staged = self.staging_dir(&entry.version).join("out").join(dir);
+            let staged = self.staging_dir(&entry.key).join("out").join(dir);
             let staged_has_all = entry.files.iter().all(|f| {
                 let name = Path::new(&f.path).file_name().unwrap_or_default();
                 staged.join(name).is_file()
@@ -473,7 +473,7 @@ impl Dataset {
         }
         // Staging of committed stages holds only leftovers of finished swaps.
         for entry in snap.tables.values() {
-            let dir = self.staging_dir(&entry.version);
+            let dir = self.staging_dir(&entry.key);
             if dir.is_dir() {
                 self.drain_committed_staging(&dir, snap.id)?;
             }

@@ -197,8 +197,10 @@ pub struct TableSchema {
     pub version: u32,
     /// One line on what the table is.
     pub description: String,
-    /// The columns, in file order.
+    /// The columns, in file order (a schema that `extends` another starts with its columns).
     pub columns: Vec<ColumnSchema>,
+    /// The schema whose columns come first.
+    pub extends: Option<String>,
 }
 
 #[derive(Deserialize)]
@@ -208,6 +210,8 @@ struct RawSchema {
     version: u32,
     #[serde(default)]
     description: String,
+    #[serde(default)]
+    extends: Option<String>,
     columns: Vec<RawColumn>,
 }
 
@@ -261,6 +265,7 @@ impl TableSchema {
             version: raw.version,
             description: raw.description,
             columns,
+            extends: raw.extends,
         })
     }
 
@@ -327,6 +332,11 @@ impl TableSchema {
 /// The schema files of `schemas/`, compiled into the binary.
 const EMBEDDED: &[(&str, &str)] = &[
     (
+        "filtered_grasps",
+        include_str!("../../schemas/filtered_grasps.toml"),
+    ),
+    ("grasps", include_str!("../../schemas/grasps.toml")),
+    (
         "object_points",
         include_str!("../../schemas/object_points.toml"),
     ),
@@ -362,8 +372,46 @@ impl SchemaSet {
                 assert_eq!(&schema.name, name, "{file}: name must match the file name");
                 set.insert(schema);
             }
+            set.resolve_extends()
+                .unwrap_or_else(|e| panic!("embedded schemas: {e}"));
             set
         })
+    }
+
+    /// Puts the columns of each `extends` base in front of the schema's own.
+    pub fn resolve_extends(&mut self) -> Result<(), StoreError> {
+        let names: Vec<String> = self.schemas.keys().cloned().collect();
+        for name in names {
+            let s = self.schemas[&name].clone();
+            let Some(base) = &s.extends else { continue };
+            let b = self.schemas.get(base).ok_or_else(|| StoreError::Schema {
+                file: format!("schemas/{name}.toml"),
+                field: "extends".into(),
+                message: format!("no schema named {base:?}"),
+            })?;
+            if b.extends.is_some() {
+                return Err(StoreError::Schema {
+                    file: format!("schemas/{name}.toml"),
+                    field: "extends".into(),
+                    message: "a base schema may not extend another".into(),
+                });
+            }
+            let mut cols = b.columns.clone();
+            for c in &s.columns {
+                if cols.iter().any(|x| x.name == c.name) {
+                    return Err(StoreError::Schema {
+                        file: format!("schemas/{name}.toml"),
+                        field: c.name.clone(),
+                        message: format!("column already defined by {base}"),
+                    });
+                }
+                cols.push(c.clone());
+            }
+            let mut full = (*s).clone();
+            full.columns = cols;
+            self.schemas.insert(name, Arc::new(full));
+        }
+        Ok(())
     }
 
     /// Adds (or replaces) a schema.

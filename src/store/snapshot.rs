@@ -41,8 +41,12 @@ pub struct TableEntry {
     pub schema: String,
     /// Schema version the files were written with.
     pub schema_version: u32,
-    /// Version id of this table's contents: the key of the stage that wrote it.
+    /// Version id of this table's contents: BLAKE3 of the stage key and the files' hashes,
+    /// so a rerun that writes the same bytes keeps its dependants fresh.
     pub version: String,
+    /// Key of the stage that wrote it (names its staging folder).
+    #[serde(default)]
+    pub key: String,
     /// Id of the stage that wrote it.
     pub stage: String,
     /// Snapshot in which this version was committed.

@@ -152,7 +152,7 @@ fn show_lineage_and_status_describe_the_dataset() {
         "{text}"
     );
     assert!(
-        text.contains(&format!("key     {}", snap.tables["summary"].version)),
+        text.contains(&format!("key     {}", snap.tables["summary"].key)),
         "{text}"
     );
     assert!(

@@ -149,7 +149,11 @@ fn a_killed_run_resumes_to_exactly_the_clean_result() {
     let a = Dataset::open(&ds).unwrap().latest().unwrap();
     let b = Dataset::open(&clean).unwrap().latest().unwrap();
     for t in ["grasps", "slow_grasps", "summary"] {
-        assert_eq!(a.tables[t].version, b.tables[t].version, "stage key of {t}");
+        assert_eq!(a.tables[t].key, b.tables[t].key, "stage key of {t}");
+        assert_eq!(
+            a.tables[t].version, b.tables[t].version,
+            "content version of {t}"
+        );
         assert_eq!(a.tables[t].rows, b.tables[t].rows);
         let hashes = |s: &multigrasp::store::Snapshot| {
             s.tables[t]

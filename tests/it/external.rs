@@ -101,7 +101,7 @@ fn duckdb_and_polars_read_committed_tables_by_glob() {
     let kv = &v["kv"];
     assert_eq!(kv["schema"], "synthetic_grasps");
     assert_eq!(kv["stage"], "gen");
-    assert_eq!(kv["stage_key"], snap.tables["grasps"].version.as_str());
+    assert_eq!(kv["stage_key"], snap.tables["grasps"].key.as_str());
     assert_eq!(kv["code_version"], "1");
     let params: serde_json::Value = serde_json::from_str(kv["params"].as_str().unwrap()).unwrap();
     assert_eq!(params["rows"], 4000);

@@ -11,6 +11,7 @@ mod hand;
 mod incremental;
 mod objects;
 mod store;
+mod synth;
 
 /// Counts heap allocations of the current thread, for tests of allocation-free loops.
 pub mod alloc_count {

@@ -86,7 +86,7 @@ fn committed_rows_read_back_through_arrow_and_polars() {
     assert_eq!(meta.kv["schema_version"], "1");
     assert_eq!(meta.kv["stage"], "gen");
     assert_eq!(meta.kv["stage_kind"], "synthetic_grasps");
-    assert_eq!(meta.kv["stage_key"], grasps.version);
+    assert_eq!(meta.kv["stage_key"], grasps.key);
     assert_eq!(meta.kv["shard"], "1/3");
     assert_eq!(meta.kv["code_version"], "1");
     let params: serde_json::Value = serde_json::from_str(&meta.kv["params"]).unwrap();
@@ -208,12 +208,19 @@ fn schema_files_are_the_source_of_truth() {
             let name = path.file_stem().unwrap().to_string_lossy().into_owned();
             let text = std::fs::read_to_string(&path).unwrap();
             let parsed = TableSchema::parse(&path.to_string_lossy(), &text).unwrap();
-            assert_eq!(
-                **set
-                    .get(&name)
-                    .unwrap_or_else(|| panic!("{name} not embedded")),
-                parsed
-            );
+            let embedded = set
+                .get(&name)
+                .unwrap_or_else(|| panic!("{name} not embedded"));
+            match &parsed.extends {
+                None => assert_eq!(**embedded, parsed),
+                Some(base) => {
+                    // The base's columns, then its own.
+                    let base = set.get(base).unwrap();
+                    let n = base.columns.len();
+                    assert_eq!(embedded.columns[..n], base.columns[..]);
+                    assert_eq!(embedded.columns[n..], parsed.columns[..]);
+                }
+            }
             on_disk.push(name);
         }
     }
@@ -394,7 +401,7 @@ fn recovery_finishes_a_commit_interrupted_after_its_snapshot() {
     let snap = ds.latest().unwrap();
     // Put the state back to "snapshot published, table folder not yet swapped in".
     let entry = &snap.tables["summary"];
-    let staged = ds.staging_dir(&entry.version).join("out");
+    let staged = ds.staging_dir(&entry.key).join("out");
     std::fs::create_dir_all(&staged).unwrap();
     std::fs::rename(ds_path.join("summary"), staged.join("summary")).unwrap();
     assert!(

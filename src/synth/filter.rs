@@ -1,0 +1,90 @@
+//! The acceptance filter (field defaults): every object's force-closure error below 0.25,
+//! mean contact distance under 5 mm, deepest penetration (both directions) under 5 mm, no
+//! point more than 5 mm below the table, self-penetration and joint-limit violation small.
+
+use serde::{Deserialize, Serialize};
+
+/// Acceptance thresholds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Thresholds {
+    /// Largest per-object force-closure error.
+    pub fc_max: f64,
+    /// Largest mean contact distance (mm).
+    pub contact_mm: f64,
+    /// Largest penetration depth, hand into objects or objects into hand (mm).
+    pub pen_mm: f64,
+    /// Largest depth below the table (mm).
+    pub table_mm: f64,
+    /// Largest self-penetration, summed over keypoint pairs (mm).
+    pub spen_mm: f64,
+    /// Largest joint-limit violation, summed (rad).
+    pub joints: f64,
+}
+
+impl Default for Thresholds {
+    fn default() -> Self {
+        Thresholds {
+            fc_max: 0.25,
+            contact_mm: 5.0,
+            pen_mm: 5.0,
+            table_mm: 5.0,
+            spen_mm: 5.0,
+            joints: 0.1,
+        }
+    }
+}
+
+/// The measures a grasp is judged on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Measures {
+    /// Largest per-object force-closure error.
+    pub fc_max: f64,
+    /// Mean contact distance (mm).
+    pub contact_mm: f64,
+    /// Deepest penetration (mm).
+    pub pen_mm: f64,
+    /// Deepest point below the table (mm).
+    pub table_mm: f64,
+    /// Self-penetration (mm).
+    pub spen_mm: f64,
+    /// Joint-limit violation (rad).
+    pub joints: f64,
+}
+
+impl Thresholds {
+    /// `None` when accepted, else the first criterion that fails, in words.
+    pub fn judge(&self, m: &Measures) -> Option<String> {
+        let checks = [
+            ("fc", m.fc_max, self.fc_max),
+            ("contact_mm", m.contact_mm, self.contact_mm),
+            ("pen_mm", m.pen_mm, self.pen_mm),
+            ("table_mm", m.table_mm, self.table_mm),
+            ("spen_mm", m.spen_mm, self.spen_mm),
+            ("joints", m.joints, self.joints),
+        ];
+        for (name, v, max) in checks {
+            if v.is_nan() || v > max {
+                return Some(format!("{name} {v:.3} > {max}"));
+            }
+        }
+        None
+    }
+
+    /// Checks the thresholds themselves.
+    pub fn validate(&self) -> Result<(), (&'static str, String)> {
+        for (name, v) in [
+            ("fc_max", self.fc_max),
+            ("contact_mm", self.contact_mm),
+            ("pen_mm", self.pen_mm),
+            ("table_mm", self.table_mm),
+            ("spen_mm", self.spen_mm),
+            ("joints", self.joints),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err((name, format!("must be a finite number >= 0, got {v}")));
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,729 @@
+//! Stage kinds `synthesize` (every proposal of every placement, optimised) and `filter`
+//! (the acceptance verdict, with thresholds as parameters, so changing a threshold does not
+//! rerun synthesis).
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex, OnceLock};
+
+use arrow::array::{
+    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Int32Array, StringArray,
+    UInt64Array,
+};
+use arrow::record_batch::RecordBatch;
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::energy::{EnergyOptions, Evaluator, MAX_OBJECTS, Weights};
+use super::filter::{Measures, Thresholds};
+use super::init::{InitOptions, initial_proposal};
+use super::mala::{Proposal, Schedule, optimize};
+use super::setup::{HandSetup, PlacedBody, Scene};
+use crate::hand::{HandModel, HandOptions};
+use crate::math::Rng;
+use crate::object::{ObjectModel, content_id, load_objects};
+use crate::pipeline::{InputSlot, OutputDecl, ParamError, ShardContext, Stage, StageError};
+use crate::store::{SchemaSet, int32_vector_column, vector_column};
+
+/// Stage kind `synthesize`.
+pub struct SynthesizeStage;
+
+/// Parameters of `synthesize`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SynthParams {
+    /// `"shadow"` (built in) or the path of a URDF (with its sidecar `.toml`).
+    pub hand: String,
+    /// Proposals per placement.
+    pub proposals: usize,
+    /// Optimisation steps in all.
+    pub steps: usize,
+    /// Of which annealed Langevin (MALA) steps; the rest is Adam refinement.
+    pub mala_steps: usize,
+    /// Contacts per object (3 or 4 in the field).
+    pub contacts_per_object: usize,
+    /// Hand penetration points.
+    pub pen_points: usize,
+    /// Object surface points tested against the hand.
+    pub object_points: usize,
+    /// Contact candidates per link.
+    pub contacts_per_link: usize,
+    /// Energy weights.
+    pub weights: Weights,
+    /// Force-closure margin (the reference release uses 0.2).
+    pub fc_margin: f64,
+    /// Keypoints of different fingers closer than this count as self-penetration (m).
+    pub spen_distance: f64,
+    /// Torque arms of the force-closure error divided by the object radius (false: torques
+    /// about the centre of mass in metres, as the reference implementation does).
+    pub fc_normalize_torque: bool,
+    /// Step and temperature schedules.
+    pub schedule: Schedule,
+    /// Initialisation.
+    pub init: InitOptions,
+    /// Only placements with these object counts (empty: all).
+    pub n_objects: Vec<usize>,
+    /// Only placements of these splits (empty: all).
+    pub splits: Vec<String>,
+    /// Only placements of these combinations, by combo id such as "cube+pear" (empty: all).
+    pub combos: Vec<String>,
+    /// Only the first this many placements of each combination.
+    pub max_per_combo: Option<usize>,
+}
+
+impl Default for SynthParams {
+    fn default() -> Self {
+        SynthParams {
+            hand: "shadow".into(),
+            proposals: 64,
+            steps: 7500,
+            mala_steps: 6000,
+            contacts_per_object: 4,
+            pen_points: 1000,
+            object_points: 256,
+            contacts_per_link: 10,
+            weights: Weights::default(),
+            fc_margin: 0.0,
+            spen_distance: 0.015,
+            fc_normalize_torque: false,
+            schedule: Schedule::default(),
+            init: InitOptions::default(),
+            n_objects: Vec::new(),
+            splits: Vec::new(),
+            combos: Vec::new(),
+            max_per_combo: None,
+        }
+    }
+}
+
+impl SynthParams {
+    /// The hand model synthesis uses: rooted at the palm, mimic joints independent.
+    pub fn hand_model(&self) -> Result<HandModel, String> {
+        if self.hand == "shadow" {
+            return Ok(HandModel::shadow_for_synthesis());
+        }
+        let path = PathBuf::from(&self.hand);
+        let plain = HandModel::load(&path, &HandOptions::default()).map_err(|e| e.to_string())?;
+        let palm = plain
+            .palm_link
+            .map(|p| plain.links[p].name.clone())
+            .unwrap_or_else(|| plain.links[0].name.clone());
+        HandModel::load(&path, &HandOptions::synthesis(&palm)).map_err(|e| e.to_string())
+    }
+
+    /// The prepared hand, built once per process for the same settings.
+    pub fn hand_setup(&self) -> Result<Arc<HandSetup>, StageError> {
+        static CACHE: OnceLock<Mutex<HashMap<String, Arc<HandSetup>>>> = OnceLock::new();
+        let key = format!(
+            "{}|{}|{}",
+            self.hand, self.pen_points, self.contacts_per_link
+        );
+        let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
+        if let Some(h) = cache.lock().expect("not poisoned").get(&key) {
+            return Ok(h.clone());
+        }
+        let model = self.hand_model().map_err(StageError::msg)?;
+        let h = Arc::new(HandSetup::new(
+            model,
+            self.pen_points,
+            self.contacts_per_link,
+        ));
+        cache.lock().expect("not poisoned").insert(key, h.clone());
+        Ok(h)
+    }
+
+    fn energy_options(&self) -> EnergyOptions {
+        EnergyOptions {
+            weights: self.weights,
+            fc_margin: self.fc_margin,
+            spen_distance: self.spen_distance,
+            fc_normalize_torque: self.fc_normalize_torque,
+        }
+    }
+}
+
+fn check_params(p: &SynthParams) -> Result<(), ParamError> {
+    let positive = |field: &str, v: f64| {
+        if v.is_finite() && v > 0.0 {
+            Ok(())
+        } else {
+            Err(ParamError::new(field, format!("must be positive, got {v}")))
+        }
+    };
+    let nonneg = |field: &str, v: f64| {
+        if v.is_finite() && v >= 0.0 {
+            Ok(())
+        } else {
+            Err(ParamError::new(
+                field,
+                format!("must be zero or positive, got {v}"),
+            ))
+        }
+    };
+    let fraction = |field: &str, v: f64| {
+        if v.is_finite() && v > 0.0 && v <= 1.0 {
+            Ok(())
+        } else {
+            Err(ParamError::new(
+                field,
+                format!("must be in (0, 1], got {v}"),
+            ))
+        }
+    };
+    if p.proposals == 0 {
+        return Err(ParamError::new("proposals", "must be at least 1"));
+    }
+    if p.steps == 0 {
+        return Err(ParamError::new("steps", "must be at least 1"));
+    }
+    if p.mala_steps > p.steps {
+        return Err(ParamError::new(
+            "mala_steps",
+            format!("must not exceed steps ({} > {})", p.mala_steps, p.steps),
+        ));
+    }
+    if !(1..=8).contains(&p.contacts_per_object) {
+        return Err(ParamError::new("contacts_per_object", "must be in 1..=8"));
+    }
+    if p.pen_points < 10 {
+        return Err(ParamError::new("pen_points", "must be at least 10"));
+    }
+    if p.contacts_per_link == 0 {
+        return Err(ParamError::new("contacts_per_link", "must be at least 1"));
+    }
+    let w = &p.weights;
+    for (name, v) in [
+        ("weights.fc", w.fc),
+        ("weights.dis", w.dis),
+        ("weights.pen", w.pen),
+        ("weights.table", w.table),
+        ("weights.spen", w.spen),
+        ("weights.joints", w.joints),
+    ] {
+        nonneg(name, v)?;
+    }
+    nonneg("fc_margin", p.fc_margin)?;
+    nonneg("spen_distance", p.spen_distance)?;
+    let s = &p.schedule;
+    positive("schedule.step", s.step)?;
+    fraction("schedule.step_decay", s.step_decay)?;
+    positive("schedule.temperature", s.temperature)?;
+    fraction("schedule.temp_decay", s.temp_decay)?;
+    if s.step_period == 0 || s.temp_period == 0 {
+        return Err(ParamError::new(
+            "schedule.step_period",
+            "periods must be at least 1",
+        ));
+    }
+    if !(0.0..=1.0).contains(&s.switch_probability) {
+        return Err(ParamError::new(
+            "schedule.switch_probability",
+            "must be in [0, 1]",
+        ));
+    }
+    nonneg("schedule.noise", s.noise)?;
+    if !(0.0..1.0).contains(&s.mu) {
+        return Err(ParamError::new("schedule.mu", "must be in [0, 1)"));
+    }
+    positive("schedule.refine_step", s.refine_step)?;
+    let i = &p.init;
+    positive("init.standoff_min", i.standoff_min)?;
+    if !(i.standoff_max.is_finite() && i.standoff_max >= i.standoff_min) {
+        return Err(ParamError::new(
+            "init.standoff_max",
+            "must be at least init.standoff_min",
+        ));
+    }
+    if !(0.0..=90.0).contains(&i.max_tilt_deg) {
+        return Err(ParamError::new("init.max_tilt_deg", "must be in [0, 90]"));
+    }
+    fraction("init.joint_fraction", i.joint_fraction)?;
+    if let Some(bad) = p.n_objects.iter().find(|&&n| n == 0 || n > MAX_OBJECTS) {
+        return Err(ParamError::new(
+            "n_objects",
+            format!("{bad} is not in 1..={MAX_OBJECTS}"),
+        ));
+    }
+    const SPLITS: [&str; 4] = [
+        "train",
+        "test_placement",
+        "test_combination",
+        "test_geometry",
+    ];
+    if let Some(bad) = p.splits.iter().find(|s| !SPLITS.contains(&s.as_str())) {
+        return Err(ParamError::new(
+            "splits",
+            format!("unknown split {bad:?} (splits: {})", SPLITS.join(", ")),
+        ));
+    }
+    let model = p.hand_model().map_err(|e| ParamError::new("hand", e))?;
+    let cands = model.contact_candidates(p.contacts_per_link).len();
+    if cands == 0 || cands > u16::MAX as usize {
+        return Err(ParamError::new(
+            "hand",
+            format!("the hand has {cands} contact candidates"),
+        ));
+    }
+    Ok(())
+}
+
+/// One placement, decoded.
+struct PlacementRow {
+    id: u64,
+    combo: String,
+    split: String,
+    bodies: Vec<(u64, UnitQuaternion<f64>, Vector3<f64>)>,
+}
+
+fn placements_in(ctx: &ShardContext<'_>, p: &SynthParams) -> Result<Vec<PlacementRow>, StageError> {
+    let input = ctx.input("placements")?;
+    if input.rows == 0 {
+        return Err(StageError::msg(format!(
+            "input placements (table {}) has no rows: nothing to synthesize",
+            input.dir
+        )));
+    }
+    let range = ctx
+        .shard
+        .rows
+        .clone()
+        .unwrap_or_else(|| ctx.shard.split(input.rows));
+    let mut out = Vec::new();
+    for b in input.read_rows(range)? {
+        let col = |name: &str| {
+            b.column_by_name(name)
+                .ok_or_else(|| StageError::msg(format!("placements has no column {name}")))
+        };
+        let ids = col("placement_id")?
+            .as_any()
+            .downcast_ref::<UInt64Array>()
+            .cloned();
+        let combo = col("combo_id")?
+            .as_any()
+            .downcast_ref::<StringArray>()
+            .cloned();
+        let n = col("n_objects")?
+            .as_any()
+            .downcast_ref::<Int32Array>()
+            .cloned();
+        let split = col("split")?
+            .as_any()
+            .downcast_ref::<StringArray>()
+            .cloned();
+        let index = col("index")?.as_any().downcast_ref::<Int32Array>().cloned();
+        let objs = col("object_ids")?
+            .as_any()
+            .downcast_ref::<FixedSizeListArray>()
+            .cloned();
+        let poses = col("poses")?
+            .as_any()
+            .downcast_ref::<FixedSizeListArray>()
+            .cloned();
+        let (Some(ids), Some(combo), Some(n), Some(split), Some(index), Some(objs), Some(poses)) =
+            (ids, combo, n, split, index, objs, poses)
+        else {
+            return Err(StageError::msg("placements: unexpected column types"));
+        };
+        let obj_vals = objs
+            .values()
+            .as_any()
+            .downcast_ref::<UInt64Array>()
+            .cloned()
+            .ok_or_else(|| StageError::msg("placements.object_ids: not uint64"))?;
+        let pose_vals = poses
+            .values()
+            .as_any()
+            .downcast_ref::<Float32Array>()
+            .cloned()
+            .ok_or_else(|| StageError::msg("placements.poses: not float32"))?;
+        for i in 0..b.num_rows() {
+            let k = n.value(i) as usize;
+            if !p.n_objects.is_empty() && !p.n_objects.contains(&k) {
+                continue;
+            }
+            if !p.splits.is_empty() && !p.splits.iter().any(|s| s == split.value(i)) {
+                continue;
+            }
+            if !p.combos.is_empty() && !p.combos.iter().any(|c| c == combo.value(i)) {
+                continue;
+            }
+            if p.max_per_combo
+                .is_some_and(|m| index.value(i) as usize >= m)
+            {
+                continue;
+            }
+            let bodies = (0..k)
+                .map(|j| {
+                    let o = obj_vals.value(i * MAX_OBJECTS + j);
+                    let f = |c: usize| f64::from(pose_vals.value(i * 7 * MAX_OBJECTS + 7 * j + c));
+                    let q =
+                        UnitQuaternion::from_quaternion(Quaternion::new(f(3), f(4), f(5), f(6)));
+                    (o, q, Vector3::new(f(0), f(1), f(2)))
+                })
+                .collect();
+            out.push(PlacementRow {
+                id: ids.value(i),
+                combo: combo.value(i).to_string(),
+                split: split.value(i).to_string(),
+                bodies,
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// One optimised proposal.
+struct GraspRow {
+    grasp_id: u64,
+    placement: usize,
+    proposal: usize,
+    seed: u64,
+    state: Vec<f64>,
+    keypoints: Vec<f64>,
+    contacts: Vec<i32>,
+    terms: super::energy::Terms,
+    steps: usize,
+    accepted_steps: usize,
+}
+
+/// Synthesizes one proposal for a scene (the kernel of the stage and the benchmark).
+pub fn synthesize_one(
+    hand: &HandSetup,
+    scene: &Scene,
+    p: &SynthParams,
+    seed: u64,
+) -> (Proposal, Vec<f64>) {
+    let mut rng = Rng::new(seed);
+    let (state, contacts) = initial_proposal(hand, scene, &p.init, p.contacts_per_object, &mut rng);
+    let mut eval = Evaluator::new(hand, scene, p.energy_options());
+    let limits: Vec<(f64, f64)> = hand.model.dofs.iter().map(|d| (d.lower, d.upper)).collect();
+    let mut state = state;
+    if p.schedule.clamp_joints {
+        for (v, (lo, hi)) in state[9..].iter_mut().zip(&limits) {
+            *v = v.clamp(*lo, *hi);
+        }
+    }
+    let mut prop = Proposal::new(&mut eval, state, contacts);
+    optimize(
+        &mut eval,
+        &mut prop,
+        &p.schedule,
+        p.steps,
+        p.mala_steps,
+        scene.bodies.len(),
+        hand.contacts.len(),
+        &limits,
+        &mut rng,
+    );
+    // Keypoints of the final state.
+    let mut g = vec![0.0; prop.state.len()];
+    prop.terms = eval.evaluate(&prop.state, &prop.contacts, Some(&mut g));
+    let kp = eval.keypoints().iter().flatten().copied().collect();
+    (prop, kp)
+}
+
+impl Stage for SynthesizeStage {
+    type Params = SynthParams;
+    const KIND: &'static str = "synthesize";
+    const CODE_VERSION: u32 = 1;
+    const ABOUT: &'static str =
+        "multi-object grasp synthesis: augmented DFC energy, annealed Langevin + Metropolis";
+
+    fn inputs(&self) -> Vec<InputSlot> {
+        vec![
+            InputSlot {
+                name: "placements",
+                schema: Some("placements"),
+                required: true,
+            },
+            InputSlot {
+                name: "objects",
+                schema: Some("objects"),
+                required: true,
+            },
+        ]
+    }
+
+    fn outputs(&self, _: &SynthParams) -> Vec<OutputDecl> {
+        vec![OutputDecl::new("grasps", "grasps")]
+    }
+
+    fn check(&self, p: &SynthParams) -> Result<(), ParamError> {
+        check_params(p)
+    }
+
+    fn external_files(&self, p: &SynthParams) -> Vec<PathBuf> {
+        if p.hand == "shadow" {
+            return Vec::new();
+        }
+        let urdf = PathBuf::from(&p.hand);
+        let side = urdf.with_extension("toml");
+        let mut v = vec![urdf];
+        if side.is_file() {
+            v.push(side);
+        }
+        v
+    }
+
+    fn run_shard(&self, p: &SynthParams, ctx: &mut ShardContext<'_>) -> Result<(), StageError> {
+        let objects: BTreeMap<u64, Arc<ObjectModel>> =
+            load_objects(ctx, "objects")?.into_iter().collect();
+        let placements = placements_in(ctx, p)?;
+        let hand = p.hand_setup()?;
+        let scenes: Vec<Scene> = placements
+            .iter()
+            .map(|pl| {
+                let bodies = pl
+                    .bodies
+                    .iter()
+                    .map(|(o, q, t)| {
+                        let m = objects.get(o).cloned().ok_or_else(|| {
+                            StageError::msg(format!(
+                                "placement {}: object {o} is not in the objects table",
+                                pl.id
+                            ))
+                        })?;
+                        Ok(PlacedBody::new(m, *q, *t, p.object_points))
+                    })
+                    .collect::<Result<Vec<_>, StageError>>()?;
+                Ok(Scene { bodies })
+            })
+            .collect::<Result<_, StageError>>()?;
+        let jobs: Vec<(usize, usize)> = (0..placements.len())
+            .flat_map(|i| (0..p.proposals).map(move |k| (i, k)))
+            .collect();
+        let cancel = ctx.cancelled();
+        if cancel {
+            return Err(StageError::Cancelled);
+        }
+        let seeds: Vec<(u64, u64)> = jobs
+            .iter()
+            .map(|&(i, k)| {
+                let id = content_id(
+                    "grasp",
+                    &format!("{}/{}/{k}", ctx.pipeline_seed, placements[i].id),
+                );
+                (id, ctx.item_seed(id))
+            })
+            .collect();
+        let rows: Vec<GraspRow> = jobs
+            .par_iter()
+            .zip(seeds.par_iter())
+            .with_max_len(1)
+            .map(|(&(i, k), &(id, seed))| {
+                let (prop, kp) = synthesize_one(&hand, &scenes[i], p, seed);
+                let mut contacts = vec![-1i32; MAX_OBJECTS * p.contacts_per_object];
+                for (c, v) in prop.contacts.iter().enumerate() {
+                    contacts[c] = i32::from(*v);
+                }
+                GraspRow {
+                    grasp_id: id,
+                    placement: i,
+                    proposal: k,
+                    seed,
+                    state: prop.state.clone(),
+                    keypoints: kp,
+                    contacts,
+                    terms: prop.terms,
+                    steps: prop.steps,
+                    accepted_steps: prop.accepted,
+                }
+            })
+            .collect();
+        let n_dof = hand.model.dofs.len();
+        let n_kp = 3 * hand.keypoints.len();
+        let cpo = MAX_OBJECTS * p.contacts_per_object;
+        let batch = grasp_batch(&rows, &placements, &hand.model.name, n_dof, n_kp, cpo)?;
+        {
+            let w = ctx.writer("grasps")?;
+            w.set_vector_len("q", n_dof);
+            w.set_vector_len("keypoints", n_kp);
+            w.set_vector_len("contacts", cpo);
+        }
+        ctx.write("grasps", &batch)
+    }
+}
+
+fn grasp_batch(
+    rows: &[GraspRow],
+    placements: &[PlacementRow],
+    hand: &str,
+    n_dof: usize,
+    n_kp: usize,
+    cpo: usize,
+) -> Result<RecordBatch, StageError> {
+    let f32s = |f: &dyn Fn(&GraspRow) -> f64| -> ArrayRef {
+        Arc::new(Float32Array::from(
+            rows.iter().map(|r| f(r) as f32).collect::<Vec<_>>(),
+        ))
+    };
+    let flat = |f: &dyn Fn(&GraspRow) -> Vec<f32>| rows.iter().flat_map(f).collect::<Vec<f32>>();
+    let n_objects = |r: &GraspRow| placements[r.placement].bodies.len();
+    let columns: Vec<ArrayRef> = vec![
+        Arc::new(UInt64Array::from(
+            rows.iter().map(|r| r.grasp_id).collect::<Vec<_>>(),
+        )),
+        Arc::new(UInt64Array::from(
+            rows.iter()
+                .map(|r| placements[r.placement].id)
+                .collect::<Vec<_>>(),
+        )),
+        Arc::new(StringArray::from(
+            rows.iter()
+                .map(|r| placements[r.placement].combo.as_str())
+                .collect::<Vec<_>>(),
+        )),
+        Arc::new(Int32Array::from(
+            rows.iter().map(|r| n_objects(r) as i32).collect::<Vec<_>>(),
+        )),
+        Arc::new(StringArray::from(
+            rows.iter()
+                .map(|r| placements[r.placement].split.as_str())
+                .collect::<Vec<_>>(),
+        )),
+        Arc::new(Int32Array::from(
+            rows.iter().map(|r| r.proposal as i32).collect::<Vec<_>>(),
+        )),
+        Arc::new(StringArray::from(vec![hand; rows.len()])),
+        Arc::new(vector_column(
+            flat(&|r| r.state[..3].iter().map(|v| *v as f32).collect()),
+            3,
+        )),
+        Arc::new(vector_column(
+            flat(&|r| r.state[3..9].iter().map(|v| *v as f32).collect()),
+            6,
+        )),
+        Arc::new(vector_column(
+            flat(&|r| r.state[9..].iter().map(|v| *v as f32).collect()),
+            n_dof.max(1),
+        )),
+        Arc::new(vector_column(
+            flat(&|r| r.keypoints.iter().map(|v| *v as f32).collect()),
+            n_kp.max(1),
+        )),
+        Arc::new(int32_vector_column(
+            rows.iter().flat_map(|r| r.contacts.clone()).collect(),
+            cpo,
+        )),
+        f32s(&|r| r.terms.total),
+        f32s(&|r| r.terms.fc_max(n_objects(r))),
+        Arc::new(vector_column(
+            flat(&|r| r.terms.fc.iter().map(|v| *v as f32).collect()),
+            MAX_OBJECTS,
+        )),
+        f32s(&|r| r.terms.dis),
+        f32s(&|r| r.terms.pen_hand + r.terms.pen_object),
+        f32s(&|r| r.terms.table),
+        f32s(&|r| r.terms.spen),
+        f32s(&|r| r.terms.joints),
+        f32s(&|r| r.terms.max_pen * 1000.0),
+        f32s(&|r| r.terms.max_table * 1000.0),
+        f32s(&|r| r.terms.contact_mean * 1000.0),
+        Arc::new(Int32Array::from(
+            rows.iter().map(|r| r.steps as i32).collect::<Vec<_>>(),
+        )),
+        Arc::new(Int32Array::from(
+            rows.iter()
+                .map(|r| r.accepted_steps as i32)
+                .collect::<Vec<_>>(),
+        )),
+        Arc::new(UInt64Array::from(
+            rows.iter().map(|r| r.seed).collect::<Vec<_>>(),
+        )),
+    ];
+    let lens = BTreeMap::from([
+        ("q".to_string(), n_dof.max(1)),
+        ("keypoints".to_string(), n_kp.max(1)),
+        ("contacts".to_string(), cpo),
+    ]);
+    let schema = SchemaSet::builtin()
+        .get("grasps")
+        .expect("shipped schema")
+        .arrow_schema(&lens);
+    RecordBatch::try_new(Arc::new(schema), columns)
+        .map_err(|e| StageError::msg(format!("building a batch: {e}")))
+}
+
+/// Stage kind `filter`.
+pub struct FilterStage;
+
+impl Stage for FilterStage {
+    type Params = Thresholds;
+    const KIND: &'static str = "filter";
+    const CODE_VERSION: u32 = 1;
+    const ABOUT: &'static str =
+        "marks grasps accepted or rejected by thresholds on their energy terms";
+
+    fn inputs(&self) -> Vec<InputSlot> {
+        vec![InputSlot {
+            name: "grasps",
+            schema: Some("grasps"),
+            required: true,
+        }]
+    }
+
+    fn outputs(&self, _: &Thresholds) -> Vec<OutputDecl> {
+        vec![OutputDecl::new("filtered", "filtered_grasps")]
+    }
+
+    fn check(&self, p: &Thresholds) -> Result<(), ParamError> {
+        p.validate().map_err(|(f, m)| ParamError::new(f, m))
+    }
+
+    fn run_shard(&self, p: &Thresholds, ctx: &mut ShardContext<'_>) -> Result<(), StageError> {
+        let input = ctx.input("grasps")?;
+        let range = ctx
+            .shard
+            .rows
+            .clone()
+            .unwrap_or_else(|| ctx.shard.split(input.rows));
+        let schema = SchemaSet::builtin()
+            .get("filtered_grasps")
+            .expect("shipped schema")
+            .clone();
+        for b in input.read_rows(range)? {
+            let f32col = |name: &str| -> Result<Float32Array, StageError> {
+                b.column_by_name(name)
+                    .and_then(|c| c.as_any().downcast_ref::<Float32Array>().cloned())
+                    .ok_or_else(|| StageError::msg(format!("grasps has no float32 column {name}")))
+            };
+            let (fc, contact, pen, table, spen, joints) = (
+                f32col("e_fc")?,
+                f32col("contact_mm")?,
+                f32col("pen_mm")?,
+                f32col("table_mm")?,
+                f32col("e_spen")?,
+                f32col("e_joints")?,
+            );
+            let mut accepted = Vec::with_capacity(b.num_rows());
+            let mut reasons = Vec::with_capacity(b.num_rows());
+            for i in 0..b.num_rows() {
+                let m = Measures {
+                    fc_max: f64::from(fc.value(i)),
+                    contact_mm: f64::from(contact.value(i)),
+                    pen_mm: f64::from(pen.value(i)),
+                    table_mm: f64::from(table.value(i)),
+                    spen_mm: f64::from(spen.value(i)) * 1000.0,
+                    joints: f64::from(joints.value(i)),
+                };
+                let r = p.judge(&m);
+                accepted.push(r.is_none());
+                reasons.push(r.unwrap_or_default());
+            }
+            let mut cols: Vec<ArrayRef> = b.columns().to_vec();
+            cols.push(Arc::new(BooleanArray::from(accepted)));
+            cols.push(Arc::new(StringArray::from(reasons)));
+            let mut fields: Vec<arrow::datatypes::FieldRef> =
+                b.schema().fields().iter().cloned().collect();
+            let extra = schema.arrow_schema(&BTreeMap::new());
+            let k = extra.fields().len();
+            fields.push(extra.fields()[k - 2].clone());
+            fields.push(extra.fields()[k - 1].clone());
+            let out = RecordBatch::try_new(Arc::new(arrow::datatypes::Schema::new(fields)), cols)
+                .map_err(|e| StageError::msg(format!("building a batch: {e}")))?;
+            ctx.write("filtered", &out)?;
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,332 @@
+//! Synthesis: the energy's gradient against finite differences (total and each term), force
+//! closure on known configurations, a short run that works, determinism, bad parameters.
+
+use std::path::Path;
+use std::sync::Arc;
+
+use multigrasp::math::Rng;
+use multigrasp::object::{CompileOptions, ObjectModel, default_objects, place};
+use multigrasp::pipeline::{Registry, RunOptions};
+use multigrasp::store::{Dataset, query_dataset};
+use multigrasp::synth::{
+    EnergyOptions, Evaluator, HandSetup, PlacedBody, Scene, SynthParams, Weights,
+    force_closure_error, initial_proposal, synthesize_one,
+};
+use nalgebra::{UnitQuaternion, Vector3};
+
+use crate::common::*;
+
+fn pair_scene(a: &str, b: &str, seed: u64) -> Scene {
+    let models: Vec<Arc<ObjectModel>> = default_objects()
+        .into_iter()
+        .filter(|d| d.name == a || d.name == b)
+        .map(|d| {
+            Arc::new(
+                d.compile(Path::new("."), &CompileOptions::default())
+                    .unwrap(),
+            )
+        })
+        .collect();
+    let refs: Vec<&ObjectModel> = models.iter().map(|m| m.as_ref()).collect();
+    let placed = place(&refs, &[0, 1], 0.0375, 0.002, seed, 5000).unwrap();
+    Scene {
+        bodies: placed
+            .iter()
+            .map(|p| {
+                PlacedBody::new(
+                    models[p.object].clone(),
+                    UnitQuaternion::from_quaternion(*p.rotation.quaternion()),
+                    p.position,
+                    256,
+                )
+            })
+            .collect(),
+    }
+}
+
+/// A state with the hand pressed into the objects: close standoff, some steps of descent.
+fn near_state(hand: &HandSetup, scene: &Scene, seed: u64) -> (Vec<f64>, Vec<u16>) {
+    let mut rng = Rng::new(seed);
+    let init = multigrasp::synth::InitOptions {
+        standoff_min: 0.04,
+        standoff_max: 0.06,
+        ..Default::default()
+    };
+    initial_proposal(hand, scene, &init, 4, &mut rng)
+}
+
+#[test]
+fn energy_gradient_matches_finite_differences_for_every_term() {
+    let hand = HandSetup::new(multigrasp::hand::HandModel::shadow_for_synthesis(), 600, 10);
+    let scene = pair_scene("cube", "cylinder", 3);
+    let one = |name: &str| {
+        let mut w = Weights {
+            fc: 0.0,
+            dis: 0.0,
+            pen: 0.0,
+            table: 0.0,
+            spen: 0.0,
+            joints: 0.0,
+        };
+        match name {
+            "fc" => w.fc = 1.0,
+            "dis" => w.dis = 1.0,
+            "pen" => w.pen = 1.0,
+            "table" => w.table = 1.0,
+            "spen" => w.spen = 1.0,
+            "joints" => w.joints = 1.0,
+            _ => w = Weights::default(),
+        }
+        w
+    };
+    let mut checked_nonzero = std::collections::BTreeSet::new();
+    for term in ["fc", "dis", "pen", "table", "spen", "joints", "total"] {
+        let opts = EnergyOptions {
+            weights: one(term),
+            fc_margin: 0.0,
+            spen_distance: if term == "spen" { 0.05 } else { 0.02 },
+            fc_normalize_torque: term == "fc",
+        };
+        let mut eval = Evaluator::new(&hand, &scene, opts);
+        let mut checked = 0;
+        for seed in 0..6u64 {
+            let (mut s, c) = near_state(&hand, &scene, seed);
+            // Push some joints past their limits so the joint term is active.
+            s[9] = hand.model.dofs[0].upper + 0.1;
+            s[14] = hand.model.dofs[5].lower - 0.05;
+            // Lower the hand so that some points sink into the table.
+            if term == "table" {
+                s[2] -= 0.12;
+            }
+            let mut g = vec![0.0; s.len()];
+            let e0 = eval.evaluate(&s, &c, Some(&mut g)).total;
+            if e0 > 0.0 {
+                checked_nonzero.insert(term);
+            }
+            let scale = g.iter().fold(0.0f64, |a, b| a.max(b.abs())).max(1e-9);
+            for k in 0..s.len() {
+                let h = 1e-7;
+                let at = |d: f64, eval: &mut Evaluator<'_>| {
+                    let mut x = s.clone();
+                    x[k] += d;
+                    eval.evaluate(&x, &c, None).total
+                };
+                let (ep, em) = (at(h, &mut eval), at(-h, &mut eval));
+                let (fwd, bwd) = ((ep - e0) / h, (e0 - em) / h);
+                // Skip coordinates where the energy has a kink within h (relu, |d|, box SDF).
+                if (fwd - bwd).abs() > 1e-3 * scale.max(1.0) {
+                    continue;
+                }
+                let fd = (ep - em) / (2.0 * h);
+                let rel = (fd - g[k]).abs() / g[k].abs().max(fd.abs()).max(1e-3 * scale);
+                assert!(
+                    rel < 1e-4,
+                    "{term}, seed {seed}, state[{k}]: analytic {} vs fd {fd} (rel {rel:.2e})",
+                    g[k]
+                );
+                checked += 1;
+            }
+        }
+        assert!(checked > 150, "{term}: only {checked} coordinates checked");
+    }
+    for term in ["fc", "dis", "pen", "table", "spen", "joints", "total"] {
+        assert!(
+            checked_nonzero.contains(term),
+            "{term} was never active in the test states"
+        );
+    }
+}
+
+#[test]
+fn force_closure_knows_good_from_one_sided() {
+    let r = 0.03;
+    let c = Vector3::zeros();
+    let score = |dirs: &[Vector3<f64>]| {
+        let x: Vec<Vector3<f64>> = dirs.iter().map(|d| d * r).collect();
+        let mut gx = vec![Vector3::zeros(); dirs.len()];
+        let mut gn = vec![Vector3::zeros(); dirs.len()];
+        force_closure_error(&x, dirs, &c, r, 0.0, 1.0, &mut gx, &mut gn)
+    };
+    // Opposing contacts on a sphere: two antipodal pairs, or a tetrahedron of normals.
+    let opposing = [Vector3::x(), -Vector3::x(), Vector3::z(), -Vector3::z()];
+    assert!(score(&opposing) < 1e-12);
+    let t = 1.0 / 3f64.sqrt();
+    let tetra = [
+        Vector3::new(t, t, t),
+        Vector3::new(t, -t, -t),
+        Vector3::new(-t, t, -t),
+        Vector3::new(-t, -t, t),
+    ];
+    assert!(score(&tetra) < 1e-12);
+    // All on one side.
+    let one_sided: Vec<Vector3<f64>> = [(0.2, 0.0), (-0.2, 0.0), (0.0, 0.2), (0.0, -0.2)]
+        .iter()
+        .map(|(a, b)| Vector3::new(*a, *b, 1.0).normalize())
+        .collect();
+    assert!(score(&one_sided) > 14.0, "{}", score(&one_sided));
+}
+
+#[test]
+fn a_short_run_lowers_the_energy_and_finds_grasps_that_pass() {
+    let params = SynthParams {
+        steps: 3000,
+        mala_steps: 2400,
+        ..Default::default()
+    };
+    let hand = params.hand_setup().unwrap();
+    let scene = pair_scene("cube", "cylinder", 11);
+    let opts = EnergyOptions {
+        weights: params.weights,
+        fc_margin: params.fc_margin,
+        spen_distance: params.spen_distance,
+        fc_normalize_torque: params.fc_normalize_torque,
+    };
+    let mut eval = Evaluator::new(&hand, &scene, opts);
+    let (mut before, mut after, mut accepted) = (0.0, 0.0, Vec::new());
+    let n = 12;
+    for seed in 0..n {
+        let mut rng = Rng::new(seed);
+        let (s, c) = initial_proposal(&hand, &scene, &params.init, 4, &mut rng);
+        before += eval.evaluate(&s, &c, None).total;
+        let (p, _) = synthesize_one(&hand, &scene, &params, seed);
+        after += p.terms.total;
+        let m = multigrasp::synth::Measures {
+            fc_max: p.terms.fc_max(2),
+            contact_mm: p.terms.contact_mean * 1000.0,
+            pen_mm: p.terms.max_pen * 1000.0,
+            table_mm: p.terms.max_table * 1000.0,
+            spen_mm: p.terms.spen * 1000.0,
+            joints: p.terms.joints,
+        };
+        if multigrasp::synth::Thresholds::default().judge(&m).is_none() {
+            accepted.push(m.pen_mm);
+        }
+    }
+    assert!(
+        after < 0.2 * before,
+        "mean energy {:.2} -> {:.2}",
+        before / n as f64,
+        after / n as f64
+    );
+    assert!(!accepted.is_empty(), "no accepted grasp in {n}");
+    assert!(accepted.iter().all(|&p| p < 5.0), "{accepted:?}");
+}
+
+fn pipeline(ds: &Path, synth: &str) -> String {
+    format!(
+        "{}[[stage]]\nid = \"objects\"\nkind = \"objects\"\nparams = {{ names = [\"cube\", \"cylinder\", \"duck\"] }}\n\n\
+         [[stage]]\nid = \"placements\"\nkind = \"placements\"\ninputs = {{ objects = \"objects\" }}\n\
+         params = {{ combos = [[\"cube\", \"cylinder\"], [\"duck\", \"cube\"]], per_combo = 1 }}\n\n\
+         [[stage]]\nid = \"synth\"\nkind = \"synthesize\"\ninputs = {{ placements = \"placements\", objects = \"objects\" }}\n\
+         params = {{ {synth} }}\nshards = {{ over = \"placements\", size = 1 }}\n\n\
+         [[stage]]\nid = \"filter\"\nkind = \"filter\"\ninputs = {{ grasps = \"synth\" }}\n",
+        header("syn", ds, 5)
+    )
+}
+
+#[test]
+fn same_seed_gives_the_same_grasps_with_one_or_two_threads() {
+    let s = Scratch::new("synthdet");
+    let mut files = Vec::new();
+    for jobs in [1, 2] {
+        let ds = s.join(&format!("ds{jobs}"));
+        let file = write_pipeline(
+            &s.path,
+            &format!("p{jobs}"),
+            &pipeline(&ds, "proposals = 6, steps = 60, mala_steps = 50"),
+        );
+        run_in_process(
+            &load(&file, &Registry::builtin()),
+            &RunOptions {
+                jobs: Some(jobs),
+                ..Default::default()
+            },
+        );
+        let snap = Dataset::open(&ds).unwrap().latest().unwrap();
+        files.push(
+            snap.tables["grasps"]
+                .files
+                .iter()
+                .map(|f| f.blake3.clone())
+                .collect::<Vec<_>>(),
+        );
+        let d = Dataset::open(&ds).unwrap();
+        let q = query_dataset(
+            &d,
+            "SELECT count(*) AS n, count(DISTINCT grasp_id) AS u FROM filtered",
+        )
+        .unwrap();
+        let n = q
+            .frame
+            .column("n")
+            .unwrap()
+            .get(0)
+            .unwrap()
+            .extract::<u64>()
+            .unwrap();
+        let u = q
+            .frame
+            .column("u")
+            .unwrap()
+            .get(0)
+            .unwrap()
+            .extract::<u64>()
+            .unwrap();
+        assert_eq!((n, u), (12, 12));
+    }
+    assert_eq!(files[0], files[1]);
+}
+
+#[test]
+fn bad_synthesis_parameters_are_refused() {
+    let s = Scratch::new("synthbad");
+    let ds = s.join("ds");
+    for (name, params, expect) in [
+        (
+            "nan_weight",
+            "weights = { dis = nan }",
+            "params.weights.dis",
+        ),
+        (
+            "mala_over_steps",
+            "steps = 10, mala_steps = 20",
+            "params.mala_steps",
+        ),
+        ("zero_proposals", "proposals = 0", "params.proposals"),
+        (
+            "contacts",
+            "contacts_per_object = 0",
+            "params.contacts_per_object",
+        ),
+        ("split", "splits = [\"tarin\"]", "unknown split \"tarin\""),
+        (
+            "negative_step",
+            "schedule = { step = -0.1 }",
+            "params.schedule.step",
+        ),
+        ("hand", "hand = \"no/such/hand.urdf\"", "params.hand"),
+    ] {
+        let file = write_pipeline(&s.path, name, &pipeline(&ds, params));
+        let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+        assert_eq!(out.status.code(), Some(2), "{name}: {}", stderr(&out));
+        assert!(
+            stderr(&out).contains(expect),
+            "{name}: expected {expect:?} in {}",
+            stderr(&out)
+        );
+        assert!(!ds.exists(), "{name}: nothing written");
+    }
+    // An empty placements table.
+    let text = pipeline(&ds, "proposals = 2, steps = 5, mala_steps = 5").replace(
+        "combos = [[\"cube\", \"cylinder\"], [\"duck\", \"cube\"]]",
+        "combos = []",
+    );
+    let file = write_pipeline(&s.path, "empty", &text);
+    let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("input placements (table placements) has no rows"),
+        "{}",
+        stderr(&out)
+    );
+}
