@@ -332,7 +332,7 @@ fn surface_points_contacts_and_distance() {
     }
 }
 
-const THREE_FINGER: &str = r#"<?xml version="1.0"?>
+pub const THREE_FINGER: &str = r#"<?xml version="1.0"?>
 <robot name="tri">
   <link name="base">
     <collision><origin xyz="0 0 0.02"/><geometry><box size="0.06 0.02 0.04"/></geometry></collision>

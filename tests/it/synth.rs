@@ -330,3 +330,67 @@ fn bad_synthesis_parameters_are_refused() {
         stderr(&out)
     );
 }
+
+#[test]
+fn any_urdf_hand_and_mesh_objects_work_without_code_change() {
+    let s = Scratch::new("synthany");
+    let urdf = s.join("tri.urdf");
+    std::fs::write(&urdf, crate::hand::THREE_FINGER).unwrap();
+    let (v, f) = multigrasp::object::icosphere(0.025, 3);
+    let mesh = s.join("ball.obj");
+    let mut text = String::new();
+    for p in &v {
+        text.push_str(&format!("v {} {} {}\n", p.x, p.y, p.z));
+    }
+    for t in &f {
+        text.push_str(&format!("f {} {} {}\n", t[0] + 1, t[1] + 1, t[2] + 1));
+    }
+    std::fs::write(&mesh, text).unwrap();
+    let ds = s.join("ds");
+    let pipeline = format!(
+        "{}[[stage]]\nid = \"objects\"\nkind = \"objects\"\n[stage.params]\nnames = [\"cube\"]\n\
+         [[stage.params.objects]]\nname = \"ball\"\nshape = {{ type = \"mesh\", path = \"{}\" }}\n\n\
+         [[stage]]\nid = \"placements\"\nkind = \"placements\"\ninputs = {{ objects = \"objects\" }}\n\
+         params = {{ combos = [[\"ball\", \"cube\"]], per_combo = 1 }}\n\n\
+         [[stage]]\nid = \"synth\"\nkind = \"synthesize\"\ninputs = {{ placements = \"placements\", objects = \"objects\" }}\n\
+         params = {{ hand = \"{}\", proposals = 4, steps = 80, mala_steps = 60, contacts_per_object = 3 }}\n",
+        header("any", &ds, 1),
+        mesh.display(),
+        urdf.display()
+    );
+    let file = write_pipeline(&s.path, "any", &pipeline);
+    let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let d = Dataset::open(&ds).unwrap();
+    let q = query_dataset(
+        &d,
+        "SELECT hand, q, keypoints, contacts, energy FROM grasps",
+    )
+    .unwrap();
+    assert_eq!(q.frame.height(), 4);
+    assert_eq!(
+        q.frame.column("hand").unwrap().get(0).unwrap().str_value(),
+        "tri"
+    );
+    // The three-finger hand with independent mimic joints: 6 dofs, 7 derived keypoints.
+    assert_eq!(
+        q.frame.column("q").unwrap().dtype(),
+        &polars::prelude::DataType::Array(Box::new(polars::prelude::DataType::Float32), 6)
+    );
+    assert_eq!(
+        q.frame.column("keypoints").unwrap().dtype(),
+        &polars::prelude::DataType::Array(Box::new(polars::prelude::DataType::Float32), 21)
+    );
+    // Editing the URDF makes synthesis stale, naming the file.
+    std::fs::write(
+        &urdf,
+        crate::hand::THREE_FINGER.replace("upper=\"1.5\"", "upper=\"1.4\""),
+    )
+    .unwrap();
+    let out = cli(&s.path, &["status", file.to_str().unwrap()]);
+    assert!(
+        stdout(&out).contains(&format!("files: {} changed", urdf.display())),
+        "{}",
+        stdout(&out)
+    );
+}
