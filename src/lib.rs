@@ -4,6 +4,7 @@
 //! The crate is a dataflow pipeline over an on-disk Parquet dataset with lineage:
 //!
 //! - [`hand`]: URDF hands, batched forward kinematics with analytic gradients, surface points;
+//! - [`metrics`]: grasp metrics (Q1 through an exact 6-D hull, penetration, diversity);
 //! - [`object`]: objects with signed distances, resting poses and tabletop placements;
 //! - [`store`]: the dataset directory, Parquet tables checked against `schemas/`,
 //!   snapshots, the writer lock, crash recovery, verification and SQL queries;
@@ -23,6 +24,7 @@ pub mod bench;
 pub mod cli;
 pub mod hand;
 pub mod math;
+pub mod metrics;
 pub mod object;
 pub mod pipeline;
 pub mod store;

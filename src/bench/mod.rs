@@ -2,11 +2,12 @@
 //! measured on the real code paths, as medians over several runs. Build with `--release`.
 //!
 //! Files: `store` (write + commit throughput, query latency), `kinematics` (hand FK and
-//! gradient), `sdf` (object distance queries), `synth` (grasp synthesis), `alloc`
+//! gradient), `sdf` (object distance queries), `synth` (grasp synthesis), `metrics` (Q1), `alloc`
 //! (allocation counting). Later areas add theirs here.
 
 pub mod alloc;
 mod kinematics;
+mod metrics;
 mod sdf;
 mod store;
 mod synth;
@@ -66,6 +67,10 @@ pub const BENCHES: &[(&str, &str)] = &[
         "signed distance + gradient: mesh grid (trilinear) and analytic composites, one thread",
     ),
     (
+        "metrics",
+        "Q1 of two-object grasps, 4 contacts per object, 8-edge pyramids, one thread",
+    ),
+    (
         "synth",
         "grasp synthesis: hand-steps/s at batch 1,024; yield of a full 7,500-step run; memory",
     ),
@@ -78,6 +83,7 @@ pub fn run(name: &str, opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         "kinematics" => kinematics::bench(opts),
         "sdf" => sdf::bench(opts),
         "synth" => synth::bench(opts),
+        "metrics" => metrics::bench(opts),
         _ => anyhow::bail!(
             "unknown benchmark {name:?} (benchmarks: {})",
             BENCHES.iter().map(|b| b.0).collect::<Vec<_>>().join(", ")

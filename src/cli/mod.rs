@@ -8,6 +8,7 @@ mod bench;
 mod hand;
 mod lineage;
 mod query;
+mod report;
 mod run;
 mod show;
 mod stages;
@@ -48,6 +49,8 @@ pub enum Command {
     Show(show::ShowArgs),
     /// Rehash every committed file; name missing, corrupt or unlisted files.
     Verify(verify::VerifyArgs),
+    /// Print the paper's Table I columns (Q1, PN, Div, time) per source and split.
+    Report(report::ReportArgs),
     /// List the stage kinds and table schemas this program knows.
     Stages(stages::StagesArgs),
     /// Inspect a hand (URDF): joints, limits, points, forward kinematics.
@@ -94,6 +97,7 @@ pub fn execute(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Lineage(a) => lineage::lineage(a),
         Command::Show(a) => show::show(a),
         Command::Verify(a) => verify::verify(a),
+        Command::Report(a) => report::report(a),
         Command::Stages(a) => stages::stages(a),
         Command::Hand(a) => hand::hand(a),
         Command::Bench(a) => bench::bench(a),

@@ -29,7 +29,7 @@ pub use sdf::VoxelGrid;
 pub use shapes::{Sdf, ShapeSpec};
 pub use stages::{
     Catalog, MAX_OBJECTS, ObjectsParams, ObjectsStage, PlacementsParams, PlacementsStage,
-    StoredObject, content_id, load_objects, object_point_cloud,
+    StoredObject, content_id, load_object_defs, load_objects, object_point_cloud,
 };
 
 use std::path::PathBuf;

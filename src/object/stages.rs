@@ -440,11 +440,12 @@ impl Default for PlacementsParams {
     }
 }
 
-/// The objects of a committed objects table, compiled, in table order.
-pub fn load_objects(
+/// The definitions of a committed objects table by id, in table order (compile what you
+/// need with [`StoredObject::compile`]).
+pub fn load_object_defs(
     ctx: &ShardContext<'_>,
     slot: &str,
-) -> Result<Vec<(u64, Arc<ObjectModel>)>, StageError> {
+) -> Result<Vec<(u64, StoredObject)>, StageError> {
     let input = ctx.input(slot)?;
     let mut out = Vec::new();
     for b in input.read_all()? {
@@ -453,10 +454,21 @@ pub fn load_objects(
         for i in 0..b.num_rows() {
             let stored: StoredObject = serde_json::from_str(params.value(i))
                 .map_err(|e| StageError::msg(format!("objects table: params of row {i}: {e}")))?;
-            out.push((ids.value(i), stored.compile()?));
+            out.push((ids.value(i), stored));
         }
     }
     Ok(out)
+}
+
+/// The objects of a committed objects table, compiled, in table order.
+pub fn load_objects(
+    ctx: &ShardContext<'_>,
+    slot: &str,
+) -> Result<Vec<(u64, Arc<ObjectModel>)>, StageError> {
+    load_object_defs(ctx, slot)?
+        .into_iter()
+        .map(|(id, s)| Ok((id, s.compile()?)))
+        .collect()
 }
 
 fn column<'a, T: 'static>(b: &'a RecordBatch, name: &str) -> Result<&'a T, StageError> {

@@ -712,6 +712,7 @@ impl<'a> StageRun<'a> {
             outputs: Vec::new(),
             committed_in: 0,
             run_id: self.run_id.map(str::to_string),
+            cpu_ms: fragments.iter().map(|f| f.ms).sum(),
         };
         let snap = self
             .dataset

@@ -350,6 +350,7 @@ impl Pipeline {
                     .find(|sl| sl.name == slot)
                     .and_then(|sl| sl.schema)
                     && chosen.schema.name != want
+                    && chosen.schema.extends.as_deref() != Some(want)
                 {
                     return Err(at(
                         input.line,

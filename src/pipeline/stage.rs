@@ -304,6 +304,7 @@ impl Registry {
         crate::synthetic::register(&mut r);
         crate::object::register(&mut r);
         crate::synth::register(&mut r);
+        crate::metrics::register(&mut r);
         r
     }
 

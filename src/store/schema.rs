@@ -336,6 +336,7 @@ const EMBEDDED: &[(&str, &str)] = &[
         include_str!("../../schemas/filtered_grasps.toml"),
     ),
     ("grasps", include_str!("../../schemas/grasps.toml")),
+    ("metrics", include_str!("../../schemas/metrics.toml")),
     (
         "object_points",
         include_str!("../../schemas/object_points.toml"),

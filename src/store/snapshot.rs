@@ -100,6 +100,9 @@ pub struct StageRecord {
     pub committed_in: u64,
     /// The run that computed it.
     pub run_id: Option<String>,
+    /// CPU time of its shards (wall time of each shard, summed), ms.
+    #[serde(default)]
+    pub cpu_ms: u64,
 }
 
 /// An input table as a stage saw it.

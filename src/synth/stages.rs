@@ -22,7 +22,7 @@ use super::mala::{Proposal, Schedule, optimize};
 use super::setup::{HandSetup, PlacedBody, Scene};
 use crate::hand::{HandModel, HandOptions};
 use crate::math::Rng;
-use crate::object::{ObjectModel, content_id, load_objects};
+use crate::object::{content_id, load_object_defs};
 use crate::pipeline::{InputSlot, OutputDecl, ParamError, ShardContext, Stage, StageError};
 use crate::store::{SchemaSet, int32_vector_column, vector_column};
 
@@ -467,8 +467,9 @@ impl Stage for SynthesizeStage {
     }
 
     fn run_shard(&self, p: &SynthParams, ctx: &mut ShardContext<'_>) -> Result<(), StageError> {
-        let objects: BTreeMap<u64, Arc<ObjectModel>> =
-            load_objects(ctx, "objects")?.into_iter().collect();
+        // Only the objects this shard's placements use are compiled.
+        let objects: BTreeMap<u64, crate::object::StoredObject> =
+            load_object_defs(ctx, "objects")?.into_iter().collect();
         let placements = placements_in(ctx, p)?;
         let hand = p.hand_setup()?;
         let scenes: Vec<Scene> = placements
@@ -478,12 +479,15 @@ impl Stage for SynthesizeStage {
                     .bodies
                     .iter()
                     .map(|(o, q, t)| {
-                        let m = objects.get(o).cloned().ok_or_else(|| {
-                            StageError::msg(format!(
-                                "placement {}: object {o} is not in the objects table",
-                                pl.id
-                            ))
-                        })?;
+                        let m = objects
+                            .get(o)
+                            .ok_or_else(|| {
+                                StageError::msg(format!(
+                                    "placement {}: object {o} is not in the objects table",
+                                    pl.id
+                                ))
+                            })?
+                            .compile()?;
                         Ok(PlacedBody::new(m, *q, *t, p.object_points))
                     })
                     .collect::<Result<Vec<_>, StageError>>()?;

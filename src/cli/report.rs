@@ -1,0 +1,200 @@
+//! `multigrasp report`: the paper's Table I columns per source and split, from every
+//! metrics table of a dataset: Q1, PN, diversity, time per grasp (and success rate once
+//! rollouts exist).
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use arrow::array::{
+    Array, BooleanArray, FixedSizeListArray, Float32Array, StringArray, UInt64Array,
+};
+
+use crate::metrics::joint_diversity_deg;
+use crate::store::{Dataset, StoreError, read_parquet_files};
+
+/// Arguments of `multigrasp report`.
+#[derive(Debug, clap::Args)]
+pub struct ReportArgs {
+    /// Dataset directory.
+    dataset: PathBuf,
+    /// Include rejected grasps (default: accepted only, as in Table I).
+    #[arg(long)]
+    all: bool,
+}
+
+#[derive(Default)]
+struct Group {
+    grasps: usize,
+    used: usize,
+    q1: f64,
+    pen: f64,
+    q: Vec<f32>,
+}
+
+pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
+    let ds = Dataset::open(&a.dataset)?;
+    let snap = ds.latest()?;
+    let metric_tables: Vec<(&String, &crate::store::TableEntry)> = snap
+        .tables
+        .iter()
+        .filter(|(_, t)| t.schema == "metrics")
+        .collect();
+    if metric_tables.is_empty() {
+        return Err(StoreError::UnknownTable {
+            dataset: a.dataset.clone(),
+            table: "metrics".into(),
+            known: snap.table_names().join(", "),
+        }
+        .into());
+    }
+    ds.check_files_quick(metric_tables.iter().map(|(_, t)| *t))?;
+    let mut out = std::io::stdout().lock();
+    writeln!(
+        out,
+        "dataset {} (snapshot {}){}",
+        a.dataset.display(),
+        snap.id,
+        if a.all { "" } else { ", accepted grasps" }
+    )?;
+    writeln!(
+        out,
+        "{:<12} {:<17} {:>8} {:>8} {:>8} {:>8} {:>8} {:>10} {:>8}",
+        "source", "split", "grasps", "used", "Q1", "PN mm", "Div deg", "time s/g", "success"
+    )?;
+    for (dir, entry) in metric_tables {
+        let Some(stage) = snap.stages.get(&entry.stage) else {
+            continue;
+        };
+        // The grasps behind the metrics: their joint values and the time that made them.
+        let grasps_dir = stage.inputs.get("grasps").map(|i| i.table.clone());
+        let mut q_by_id: BTreeMap<u64, Vec<f32>> = BTreeMap::new();
+        let mut time_per_grasp = None;
+        if let Some(gd) = &grasps_dir
+            && let Some(g) = snap.tables.get(gd)
+        {
+            ds.check_files_quick([g])?;
+            let files: Vec<(PathBuf, u64)> = g
+                .files
+                .iter()
+                .map(|f| (ds.root().join(&f.path), f.rows))
+                .collect();
+            for b in read_parquet_files(&files, None)? {
+                let ids = b
+                    .column_by_name("grasp_id")
+                    .and_then(|c| c.as_any().downcast_ref::<UInt64Array>().cloned());
+                let q = b
+                    .column_by_name("q")
+                    .and_then(|c| c.as_any().downcast_ref::<FixedSizeListArray>().cloned());
+                if let (Some(ids), Some(q)) = (ids, q) {
+                    let n = q.value_length() as usize;
+                    let vals = q.values().as_any().downcast_ref::<Float32Array>().cloned();
+                    if let Some(vals) = vals {
+                        for i in 0..b.num_rows() {
+                            q_by_id
+                                .insert(ids.value(i), vals.values()[i * n..(i + 1) * n].to_vec());
+                        }
+                    }
+                }
+            }
+            // Time: the stage that synthesized (or generated) the grasps, upstream of any filter.
+            let mut t = snap.stages.get(&g.stage);
+            if let Some(rec) = t
+                && rec.kind == "filter"
+                && let Some(up) = rec
+                    .inputs
+                    .get("grasps")
+                    .and_then(|i| snap.tables.get(&i.table))
+            {
+                t = snap.stages.get(&up.stage);
+            }
+            if let Some(rec) = t
+                && g.rows > 0
+            {
+                time_per_grasp = Some(rec.cpu_ms as f64 / 1000.0 / g.rows as f64);
+            }
+        }
+        let files: Vec<(PathBuf, u64)> = entry
+            .files
+            .iter()
+            .map(|f| (ds.root().join(&f.path), f.rows))
+            .collect();
+        let mut groups: BTreeMap<(String, String), Group> = BTreeMap::new();
+        for b in read_parquet_files(&files, None)? {
+            let s = |name: &str| {
+                b.column_by_name(name)
+                    .and_then(|c| c.as_any().downcast_ref::<StringArray>().cloned())
+            };
+            let (Some(source), Some(split)) = (s("source"), s("split")) else {
+                continue;
+            };
+            let ids = b
+                .column_by_name("grasp_id")
+                .and_then(|c| c.as_any().downcast_ref::<UInt64Array>().cloned());
+            let acc = b
+                .column_by_name("accepted")
+                .and_then(|c| c.as_any().downcast_ref::<BooleanArray>().cloned());
+            let f = |name: &str| {
+                b.column_by_name(name)
+                    .and_then(|c| c.as_any().downcast_ref::<Float32Array>().cloned())
+            };
+            let (Some(ids), Some(acc), Some(q1), Some(pen)) = (ids, acc, f("q1"), f("pen_mm"))
+            else {
+                continue;
+            };
+            for i in 0..b.num_rows() {
+                let g = groups
+                    .entry((source.value(i).to_string(), split.value(i).to_string()))
+                    .or_default();
+                g.grasps += 1;
+                if !a.all && !acc.value(i) {
+                    continue;
+                }
+                g.used += 1;
+                g.q1 += f64::from(q1.value(i));
+                g.pen += f64::from(pen.value(i));
+                if let Some(q) = q_by_id.get(&ids.value(i)) {
+                    g.q.extend_from_slice(q);
+                }
+            }
+        }
+        let n_dof = q_by_id.values().next().map_or(0, Vec::len);
+        for ((source, split), g) in &groups {
+            let mean = |v: f64| {
+                if g.used > 0 {
+                    format!("{:.4}", v / g.used as f64)
+                } else {
+                    "-".into()
+                }
+            };
+            writeln!(
+                out,
+                "{:<12} {:<17} {:>8} {:>8} {:>8} {:>8} {:>8} {:>10} {:>8}",
+                source,
+                split,
+                g.grasps,
+                g.used,
+                mean(g.q1),
+                if g.used > 0 {
+                    format!("{:.2}", g.pen / g.used as f64)
+                } else {
+                    "-".into()
+                },
+                if g.used > 1 {
+                    format!("{:.2}", joint_diversity_deg(&g.q, n_dof))
+                } else {
+                    "-".into()
+                },
+                time_per_grasp.map_or("-".into(), |t| format!("{t:.3}")),
+                "-"
+            )?;
+        }
+        let _ = dir;
+    }
+    writeln!(
+        out,
+        "(Q1 and PN: means over the grasps used; Div: mean per-joint standard deviation; success: rollouts not run)"
+    )?;
+    Ok(ExitCode::SUCCESS)
+}

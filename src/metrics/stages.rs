@@ -1,0 +1,369 @@
+//! Stage kind `metrics`: Q1, penetration depth, contacts per object and contact ratio for
+//! every grasp of any grasps table (synthesized now; generated and refined later). It is
+//! keyed on its own code version and parameters, so changing a metric recomputes the
+//! metrics table and leaves the grasps table alone.
+
+use std::collections::{BTreeMap, HashMap};
+use std::sync::Arc;
+
+use arrow::array::{
+    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Int32Array, StringArray,
+    UInt64Array,
+};
+use arrow::record_batch::RecordBatch;
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::contacts::grasp_geometry;
+use super::q1::q1;
+use crate::object::{MAX_OBJECTS, load_object_defs};
+use crate::pipeline::{InputSlot, OutputDecl, ParamError, ShardContext, Stage, StageError};
+use crate::store::{SchemaSet, int32_vector_column, vector_column};
+use crate::synth::{HandSetup, PlacedBody, Scene, SynthParams};
+
+/// Stage kind `metrics`.
+pub struct MetricsStage;
+
+/// Parameters of `metrics`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MetricsParams {
+    /// The hand the grasps are for: `"shadow"` or a URDF path (as in `synthesize`).
+    pub hand: String,
+    /// Friction coefficient of the contact pyramids.
+    pub mu: f64,
+    /// Edges of each friction pyramid.
+    pub cone_edges: usize,
+    /// A hand point within this distance of an object (or inside it) is in contact (mm).
+    pub contact_threshold_mm: f64,
+    /// Hand surface points used for contacts and penetration.
+    pub pen_points: usize,
+    /// Object surface points tested against the hand for penetration.
+    pub object_points: usize,
+    /// An object counts as held when at least this many links touch it (contact ratio).
+    pub min_contacts: usize,
+    /// The `source` column (default: the name of the grasps table, e.g. filtered).
+    pub source: Option<String>,
+}
+
+impl Default for MetricsParams {
+    fn default() -> Self {
+        MetricsParams {
+            hand: "shadow".into(),
+            mu: 0.5,
+            cone_edges: 8,
+            contact_threshold_mm: 5.0,
+            pen_points: 1500,
+            object_points: 1024,
+            min_contacts: 2,
+            source: None,
+        }
+    }
+}
+
+impl MetricsParams {
+    fn hand_setup(&self) -> Result<Arc<HandSetup>, StageError> {
+        SynthParams {
+            hand: self.hand.clone(),
+            pen_points: self.pen_points,
+            ..Default::default()
+        }
+        .hand_setup()
+    }
+}
+
+/// One computed row.
+struct MetricRow {
+    q1: f64,
+    q1_objects: [f64; MAX_OBJECTS],
+    pen_mm: f64,
+    contacts: [i32; MAX_OBJECTS],
+    ratio: f64,
+}
+
+type Bodies = Vec<(u64, UnitQuaternion<f64>, Vector3<f64>)>;
+
+fn read_placements(ctx: &ShardContext<'_>) -> Result<HashMap<u64, Bodies>, StageError> {
+    let mut out = HashMap::new();
+    for b in ctx.input("placements")?.read_all()? {
+        let ids = col::<UInt64Array>(&b, "placement_id")?;
+        let n = col::<Int32Array>(&b, "n_objects")?;
+        let objs = col::<FixedSizeListArray>(&b, "object_ids")?;
+        let poses = col::<FixedSizeListArray>(&b, "poses")?;
+        let ov = objs
+            .values()
+            .as_any()
+            .downcast_ref::<UInt64Array>()
+            .ok_or_else(|| StageError::msg("placements.object_ids: not uint64"))?;
+        let pv = poses
+            .values()
+            .as_any()
+            .downcast_ref::<Float32Array>()
+            .ok_or_else(|| StageError::msg("placements.poses: not float32"))?;
+        for i in 0..b.num_rows() {
+            let bodies = (0..n.value(i) as usize)
+                .map(|j| {
+                    let f = |c: usize| f64::from(pv.value(i * 7 * MAX_OBJECTS + 7 * j + c));
+                    (
+                        ov.value(i * MAX_OBJECTS + j),
+                        UnitQuaternion::from_quaternion(Quaternion::new(f(3), f(4), f(5), f(6))),
+                        Vector3::new(f(0), f(1), f(2)),
+                    )
+                })
+                .collect();
+            out.insert(ids.value(i), bodies);
+        }
+    }
+    Ok(out)
+}
+
+fn col<'a, T: 'static>(b: &'a RecordBatch, name: &str) -> Result<&'a T, StageError> {
+    b.column_by_name(name)
+        .and_then(|c| c.as_any().downcast_ref::<T>())
+        .ok_or_else(|| StageError::msg(format!("input has no column {name} of the expected type")))
+}
+
+fn floats(b: &RecordBatch, name: &str) -> Result<(Vec<f32>, usize), StageError> {
+    let a = col::<FixedSizeListArray>(b, name)?;
+    let v = a
+        .values()
+        .as_any()
+        .downcast_ref::<Float32Array>()
+        .ok_or_else(|| StageError::msg(format!("{name}: not float32")))?;
+    Ok((v.values().to_vec(), a.value_length() as usize))
+}
+
+impl Stage for MetricsStage {
+    type Params = MetricsParams;
+    const KIND: &'static str = "metrics";
+    const CODE_VERSION: u32 = 1;
+    const ABOUT: &'static str =
+        "grasp metrics: Q1 (Ferrari-Canny), penetration depth, contacts per object";
+
+    fn inputs(&self) -> Vec<InputSlot> {
+        vec![
+            InputSlot {
+                name: "grasps",
+                schema: Some("grasps"),
+                required: true,
+            },
+            InputSlot {
+                name: "placements",
+                schema: Some("placements"),
+                required: true,
+            },
+            InputSlot {
+                name: "objects",
+                schema: Some("objects"),
+                required: true,
+            },
+        ]
+    }
+
+    fn outputs(&self, _: &MetricsParams) -> Vec<OutputDecl> {
+        vec![OutputDecl::new("metrics", "metrics")]
+    }
+
+    fn check(&self, p: &MetricsParams) -> Result<(), ParamError> {
+        if !(p.mu.is_finite() && p.mu >= 0.0) {
+            return Err(ParamError::new(
+                "mu",
+                format!("must be zero or positive, got {}", p.mu),
+            ));
+        }
+        if !(3..=64).contains(&p.cone_edges) {
+            return Err(ParamError::new("cone_edges", "must be in 3..=64"));
+        }
+        if !(p.contact_threshold_mm.is_finite() && p.contact_threshold_mm > 0.0) {
+            return Err(ParamError::new("contact_threshold_mm", "must be positive"));
+        }
+        if p.pen_points < 10 || p.object_points == 0 {
+            return Err(ParamError::new(
+                "pen_points",
+                "need at least 10 hand and 1 object points",
+            ));
+        }
+        SynthParams {
+            hand: p.hand.clone(),
+            ..Default::default()
+        }
+        .hand_model()
+        .map(|_| ())
+        .map_err(|e| ParamError::new("hand", e))
+    }
+
+    fn external_files(&self, p: &MetricsParams) -> Vec<std::path::PathBuf> {
+        crate::synth::SynthesizeStage.external_files(&SynthParams {
+            hand: p.hand.clone(),
+            ..Default::default()
+        })
+    }
+
+    fn run_shard(&self, p: &MetricsParams, ctx: &mut ShardContext<'_>) -> Result<(), StageError> {
+        // Only the objects this shard's placements use are compiled.
+        let objects: BTreeMap<u64, crate::object::StoredObject> =
+            load_object_defs(ctx, "objects")?.into_iter().collect();
+        let placements = read_placements(ctx)?;
+        let hand = p.hand_setup()?;
+        let input = ctx.input("grasps")?;
+        let source = p.source.clone().unwrap_or_else(|| input.table.clone());
+        let range = ctx
+            .shard
+            .rows
+            .clone()
+            .unwrap_or_else(|| ctx.shard.split(input.rows));
+        let batches = input.read_rows(range)?;
+        let mut scenes: HashMap<u64, Scene> = HashMap::new();
+        for b in &batches {
+            let pids = col::<UInt64Array>(b, "placement_id")?;
+            for i in 0..b.num_rows() {
+                let pid = pids.value(i);
+                if scenes.contains_key(&pid) {
+                    continue;
+                }
+                let bodies = placements.get(&pid).ok_or_else(|| {
+                    StageError::msg(format!(
+                        "grasp of placement {pid}, which the placements table lacks"
+                    ))
+                })?;
+                let scene = Scene {
+                    bodies: bodies
+                        .iter()
+                        .map(|(o, q, t)| {
+                            let m = objects
+                                .get(o)
+                                .ok_or_else(|| {
+                                    StageError::msg(format!(
+                                        "object {o} is not in the objects table"
+                                    ))
+                                })?
+                                .compile()?;
+                            Ok(PlacedBody::new(m, *q, *t, p.object_points))
+                        })
+                        .collect::<Result<_, StageError>>()?,
+                };
+                scenes.insert(pid, scene);
+            }
+        }
+        let threshold = p.contact_threshold_mm / 1000.0;
+        let schema = SchemaSet::builtin()
+            .get("metrics")
+            .expect("shipped schema")
+            .arrow_schema(&BTreeMap::new());
+        for b in &batches {
+            let n = b.num_rows();
+            let pids = col::<UInt64Array>(b, "placement_id")?;
+            let (pos, _) = floats(b, "wrist_pos")?;
+            let (rot, _) = floats(b, "wrist_rot")?;
+            let (q, n_dof) = floats(b, "q")?;
+            if n_dof != hand.model.dofs.len() {
+                return Err(StageError::msg(format!(
+                    "grasps have {n_dof} joint values, the hand {:?} has {} dofs (set params.hand)",
+                    hand.model.name,
+                    hand.model.dofs.len()
+                )));
+            }
+            let rows: Vec<MetricRow> = (0..n)
+                .into_par_iter()
+                .map(|i| {
+                    let scene = &scenes[&pids.value(i)];
+                    let mut state = Vec::with_capacity(9 + n_dof);
+                    state.extend(pos[3 * i..3 * i + 3].iter().map(|v| f64::from(*v)));
+                    state.extend(rot[6 * i..6 * i + 6].iter().map(|v| f64::from(*v)));
+                    state.extend(q[n_dof * i..n_dof * (i + 1)].iter().map(|v| f64::from(*v)));
+                    let mut ws = hand.model.workspace();
+                    hand.model.forward(&state, &mut ws);
+                    let g = grasp_geometry(&hand, scene, &ws, threshold);
+                    let mut q1_objects = [0.0; MAX_OBJECTS];
+                    let mut contacts = [0i32; MAX_OBJECTS];
+                    let mut held = 0;
+                    for (j, b) in scene.bodies.iter().enumerate() {
+                        q1_objects[j] = q1(&g.contacts[j], &b.centre, b.radius, p.mu, p.cone_edges);
+                        contacts[j] = g.contacts[j].len() as i32;
+                        if g.contacts[j].len() >= p.min_contacts {
+                            held += 1;
+                        }
+                    }
+                    let k = scene.bodies.len();
+                    MetricRow {
+                        q1: q1_objects[..k]
+                            .iter()
+                            .copied()
+                            .fold(f64::INFINITY, f64::min)
+                            .max(0.0),
+                        q1_objects,
+                        pen_mm: g.pen * 1000.0,
+                        contacts,
+                        ratio: held as f64 / k.max(1) as f64,
+                    }
+                })
+                .collect();
+            let accepted: Vec<bool> = match b
+                .column_by_name("accepted")
+                .and_then(|c| c.as_any().downcast_ref::<BooleanArray>())
+            {
+                Some(a) => (0..n).map(|i| a.value(i)).collect(),
+                None => vec![true; n],
+            };
+            let pass = |name: &str| -> Result<ArrayRef, StageError> {
+                b.column_by_name(name)
+                    .cloned()
+                    .ok_or_else(|| StageError::msg(format!("grasps has no column {name}")))
+            };
+            let columns: Vec<ArrayRef> = vec![
+                pass("grasp_id")?,
+                pass("placement_id")?,
+                pass("combo_id")?,
+                pass("n_objects")?,
+                pass("split")?,
+                Arc::new(StringArray::from(vec![source.as_str(); n])),
+                Arc::new(BooleanArray::from(accepted)),
+                Arc::new(Float32Array::from(
+                    rows.iter().map(|r| r.q1 as f32).collect::<Vec<_>>(),
+                )),
+                Arc::new(vector_column(
+                    rows.iter()
+                        .flat_map(|r| r.q1_objects.map(|v| v as f32))
+                        .collect(),
+                    MAX_OBJECTS,
+                )),
+                Arc::new(Float32Array::from(
+                    rows.iter().map(|r| r.pen_mm as f32).collect::<Vec<_>>(),
+                )),
+                Arc::new(int32_vector_column(
+                    rows.iter().flat_map(|r| r.contacts).collect(),
+                    MAX_OBJECTS,
+                )),
+                Arc::new(Float32Array::from(
+                    rows.iter().map(|r| r.ratio as f32).collect::<Vec<_>>(),
+                )),
+            ];
+            let batch = RecordBatch::try_new(Arc::new(schema.clone()), columns)
+                .map_err(|e| StageError::msg(format!("building a batch: {e}")))?;
+            ctx.write("metrics", &batch)?;
+        }
+        Ok(())
+    }
+}
+
+/// Q1 of a grasp from its state (for benchmarks and tools).
+pub fn grasp_q1(
+    hand: &HandSetup,
+    scene: &Scene,
+    state: &[f64],
+    mu: f64,
+    edges: usize,
+    threshold: f64,
+) -> (f64, f64) {
+    let mut ws = hand.model.workspace();
+    hand.model.forward(state, &mut ws);
+    let g = grasp_geometry(hand, scene, &ws, threshold);
+    let q = scene
+        .bodies
+        .iter()
+        .enumerate()
+        .map(|(j, b)| q1(&g.contacts[j], &b.centre, b.radius, mu, edges))
+        .fold(f64::INFINITY, f64::min);
+    (q.max(0.0), g.pen)
+}

@@ -1,0 +1,392 @@
+//! Metrics: Q1 on configurations with known values and against qhull (scipy), PN of a hand
+//! pressed into a box, the metrics stage recomputed alone, the report.
+
+use std::path::Path;
+use std::process::Command;
+use std::sync::Arc;
+
+use multigrasp::metrics::{Contact, contact_wrenches, grasp_geometry, inscribed_radius, q1};
+use multigrasp::object::{CompileOptions, ObjectDef, ObjectSplit, ShapeSpec};
+use multigrasp::pipeline::{
+    InputSlot, OutputDecl, ParamError, Registry, RunOptions, ShardContext, Stage, StageError,
+};
+use multigrasp::synth::{HandSetup, PlacedBody, Scene};
+use nalgebra::{UnitQuaternion, Vector3};
+
+use crate::common::*;
+
+fn sphere_contacts(dirs: &[Vector3<f64>], r: f64) -> Vec<Contact> {
+    dirs.iter()
+        .map(|d| {
+            let n = d.normalize();
+            Contact {
+                pos: n * r,
+                normal: n,
+            }
+        })
+        .collect()
+}
+
+fn axes() -> Vec<Vector3<f64>> {
+    vec![
+        Vector3::x(),
+        -Vector3::x(),
+        Vector3::y(),
+        -Vector3::y(),
+        Vector3::z(),
+        -Vector3::z(),
+    ]
+}
+
+/// Q1 by brute force: every D-subset spanning a hyperplane with all points on one side is a
+/// facet; the answer is the smallest facet distance (0 if the origin is outside).
+fn brute_force_q1(w: &[[f64; 6]]) -> f64 {
+    let n = w.len();
+    let mut best = f64::INFINITY;
+    let mut idx = [0usize; 6];
+    fn rec(w: &[[f64; 6]], start: usize, depth: usize, idx: &mut [usize; 6], best: &mut f64) {
+        if depth == 6 {
+            let base = nalgebra::Vector6::from_row_slice(&w[idx[0]]);
+            let m = nalgebra::Matrix6::from_fn(|r, c| {
+                if r < 5 {
+                    w[idx[r + 1]][c] - base[c]
+                } else {
+                    0.0
+                }
+            });
+            let svd = m.svd(false, true);
+            let vt = svd.v_t.unwrap();
+            let sv = svd.singular_values;
+            // The null vector: the right singular vector of the smallest singular value;
+            // the five differences must be independent (the next smallest is not zero).
+            let mut order: Vec<usize> = (0..6).collect();
+            order.sort_by(|&a, &b| sv[a].total_cmp(&sv[b]));
+            if sv[order[1]] < 1e-9 {
+                return;
+            }
+            let nrm = nalgebra::Vector6::from_iterator((0..6).map(|c| vt[(order[0], c)]));
+            let b = nrm.dot(&base);
+            let (mut above, mut below) = (false, false);
+            for p in w {
+                let s = nrm.dot(&nalgebra::Vector6::from_row_slice(p)) - b;
+                if s > 1e-9 {
+                    above = true;
+                }
+                if s < -1e-9 {
+                    below = true;
+                }
+            }
+            if above && below {
+                return;
+            }
+            // Outward normal points away from the points.
+            let dist = if below { b } else { -b };
+            *best = best.min(dist);
+            return;
+        }
+        for i in start..w.len() {
+            idx[depth] = i;
+            rec(w, i + 1, depth + 1, idx, best);
+        }
+    }
+    rec(w, 0, 0, &mut idx, &mut best);
+    let _ = n;
+    if best > 0.0 { best } else { 0.0 }
+}
+
+#[test]
+fn q1_known_configurations() {
+    let r = 0.03;
+    let c = Vector3::zeros();
+    // Frictionless contacts on a sphere cannot resist any torque: 0.
+    assert_eq!(q1(&sphere_contacts(&axes(), r), &c, r, 0.0, 8), 0.0);
+    // Two antipodal frictional contacts cannot resist torsion about their axis: 0.
+    assert_eq!(
+        q1(
+            &sphere_contacts(&[Vector3::x(), -Vector3::x()], r),
+            &c,
+            r,
+            0.5,
+            8
+        ),
+        0.0
+    );
+    // All contacts on one side: 0.
+    let one_side = [
+        Vector3::new(0.1, 0.0, 1.0),
+        Vector3::new(-0.1, 0.0, 1.0),
+        Vector3::new(0.0, 0.1, 1.0),
+    ];
+    assert_eq!(q1(&sphere_contacts(&one_side, r), &c, r, 0.5, 8), 0.0);
+    // Symmetric frictional contacts: positive, growing with friction, invariant under a
+    // rotation of the whole configuration.
+    let six = sphere_contacts(&axes(), r);
+    let q_lo = q1(&six, &c, r, 0.3, 8);
+    let q_hi = q1(&six, &c, r, 0.8, 8);
+    assert!(q_lo > 0.0 && q_hi > q_lo, "{q_lo} {q_hi}");
+    let rot = UnitQuaternion::from_euler_angles(0.3, -0.7, 1.1);
+    let turned: Vec<Contact> = six
+        .iter()
+        .map(|k| Contact {
+            pos: rot * k.pos,
+            normal: rot * k.normal,
+        })
+        .collect();
+    // Turning the pyramids' edges with the contacts keeps the set congruent only up to the
+    // tangent basis; with 16 edges the difference is small.
+    let (a, b) = (q1(&six, &c, r, 0.5, 16), q1(&turned, &c, r, 0.5, 16));
+    assert!((a - b).abs() < 0.02 * a, "{a} vs {b}");
+    // Against an independent brute-force facet enumeration on a small set (3 contacts x 4 edges).
+    let three = sphere_contacts(
+        &[
+            Vector3::new(1.0, 0.0, 0.2),
+            Vector3::new(-0.5, 0.86, 0.2),
+            Vector3::new(-0.5, -0.86, -0.3),
+        ],
+        r,
+    );
+    let mut closures = 0;
+    for mu in [0.3, 0.7, 1.2] {
+        let w = contact_wrenches(&three, &c, r, mu, 4);
+        let (ours, brute) = (inscribed_radius(&w), brute_force_q1(&w));
+        assert!((ours - brute).abs() < 1e-6, "mu {mu}: {ours} vs {brute}");
+        if brute > 0.0 {
+            closures += 1;
+        }
+    }
+    assert!(
+        closures >= 1,
+        "the brute-force check must see a force closure"
+    );
+    // A hull whose inradius is known exactly: the 6-D cross-polytope scaled by 2.
+    let mut cross = Vec::new();
+    for i in 0..6 {
+        for s in [2.0, -2.0] {
+            let mut p = [0.0; 6];
+            p[i] = s;
+            cross.push(p);
+        }
+    }
+    assert!((inscribed_radius(&cross) - 2.0 / 6f64.sqrt()).abs() < 1e-8);
+}
+
+const QHULL: &str = r#"
+import json, sys
+import numpy as np
+from scipy.spatial import ConvexHull
+sets = json.load(sys.stdin)
+out = []
+for pts in sets:
+    h = ConvexHull(np.array(pts))
+    d = -h.equations[:, -1]
+    out.append(float(d.min()) if d.min() > 0 else 0.0)
+print(json.dumps(out))
+"#;
+
+#[test]
+fn q1_agrees_with_qhull_within_1e_6() {
+    let r = 0.04;
+    let c = Vector3::new(0.0, 0.0, 0.01);
+    let mut rng = multigrasp::math::Rng::new(3);
+    let mut sets = Vec::new();
+    let mut ours = Vec::new();
+    for k in 0..40 {
+        // 4-6 contacts on a sphere about c, some in force closure and some not.
+        let n = 4 + k % 3;
+        let dirs: Vec<Vector3<f64>> = (0..n)
+            .map(|_| {
+                Vector3::new(
+                    rng.normal(),
+                    rng.normal(),
+                    rng.normal() + if k % 4 == 0 { 2.0 } else { 0.0 },
+                )
+            })
+            .collect();
+        let contacts: Vec<Contact> = sphere_contacts(&dirs, r)
+            .into_iter()
+            .map(|x| Contact {
+                pos: x.pos + c,
+                normal: x.normal,
+            })
+            .collect();
+        let w = contact_wrenches(&contacts, &c, r, 0.5, 8);
+        ours.push(inscribed_radius(&w));
+        sets.push(w.iter().map(|p| p.to_vec()).collect::<Vec<_>>());
+    }
+    let python = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
+    let mut child = Command::new(&python)
+        .args(["-c", QHULL])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    use std::io::Write;
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(serde_json::to_string(&sets).unwrap().as_bytes())
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "scipy's qhull failed (`pip install scipy`; .ci/run does it): {}",
+        stderr(&out)
+    );
+    let theirs: Vec<f64> = serde_json::from_slice(&out.stdout).unwrap();
+    let mut positive = 0;
+    for (i, (a, b)) in ours.iter().zip(&theirs).enumerate() {
+        assert!((a - b).abs() < 1e-6, "set {i}: ours {a} vs qhull {b}");
+        if *b > 0.0 {
+            positive += 1;
+        }
+    }
+    assert!(
+        (10..=35).contains(&positive),
+        "a mix of closures and not: {positive}"
+    );
+}
+
+#[test]
+fn pn_of_a_hand_pressed_into_a_box_is_the_depth() {
+    let hand = HandSetup::new(
+        multigrasp::hand::HandModel::shadow_for_synthesis(),
+        1500,
+        10,
+    );
+    let boxdef = ObjectDef {
+        name: "slab".into(),
+        shape: ShapeSpec::Box {
+            half_extents: [0.008, 0.015, 0.02],
+        },
+        density: 500.0,
+        scale: 1.0,
+        split: ObjectSplit::Train,
+    };
+    let m = Arc::new(
+        boxdef
+            .compile(Path::new("."), &CompileOptions::default())
+            .unwrap(),
+    );
+    // The box stands on the table, top at z = 0.04.
+    let scene = Scene {
+        bodies: vec![PlacedBody::new(
+            m,
+            UnitQuaternion::identity(),
+            Vector3::new(0.011, 0.0, 0.02),
+            4096,
+        )],
+    };
+    for depth in [0.001, 0.003, 0.006] {
+        // Palm frame -> world: x -> x, y -> z (so the palmar side -y faces down), z (the
+        // fingers) -> -y. The palm's palmar face (y = -0.011) sits `depth` below the box top,
+        // its centre over the box; the thumb and fingers stay clear of the box.
+        let rot = nalgebra::Matrix3::from_columns(&[Vector3::x(), Vector3::z(), -Vector3::y()]);
+        let target = Vector3::new(0.011, 0.0, 0.04 - depth);
+        let p = target - rot * Vector3::new(0.011, -0.011, 0.038);
+        let mut state = hand.model.zero_state();
+        state[..3].copy_from_slice(&[p.x, p.y, p.z]);
+        state[3..9].copy_from_slice(&multigrasp::hand::matrix_to_rot6d(&rot));
+        let mut ws = hand.model.workspace();
+        hand.model.forward(&state, &mut ws);
+        let g = grasp_geometry(&hand, &scene, &ws, 0.005);
+        assert!(
+            (g.pen - depth).abs() < 0.0001,
+            "depth {depth}: PN {:.4} mm",
+            g.pen * 1000.0
+        );
+        assert!(!g.contacts[0].is_empty());
+    }
+}
+
+/// The real metrics stage under a bumped version number.
+struct MetricsV2;
+
+impl Stage for MetricsV2 {
+    type Params = multigrasp::metrics::MetricsParams;
+    const KIND: &'static str = "metrics";
+    const CODE_VERSION: u32 = 2;
+    const ABOUT: &'static str = "metrics, version 2 (test)";
+    fn inputs(&self) -> Vec<InputSlot> {
+        multigrasp::metrics::MetricsStage.inputs()
+    }
+    fn outputs(&self, p: &Self::Params) -> Vec<OutputDecl> {
+        multigrasp::metrics::MetricsStage.outputs(p)
+    }
+    fn check(&self, p: &Self::Params) -> Result<(), ParamError> {
+        multigrasp::metrics::MetricsStage.check(p)
+    }
+    fn run_shard(&self, p: &Self::Params, ctx: &mut ShardContext<'_>) -> Result<(), StageError> {
+        multigrasp::metrics::MetricsStage.run_shard(p, ctx)
+    }
+}
+
+fn metrics_pipeline(ds: &Path, mu: f64) -> String {
+    format!(
+        "{}[[stage]]\nid = \"objects\"\nkind = \"objects\"\nparams = {{ names = [\"cube\", \"cylinder\"] }}\n\n\
+         [[stage]]\nid = \"placements\"\nkind = \"placements\"\ninputs = {{ objects = \"objects\" }}\n\
+         params = {{ combos = [[\"cube\", \"cylinder\"]], per_combo = 1 }}\n\n\
+         [[stage]]\nid = \"synth\"\nkind = \"synthesize\"\ninputs = {{ placements = \"placements\", objects = \"objects\" }}\n\
+         params = {{ proposals = 6, steps = 1500, mala_steps = 1200 }}\n\n\
+         [[stage]]\nid = \"filter\"\nkind = \"filter\"\ninputs = {{ grasps = \"synth\" }}\n\n\
+         [[stage]]\nid = \"metrics\"\nkind = \"metrics\"\ninputs = {{ grasps = \"filter\", placements = \"placements\", objects = \"objects\" }}\n\
+         params = {{ mu = {mu} }}\n",
+        header("met", ds, 2)
+    )
+}
+
+#[test]
+fn a_metric_change_recomputes_the_metrics_table_only() {
+    let s = Scratch::new("metricsinc");
+    let ds = s.join("ds");
+    let file = write_pipeline(&s.path, "m", &metrics_pipeline(&ds, 0.5));
+    let p = load(&file, &Registry::builtin());
+    let (sum, _) = run_in_process(&p, &RunOptions::default());
+    assert_eq!(
+        sum.ran,
+        ["objects", "placements", "synth", "filter", "metrics"]
+    );
+    let d = multigrasp::store::Dataset::open(&ds).unwrap();
+    let grasps_version = d.latest().unwrap().tables["grasps"].version.clone();
+    // Version bump of the metrics kind: metrics alone, and the event log says so.
+    let mut reg = Registry::builtin();
+    reg.register(MetricsV2);
+    let p2 = load(&file, &reg);
+    let (sum, ev) = run_in_process(&p2, &RunOptions::default());
+    assert_eq!(started(&ev), ["metrics"]);
+    assert_eq!(skipped(&ev), ["objects", "placements", "synth", "filter"]);
+    let log = std::fs::read_to_string(&sum.log).unwrap();
+    assert!(log.contains("\"reasons\":[\"code: v1 -> v2\"]"), "{log}");
+    // A metric parameter: metrics alone again.
+    let file = write_pipeline(&s.path, "m", &metrics_pipeline(&ds, 0.8));
+    let (_, ev) = run_in_process(&load(&file, &reg), &RunOptions::default());
+    assert_eq!(started(&ev), ["metrics"]);
+    let snap = d.latest().unwrap();
+    assert_eq!(
+        snap.tables["grasps"].version, grasps_version,
+        "grasps untouched"
+    );
+    assert_eq!(snap.tables["metrics"].rows, 6);
+    // The report prints Table I's columns for it.
+    let out = cli(&s.path, &["report", ds.to_str().unwrap(), "--all"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let text = stdout(&out);
+    assert!(
+        text.contains("Q1")
+            && text.contains("PN mm")
+            && text.contains("Div deg")
+            && text.contains("time s/g"),
+        "{text}"
+    );
+    let row = text
+        .lines()
+        .find(|l| l.starts_with("filtered"))
+        .unwrap_or_else(|| panic!("{text}"));
+    let cols: Vec<&str> = row.split_whitespace().collect();
+    assert_eq!(cols[2], "6", "{row}");
+    assert!(
+        cols[7].parse::<f64>().unwrap() > 0.0,
+        "time per grasp: {row}"
+    );
+}
