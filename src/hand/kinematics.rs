@@ -80,6 +80,68 @@ impl HandModel {
     }
 }
 
+impl HandModel {
+    /// World positions of a point set for a batch of states (`states` holds `n` states of
+    /// `state_len` numbers each; `out` gets `n * set.len()` points, state by state), on the
+    /// rayon pool; one workspace per worker, no allocation per state.
+    pub fn points_batch(&self, states: &[f64], set: &PointSet, out: &mut [[f64; 3]]) {
+        use rayon::prelude::*;
+        let len = self.state_len();
+        assert_eq!(states.len() % len, 0, "whole states");
+        assert_eq!(
+            out.len(),
+            states.len() / len * set.len(),
+            "one point per state and point"
+        );
+        if set.is_empty() {
+            return;
+        }
+        out.par_chunks_mut(set.len())
+            .zip(states.par_chunks(len))
+            .for_each_init(
+                || self.workspace(),
+                |ws, (o, s)| {
+                    self.forward(s, ws);
+                    ws.transform(set, o);
+                },
+            );
+    }
+
+    /// Gradients for a batch of states: `grad_points(i, world, grad)` fills dE/dx of state
+    /// `i`'s points; `out` gets each state's dE/d(state) (same layout as `states`).
+    pub fn gradient_batch(
+        &self,
+        states: &[f64],
+        set: &PointSet,
+        grad_points: &(dyn Fn(usize, &[[f64; 3]], &mut [[f64; 3]]) + Sync),
+        out: &mut [f64],
+    ) {
+        use rayon::prelude::*;
+        let len = self.state_len();
+        assert_eq!(states.len(), out.len(), "one gradient per state");
+        out.par_chunks_mut(len)
+            .zip(states.par_chunks(len))
+            .enumerate()
+            .for_each_init(
+                || {
+                    (
+                        self.workspace(),
+                        vec![[0.0; 3]; set.len()],
+                        vec![[0.0; 3]; set.len()],
+                    )
+                },
+                |(ws, x, g), (i, (o, s))| {
+                    self.forward(s, ws);
+                    ws.transform(set, x);
+                    grad_points(i, x, g);
+                    ws.accumulate(set, x, g);
+                    o.iter_mut().for_each(|v| *v = 0.0);
+                    ws.gradient(self, o);
+                },
+            );
+    }
+}
+
 impl Workspace {
     /// Zeroes the force and torque accumulators.
     pub fn clear_gradient(&mut self) {

@@ -6,7 +6,7 @@
 //! - `mesh`: OBJ/STL loading, watertightness and orientation checks, exact mesh distance;
 //! - `sdf`: voxel grids with trilinear value and gradient (meshes are queried through them);
 //! - `model`: an object compiled with volume, mass, centre, radius, samples, rest poses;
-//! - `rest`: stable resting poses from the convex hull;
+//! - `rest`: stable resting poses, in closed form for primitives, from the convex hull else;
 //! - `catalog`: the default objects and the held-out geometries;
 //! - `placement`: combinations, placements without overlap, splits;
 //! - `stages`: stage kinds `objects` and `placements`.
@@ -24,7 +24,7 @@ pub use catalog::{default_held_out_pairs, default_objects, held_out_objects};
 pub use mesh::{MeshReport, TriMesh, icosphere, read_mesh_file};
 pub use model::{CompileOptions, ObjectDef, ObjectModel, ObjectSplit, integrate, surface_samples};
 pub use placement::{PlacedObject, multisets, place, split_of, too_close};
-pub use rest::{Hull, RestPose, convex_hull, rest_poses};
+pub use rest::{Hull, RestPose, analytic_rest_poses, convex_hull, rest_poses};
 pub use sdf::VoxelGrid;
 pub use shapes::{Sdf, ShapeSpec};
 pub use stages::{

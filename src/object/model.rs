@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use super::ObjectError;
 use super::mesh::{MeshReport, TriMesh, read_mesh_file};
-use super::rest::{RestPose, rest_poses};
+use super::rest::{RestPose, analytic_rest_poses, rest_poses};
 use super::sdf::VoxelGrid;
 use super::shapes::{Sdf, ShapeSpec};
 use crate::hand::rpy_to_matrix;
@@ -170,13 +170,17 @@ impl ObjectDef {
             Some(m) => m.vertices.iter().map(|v| v * self.scale).collect(),
             None => surface.iter().map(|(p, _)| *p).collect(),
         };
-        // Meshes rest on a vertex (exact); analytic shapes are refined on their exact SDF.
-        let rest = rest_poses(
-            &hull_points,
-            &surface,
-            &centre,
-            single_mesh.is_none().then_some(&sdf),
-        );
+        // Primitives rest in closed form; composites and meshes on their convex hull (meshes
+        // on a vertex, exactly; composites refined on their SDF).
+        let rest = match analytic_rest_poses(&self.shape, self.scale) {
+            Some(r) => r,
+            None => rest_poses(
+                &hull_points,
+                &surface,
+                &centre,
+                single_mesh.is_none().then_some(&sdf),
+            ),
+        };
         if rest.is_empty() {
             return Err(ObjectError::Invalid {
                 object: self.name.clone(),

@@ -1,4 +1,6 @@
-//! Stable resting poses on a table: quasi-static stability on the faces of the convex hull.
+//! Stable resting poses on a table. Single primitives have closed forms
+//! ([`analytic_rest_poses`]); composites and meshes use quasi-static stability on the faces
+//! of the convex hull:
 //!
 //! With the centre of mass c, the height of c above the table when the object rests with
 //! "down" direction u is the support function h(u) = max over hull points of (v - c) . u.
@@ -472,4 +474,102 @@ fn merge_faces(hull: &Hull, tol: f64) -> Vec<Face> {
         });
     }
     faces
+}
+
+/// Resting poses of a single primitive in closed form: flat faces, the shortest axis of an
+/// ellipsoid, the side of a cylinder or cone. Weights follow the resting face's area (the
+/// two poles of an ellipsoid, the flat sides of a torus: equal halves). `None` for
+/// composites and meshes.
+pub fn analytic_rest_poses(shape: &super::shapes::ShapeSpec, scale: f64) -> Option<Vec<RestPose>> {
+    use super::shapes::ShapeSpec as S;
+    use std::f64::consts::PI;
+    let axes = [Vector3::x(), Vector3::y(), Vector3::z()];
+    // (down direction, height, area weight, margin), object units.
+    let mut raw: Vec<(Vector3<f64>, f64, f64, f64)> = Vec::new();
+    let smallest = |r: &[f64; 3]| {
+        (0..3)
+            .min_by(|&a, &b| r[a].total_cmp(&r[b]))
+            .expect("three")
+    };
+    match shape {
+        S::Sphere { radius } => raw.push((-Vector3::z(), *radius, 1.0, 0.0)),
+        S::Box { half_extents: h }
+        | S::RoundedBox {
+            half_extents: h, ..
+        } => {
+            let round = match shape {
+                S::RoundedBox { radius, .. } => *radius,
+                _ => 0.0,
+            };
+            for k in 0..3 {
+                let (u, v) = ((k + 1) % 3, (k + 2) % 3);
+                let area = 4.0 * (h[u] - round) * (h[v] - round);
+                let margin = (h[u] - round).min(h[v] - round);
+                for s in [1.0, -1.0] {
+                    raw.push((axes[k] * s, h[k], area, margin));
+                }
+            }
+        }
+        S::Cylinder { radius, height } => {
+            let end = PI * radius * radius;
+            raw.push((-Vector3::z(), height / 2.0, end, *radius));
+            raw.push((Vector3::z(), height / 2.0, end, *radius));
+            raw.push((Vector3::x(), *radius, 2.0 * PI * radius * height, 0.0));
+        }
+        S::Capsule { radius, .. } => raw.push((Vector3::x(), *radius, 1.0, 0.0)),
+        S::Ellipsoid { radii } => {
+            let k = smallest(radii);
+            raw.push((axes[k], radii[k], 1.0, 0.0));
+            raw.push((-axes[k], radii[k], 1.0, 0.0));
+        }
+        S::Torus { major, minor } => {
+            raw.push((-Vector3::z(), *minor, 1.0, *major));
+            raw.push((Vector3::z(), *minor, 1.0, *major));
+        }
+        S::Cone {
+            radius,
+            height,
+            top_radius,
+        } => {
+            let hh = height / 2.0;
+            raw.push((-Vector3::z(), hh, PI * radius * radius, *radius));
+            if *top_radius > 0.0 {
+                raw.push((Vector3::z(), hh, PI * top_radius * top_radius, *top_radius));
+            }
+            // The side: outward normal of the slanted edge in (rho, z), at azimuth 0.
+            let n = Vector3::new(2.0 * hh, 0.0, radius - top_radius).normalize();
+            let h = radius * n.x - hh * n.z;
+            let slant = ((radius - top_radius).powi(2) + height * height).sqrt();
+            raw.push((n, h, PI * (radius + top_radius) * slant, 0.0));
+        }
+        S::Superquadric { radii, e1, e2 } => {
+            if *e1 < 1.0 && *e2 < 1.0 {
+                for k in 0..3 {
+                    let (u, v) = ((k + 1) % 3, (k + 2) % 3);
+                    for s in [1.0, -1.0] {
+                        raw.push((axes[k] * s, radii[k], radii[u] * radii[v], 0.0));
+                    }
+                }
+            } else {
+                let k = smallest(radii);
+                raw.push((axes[k], radii[k], 1.0, 0.0));
+                raw.push((-axes[k], radii[k], 1.0, 0.0));
+            }
+        }
+        S::Scale { factor, shape } => return analytic_rest_poses(shape, scale * factor),
+        _ => return None,
+    }
+    let total: f64 = raw.iter().map(|r| r.2).sum();
+    Some(
+        raw.into_iter()
+            .map(|(down, h, w, m)| RestPose {
+                rotation: UnitQuaternion::rotation_between(&down, &-Vector3::z()).unwrap_or_else(
+                    || UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
+                ),
+                height: h * scale,
+                weight: w / total,
+                margin: m * scale,
+            })
+            .collect(),
+    )
 }

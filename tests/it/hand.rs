@@ -519,3 +519,37 @@ fn bad_urdfs_name_the_joint_or_link() {
         stderr(&out)
     );
 }
+
+#[test]
+fn batched_kinematics_match_one_state_at_a_time() {
+    let m = HandModel::shadow_for_synthesis();
+    let pts = m.penetration_points(300);
+    let mut rng = Rng::new(21);
+    let n = 37;
+    let states: Vec<f64> = (0..n).flat_map(|_| random_state(&m, &mut rng)).collect();
+    let mut batch = vec![[0.0; 3]; n * pts.len()];
+    m.points_batch(&states, &pts, &mut batch);
+    let target = [0.01, 0.02, 0.03];
+    let grad_points = |_: usize, x: &[[f64; 3]], g: &mut [[f64; 3]]| {
+        for (gi, xi) in g.iter_mut().zip(x) {
+            *gi = std::array::from_fn(|k| xi[k] - target[k]);
+        }
+    };
+    let mut grads = vec![0.0; states.len()];
+    m.gradient_batch(&states, &pts, &grad_points, &mut grads);
+    let mut ws = m.workspace();
+    let len = m.state_len();
+    for i in 0..n {
+        let s = &states[i * len..(i + 1) * len];
+        m.forward(s, &mut ws);
+        let mut x = vec![[0.0; 3]; pts.len()];
+        ws.transform(&pts, &mut x);
+        assert_eq!(&batch[i * pts.len()..(i + 1) * pts.len()], &x[..]);
+        let mut g = vec![[0.0; 3]; pts.len()];
+        grad_points(i, &x, &mut g);
+        ws.accumulate(&pts, &x, &g);
+        let mut one = vec![0.0; len];
+        ws.gradient(&m, &mut one);
+        assert_eq!(&grads[i * len..(i + 1) * len], &one[..]);
+    }
+}

@@ -733,3 +733,93 @@ fn a_mesh_object_goes_through_the_stages_and_its_file_is_tracked() {
         stdout(&out)
     );
 }
+
+#[test]
+fn primitives_rest_in_closed_form_as_the_hull_method_finds() {
+    use multigrasp::object::{analytic_rest_poses, rest_poses};
+    for (shape, poses) in [
+        (
+            ShapeSpec::Box {
+                half_extents: [0.02, 0.03, 0.015],
+            },
+            6,
+        ),
+        (
+            ShapeSpec::Cylinder {
+                radius: 0.02,
+                height: 0.06,
+            },
+            3,
+        ),
+        (
+            ShapeSpec::Ellipsoid {
+                radii: [0.03, 0.04, 0.015],
+            },
+            2,
+        ),
+        (
+            ShapeSpec::Torus {
+                major: 0.03,
+                minor: 0.01,
+            },
+            2,
+        ),
+        (
+            ShapeSpec::Cone {
+                radius: 0.03,
+                height: 0.05,
+                top_radius: 0.0,
+            },
+            2,
+        ),
+    ] {
+        let def = ObjectDef {
+            name: "p".into(),
+            shape: shape.clone(),
+            density: 500.0,
+            scale: 1.0,
+            split: ObjectSplit::Train,
+        };
+        let m = def
+            .compile(Path::new("."), &CompileOptions::default())
+            .unwrap();
+        let analytic = analytic_rest_poses(&shape, 1.0).unwrap();
+        assert_eq!(analytic.len(), poses, "{shape:?}");
+        assert_eq!(m.rest, analytic, "the object uses the closed form");
+        assert!((analytic.iter().map(|r| r.weight).sum::<f64>() - 1.0).abs() < 1e-12);
+        // Each closed-form pose rests exactly on the table: lowest surface point at z = 0.
+        for r in &analytic {
+            let lowest = m
+                .surface
+                .iter()
+                .map(|(p, _)| (r.rotation * p).z + r.height)
+                .fold(f64::INFINITY, f64::min);
+            assert!(
+                lowest > -1e-9 && lowest < 0.0005,
+                "{shape:?}: lowest {lowest}"
+            );
+        }
+        // The hull method finds the same resting directions (the rolling cylinder and cone
+        // give several azimuths of one lying pose, and weights differ).
+        let hull: Vec<Vector3<f64>> = m.surface.iter().map(|(p, _)| *p).collect();
+        let found = rest_poses(&hull, &m.surface, &m.centre, Some(&m.sdf));
+        for f in &found {
+            let down = f.rotation.inverse() * -Vector3::z();
+            // Shapes of revolution about z: any azimuth of a resting direction rests alike.
+            let revolved = matches!(
+                shape,
+                ShapeSpec::Cylinder { .. } | ShapeSpec::Cone { .. } | ShapeSpec::Torus { .. }
+            );
+            let matched = analytic.iter().any(|a| {
+                let ad = a.rotation.inverse() * -Vector3::z();
+                let same = ad.dot(&down) > 0.999 || (revolved && (ad.z - down.z).abs() < 0.02);
+                same && (a.height - f.height).abs() < 0.0005
+            });
+            assert!(
+                matched,
+                "{shape:?}: hull pose down {down:?} h {} not in the closed form",
+                f.height
+            );
+        }
+    }
+}
