@@ -80,6 +80,9 @@ impl HandModel {
     }
 }
 
+/// Fills dE/dx (third argument) of state `i`'s world points (second argument).
+pub type PointGradient<'a> = dyn Fn(usize, &[[f64; 3]], &mut [[f64; 3]]) + Sync + 'a;
+
 impl HandModel {
     /// World positions of a point set for a batch of states (`states` holds `n` states of
     /// `state_len` numbers each; `out` gets `n * set.len()` points, state by state), on the
@@ -113,7 +116,7 @@ impl HandModel {
         &self,
         states: &[f64],
         set: &PointSet,
-        grad_points: &(dyn Fn(usize, &[[f64; 3]], &mut [[f64; 3]]) + Sync),
+        grad_points: &PointGradient<'_>,
         out: &mut [f64],
     ) {
         use rayon::prelude::*;

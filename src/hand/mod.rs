@@ -26,7 +26,7 @@ mod urdf;
 
 pub use distance::HandDistance;
 pub use geometry::{Primitive, Shape, SurfacePoint, apportion, fibonacci_sphere};
-pub use kinematics::Workspace;
+pub use kinematics::{PointGradient, Workspace};
 pub use model::{
     Dof, Drive, HandModel, HandOptions, Joint, JointKind, KeypointDef, Link, MimicMode,
 };
