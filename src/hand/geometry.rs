@@ -331,7 +331,12 @@ fn sunflower_disk(n: usize, r: f64) -> Vec<(f64, f64)> {
 }
 
 /// A near-square grid of `n` points on one face of a box.
-fn box_face_grid(half: &[f64; 3], axis: usize, sign: f64, n: usize) -> Vec<SurfacePoint> {
+pub(crate) fn box_face_grid(
+    half: &[f64; 3],
+    axis: usize,
+    sign: f64,
+    n: usize,
+) -> Vec<SurfacePoint> {
     let (u, v) = other_axes(axis);
     let (wu, wv) = (2.0 * half[u], 2.0 * half[v]);
     let mut out = Vec::with_capacity(n);

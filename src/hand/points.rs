@@ -180,31 +180,12 @@ fn palmar_samples(shape: &Shape, palmar: &Vector3<f64>, n: usize) -> Vec<Surface
             }
         }
         Shape::Box { half } => {
-            // The face whose normal is closest to the palmar direction.
+            // A near-square grid on the face whose normal is closest to the palmar direction.
             let axis = (0..3)
                 .max_by(|&a, &b| palmar[a].abs().total_cmp(&palmar[b].abs()))
                 .unwrap_or(1);
             let sign = if palmar[axis] >= 0.0 { 1.0 } else { -1.0 };
-            // A near-square grid of n on that face.
-            let (u, v) = match axis {
-                0 => (1, 2),
-                1 => (0, 2),
-                _ => (0, 1),
-            };
-            let cols = ((n as f64 * half[u] / half[v]).sqrt().round() as usize).clamp(1, n);
-            let rows = n.div_ceil(cols);
-            let mut normal = Vector3::zeros();
-            normal[axis] = sign;
-            for r in 0..rows {
-                let in_row = if r + 1 == rows { n - cols * r } else { cols };
-                for c in 0..in_row {
-                    let mut p = Vector3::zeros();
-                    p[axis] = sign * half[axis];
-                    p[u] = -half[u] + 2.0 * half[u] * (c as f64 + 0.5) / in_row as f64;
-                    p[v] = -half[v] + 2.0 * half[v] * (r as f64 + 0.5) / rows as f64;
-                    out.push(SurfacePoint { pos: p, normal });
-                }
-            }
+            out.extend(super::geometry::box_face_grid(&half, axis, sign, n));
         }
     }
     out

@@ -7,17 +7,16 @@ use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
 
 use arrow::array::{
-    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Int32Array, StringArray,
-    UInt64Array,
+    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, StringArray, UInt64Array,
 };
 use arrow::record_batch::RecordBatch;
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use nalgebra::{UnitQuaternion, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::contacts::grasp_geometry;
 use super::q1::q1;
-use crate::object::{MAX_OBJECTS, load_object_defs};
+use crate::object::{MAX_OBJECTS, decode_placements, load_object_defs};
 use crate::pipeline::{InputSlot, OutputDecl, ParamError, ShardContext, Stage, StageError};
 use crate::store::{SchemaSet, int32_vector_column, vector_column};
 use crate::synth::{HandSetup, PlacedBody, Scene, SynthParams};
@@ -87,32 +86,8 @@ type Bodies = Vec<(u64, UnitQuaternion<f64>, Vector3<f64>)>;
 fn read_placements(ctx: &ShardContext<'_>) -> Result<HashMap<u64, Bodies>, StageError> {
     let mut out = HashMap::new();
     for b in ctx.input("placements")?.read_all()? {
-        let ids = col::<UInt64Array>(&b, "placement_id")?;
-        let n = col::<Int32Array>(&b, "n_objects")?;
-        let objs = col::<FixedSizeListArray>(&b, "object_ids")?;
-        let poses = col::<FixedSizeListArray>(&b, "poses")?;
-        let ov = objs
-            .values()
-            .as_any()
-            .downcast_ref::<UInt64Array>()
-            .ok_or_else(|| StageError::msg("placements.object_ids: not uint64"))?;
-        let pv = poses
-            .values()
-            .as_any()
-            .downcast_ref::<Float32Array>()
-            .ok_or_else(|| StageError::msg("placements.poses: not float32"))?;
-        for i in 0..b.num_rows() {
-            let bodies = (0..n.value(i) as usize)
-                .map(|j| {
-                    let f = |c: usize| f64::from(pv.value(i * 7 * MAX_OBJECTS + 7 * j + c));
-                    (
-                        ov.value(i * MAX_OBJECTS + j),
-                        UnitQuaternion::from_quaternion(Quaternion::new(f(3), f(4), f(5), f(6))),
-                        Vector3::new(f(0), f(1), f(2)),
-                    )
-                })
-                .collect();
-            out.insert(ids.value(i), bodies);
+        for pl in decode_placements(&b)? {
+            out.insert(pl.id, pl.bodies);
         }
     }
     Ok(out)

@@ -28,8 +28,9 @@ pub use rest::{Hull, RestPose, analytic_rest_poses, convex_hull, rest_poses};
 pub use sdf::VoxelGrid;
 pub use shapes::{Sdf, ShapeSpec};
 pub use stages::{
-    Catalog, MAX_OBJECTS, ObjectsParams, ObjectsStage, PlacementsParams, PlacementsStage,
-    StoredObject, content_id, load_object_defs, load_objects, object_point_cloud,
+    Catalog, MAX_OBJECTS, ObjectsParams, ObjectsStage, PlacementRow, PlacementsParams,
+    PlacementsStage, StoredObject, content_id, decode_placements, load_object_defs, load_objects,
+    object_point_cloud,
 };
 
 use std::path::PathBuf;

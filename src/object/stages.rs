@@ -753,3 +753,62 @@ struct PlacementRows {
     split: Vec<&'static str>,
     seed: Vec<u64>,
 }
+
+/// One row of a placements table, decoded.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlacementRow {
+    /// Placement id.
+    pub id: u64,
+    /// Combination id (`cube+pear`).
+    pub combo: String,
+    /// Split.
+    pub split: String,
+    /// Index of the placement within its combination.
+    pub index: usize,
+    /// Objects: id, rotation, position of the object frame.
+    pub bodies: Vec<(u64, nalgebra::UnitQuaternion<f64>, nalgebra::Vector3<f64>)>,
+}
+
+/// Decodes a batch of a placements table.
+pub fn decode_placements(b: &RecordBatch) -> Result<Vec<PlacementRow>, StageError> {
+    let ids = column::<UInt64Array>(b, "placement_id")?;
+    let combo = column::<StringArray>(b, "combo_id")?;
+    let n = column::<Int32Array>(b, "n_objects")?;
+    let index = column::<Int32Array>(b, "index")?;
+    let split = column::<StringArray>(b, "split")?;
+    let objs = column::<arrow::array::FixedSizeListArray>(b, "object_ids")?;
+    let poses = column::<arrow::array::FixedSizeListArray>(b, "poses")?;
+    let ov = objs
+        .values()
+        .as_any()
+        .downcast_ref::<UInt64Array>()
+        .ok_or_else(|| StageError::msg("placements.object_ids: not uint64"))?;
+    let pv = poses
+        .values()
+        .as_any()
+        .downcast_ref::<Float32Array>()
+        .ok_or_else(|| StageError::msg("placements.poses: not float32"))?;
+    Ok((0..b.num_rows())
+        .map(|i| PlacementRow {
+            id: ids.value(i),
+            combo: combo.value(i).to_string(),
+            split: split.value(i).to_string(),
+            index: index.value(i) as usize,
+            bodies: (0..n.value(i) as usize)
+                .map(|j| {
+                    let f = |c: usize| f64::from(pv.value(i * 7 * MAX_OBJECTS + 7 * j + c));
+                    (
+                        ov.value(i * MAX_OBJECTS + j),
+                        nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                            f(3),
+                            f(4),
+                            f(5),
+                            f(6),
+                        )),
+                        nalgebra::Vector3::new(f(0), f(1), f(2)),
+                    )
+                })
+                .collect(),
+        })
+        .collect())
+}

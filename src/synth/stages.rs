@@ -7,11 +7,9 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex, OnceLock};
 
 use arrow::array::{
-    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Int32Array, StringArray,
-    UInt64Array,
+    Array, ArrayRef, BooleanArray, Float32Array, Int32Array, StringArray, UInt64Array,
 };
 use arrow::record_batch::RecordBatch;
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -22,7 +20,7 @@ use super::mala::{Proposal, Schedule, optimize};
 use super::setup::{HandSetup, PlacedBody, Scene};
 use crate::hand::{HandModel, HandOptions};
 use crate::math::Rng;
-use crate::object::{content_id, load_object_defs};
+use crate::object::{PlacementRow, content_id, decode_placements, load_object_defs};
 use crate::pipeline::{InputSlot, OutputDecl, ParamError, ShardContext, Stage, StageError};
 use crate::store::{SchemaSet, int32_vector_column, vector_column};
 
@@ -268,14 +266,6 @@ fn check_params(p: &SynthParams) -> Result<(), ParamError> {
     Ok(())
 }
 
-/// One placement, decoded.
-struct PlacementRow {
-    id: u64,
-    combo: String,
-    split: String,
-    bodies: Vec<(u64, UnitQuaternion<f64>, Vector3<f64>)>,
-}
-
 fn placements_in(ctx: &ShardContext<'_>, p: &SynthParams) -> Result<Vec<PlacementRow>, StageError> {
     let input = ctx.input("placements")?;
     if input.rows == 0 {
@@ -291,84 +281,12 @@ fn placements_in(ctx: &ShardContext<'_>, p: &SynthParams) -> Result<Vec<Placemen
         .unwrap_or_else(|| ctx.shard.split(input.rows));
     let mut out = Vec::new();
     for b in input.read_rows(range)? {
-        let col = |name: &str| {
-            b.column_by_name(name)
-                .ok_or_else(|| StageError::msg(format!("placements has no column {name}")))
-        };
-        let ids = col("placement_id")?
-            .as_any()
-            .downcast_ref::<UInt64Array>()
-            .cloned();
-        let combo = col("combo_id")?
-            .as_any()
-            .downcast_ref::<StringArray>()
-            .cloned();
-        let n = col("n_objects")?
-            .as_any()
-            .downcast_ref::<Int32Array>()
-            .cloned();
-        let split = col("split")?
-            .as_any()
-            .downcast_ref::<StringArray>()
-            .cloned();
-        let index = col("index")?.as_any().downcast_ref::<Int32Array>().cloned();
-        let objs = col("object_ids")?
-            .as_any()
-            .downcast_ref::<FixedSizeListArray>()
-            .cloned();
-        let poses = col("poses")?
-            .as_any()
-            .downcast_ref::<FixedSizeListArray>()
-            .cloned();
-        let (Some(ids), Some(combo), Some(n), Some(split), Some(index), Some(objs), Some(poses)) =
-            (ids, combo, n, split, index, objs, poses)
-        else {
-            return Err(StageError::msg("placements: unexpected column types"));
-        };
-        let obj_vals = objs
-            .values()
-            .as_any()
-            .downcast_ref::<UInt64Array>()
-            .cloned()
-            .ok_or_else(|| StageError::msg("placements.object_ids: not uint64"))?;
-        let pose_vals = poses
-            .values()
-            .as_any()
-            .downcast_ref::<Float32Array>()
-            .cloned()
-            .ok_or_else(|| StageError::msg("placements.poses: not float32"))?;
-        for i in 0..b.num_rows() {
-            let k = n.value(i) as usize;
-            if !p.n_objects.is_empty() && !p.n_objects.contains(&k) {
-                continue;
-            }
-            if !p.splits.is_empty() && !p.splits.iter().any(|s| s == split.value(i)) {
-                continue;
-            }
-            if !p.combos.is_empty() && !p.combos.iter().any(|c| c == combo.value(i)) {
-                continue;
-            }
-            if p.max_per_combo
-                .is_some_and(|m| index.value(i) as usize >= m)
-            {
-                continue;
-            }
-            let bodies = (0..k)
-                .map(|j| {
-                    let o = obj_vals.value(i * MAX_OBJECTS + j);
-                    let f = |c: usize| f64::from(pose_vals.value(i * 7 * MAX_OBJECTS + 7 * j + c));
-                    let q =
-                        UnitQuaternion::from_quaternion(Quaternion::new(f(3), f(4), f(5), f(6)));
-                    (o, q, Vector3::new(f(0), f(1), f(2)))
-                })
-                .collect();
-            out.push(PlacementRow {
-                id: ids.value(i),
-                combo: combo.value(i).to_string(),
-                split: split.value(i).to_string(),
-                bodies,
-            });
-        }
+        out.extend(decode_placements(&b)?.into_iter().filter(|pl| {
+            (p.n_objects.is_empty() || p.n_objects.contains(&pl.bodies.len()))
+                && (p.splits.is_empty() || p.splits.contains(&pl.split))
+                && (p.combos.is_empty() || p.combos.contains(&pl.combo))
+                && p.max_per_combo.is_none_or(|m| pl.index < m)
+        }));
     }
     Ok(out)
 }
