@@ -220,18 +220,16 @@ fn kinematics_loop_does_not_allocate() {
     let g = vec![[0.1, -0.2, 0.3]; pts.len()];
     let mut out = vec![0.0; m.state_len()];
     let s = m.zero_state();
-    let before = crate::alloc_count::allocations();
+    let count = || multigrasp::bench::alloc::thread_allocations().expect("counting allocator");
+    let before = count();
     for _ in 0..100 {
         m.forward(&s, &mut ws);
         ws.transform(&pts, &mut x);
         ws.accumulate(&pts, &x, &g);
         ws.gradient(&m, &mut out);
     }
-    assert_eq!(
-        crate::alloc_count::allocations() - before,
-        0,
-        "heap allocations in the loop"
-    );
+    // Each count() makes one probe allocation of its own.
+    assert_eq!(count() - before - 1, 0, "heap allocations in the loop");
 }
 
 #[test]
