@@ -6,6 +6,7 @@
 //! - [`hand`]: URDF hands, batched forward kinematics with analytic gradients, surface points;
 //! - [`metrics`]: grasp metrics (Q1 through an exact 6-D hull, penetration, diversity);
 //! - [`object`]: objects with signed distances, resting poses and tabletop placements;
+//! - [`sim`]: physics rollouts in MuJoCo (reach, squeeze, lift, success);
 //! - [`store`]: the dataset directory, Parquet tables checked against `schemas/`,
 //!   snapshots, the writer lock, crash recovery, verification and SQL queries;
 //! - [`pipeline`]: pipeline files, stage kinds, stage keys, freshness and execution;
@@ -27,6 +28,7 @@ pub mod math;
 pub mod metrics;
 pub mod object;
 pub mod pipeline;
+pub mod sim;
 pub mod store;
 pub mod synth;
 pub mod synthetic;

@@ -3,12 +3,13 @@
 //!
 //! Files: `store` (write + commit throughput, query latency), `kinematics` (hand FK and
 //! gradient), `sdf` (object distance queries), `synth` (grasp synthesis), `metrics` (Q1), `alloc`
-//! (allocation counting). Later areas add theirs here.
+//! (allocation counting), `sim` (MuJoCo rollouts). Later areas add theirs here.
 
 pub mod alloc;
 mod kinematics;
 mod metrics;
 mod sdf;
+mod sim;
 mod store;
 mod synth;
 
@@ -74,6 +75,10 @@ pub const BENCHES: &[(&str, &str)] = &[
         "synth",
         "grasp synthesis: hand-steps/s at batch 1,024; yield of a full 7,500-step run; memory",
     ),
+    (
+        "sim",
+        "MuJoCo rollouts: steps/s per core (hand + 2 objects, 200 Hz); 512 grasps x 5 attempts",
+    ),
 ];
 
 /// Runs benchmark `name`.
@@ -84,6 +89,7 @@ pub fn run(name: &str, opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         "sdf" => sdf::bench(opts),
         "synth" => synth::bench(opts),
         "metrics" => metrics::bench(opts),
+        "sim" => sim::bench(opts),
         _ => anyhow::bail!(
             "unknown benchmark {name:?} (benchmarks: {})",
             BENCHES.iter().map(|b| b.0).collect::<Vec<_>>().join(", ")

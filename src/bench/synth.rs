@@ -32,7 +32,10 @@ const PAIRS: [(&str, &str); 8] = [
     ("knob", "pear"),
 ];
 
-fn scenes(models: &[Arc<ObjectModel>], object_points: usize) -> anyhow::Result<Vec<Scene>> {
+pub(super) fn scenes(
+    models: &[Arc<ObjectModel>],
+    object_points: usize,
+) -> anyhow::Result<Vec<Scene>> {
     let refs: Vec<&ObjectModel> = models.iter().map(|m| m.as_ref()).collect();
     let index = |n: &str| {
         models

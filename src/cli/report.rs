@@ -31,6 +31,8 @@ struct Group {
     q1: f64,
     pen: f64,
     q: Vec<f32>,
+    attempts: usize,
+    successes: usize,
 }
 
 pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
@@ -63,6 +65,31 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
         "{:<12} {:<17} {:>8} {:>8} {:>8} {:>8} {:>8} {:>10} {:>8}",
         "source", "split", "grasps", "used", "Q1", "PN mm", "Div deg", "time s/g", "success"
     )?;
+    // Rollout outcomes by grasp id, from every rollouts table.
+    let mut rollouts: BTreeMap<u64, (usize, usize)> = BTreeMap::new();
+    for t in snap.tables.values().filter(|t| t.schema == "rollouts") {
+        ds.check_files_quick([t])?;
+        let files: Vec<(PathBuf, u64)> = t
+            .files
+            .iter()
+            .map(|f| (ds.root().join(&f.path), f.rows))
+            .collect();
+        for b in read_parquet_files(&files, None)? {
+            let ids = b
+                .column_by_name("grasp_id")
+                .and_then(|c| c.as_any().downcast_ref::<UInt64Array>().cloned());
+            let ok = b
+                .column_by_name("success")
+                .and_then(|c| c.as_any().downcast_ref::<BooleanArray>().cloned());
+            if let (Some(ids), Some(ok)) = (ids, ok) {
+                for i in 0..b.num_rows() {
+                    let e = rollouts.entry(ids.value(i)).or_default();
+                    e.0 += 1;
+                    e.1 += usize::from(ok.value(i));
+                }
+            }
+        }
+    }
     for (dir, entry) in metric_tables {
         let Some(stage) = snap.stages.get(&entry.stage) else {
             continue;
@@ -152,6 +179,10 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
                     continue;
                 }
                 g.used += 1;
+                if let Some((n, k)) = rollouts.get(&ids.value(i)) {
+                    g.attempts += n;
+                    g.successes += k;
+                }
                 g.q1 += f64::from(q1.value(i));
                 g.pen += f64::from(pen.value(i));
                 if let Some(q) = q_by_id.get(&ids.value(i)) {
@@ -187,14 +218,18 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
                     "-".into()
                 },
                 time_per_grasp.map_or("-".into(), |t| format!("{t:.3}")),
-                "-"
+                if g.attempts > 0 {
+                    format!("{:.1}%", 100.0 * g.successes as f64 / g.attempts as f64)
+                } else {
+                    "-".into()
+                }
             )?;
         }
         let _ = dir;
     }
     writeln!(
         out,
-        "(Q1 and PN: means over the grasps used; Div: mean per-joint standard deviation; success: rollouts not run)"
+        "(Q1 and PN: means over the grasps used; Div: mean per-joint standard deviation; success: successful rollout attempts of the grasps used, - without rollouts)"
     )?;
     Ok(ExitCode::SUCCESS)
 }

@@ -305,6 +305,7 @@ impl Registry {
         crate::object::register(&mut r);
         crate::synth::register(&mut r);
         crate::metrics::register(&mut r);
+        crate::sim::register(&mut r);
         r
     }
 

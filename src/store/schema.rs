@@ -344,6 +344,7 @@ const EMBEDDED: &[(&str, &str)] = &[
     ("objects", include_str!("../../schemas/objects.toml")),
     ("placements", include_str!("../../schemas/placements.toml")),
     ("rest_poses", include_str!("../../schemas/rest_poses.toml")),
+    ("rollouts", include_str!("../../schemas/rollouts.toml")),
     (
         "synthetic_grasps",
         include_str!("../../schemas/synthetic_grasps.toml"),
@@ -351,6 +352,10 @@ const EMBEDDED: &[(&str, &str)] = &[
     (
         "table_summary",
         include_str!("../../schemas/table_summary.toml"),
+    ),
+    (
+        "trajectories",
+        include_str!("../../schemas/trajectories.toml"),
     ),
 ];
 

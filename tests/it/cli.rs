@@ -1,5 +1,9 @@
-//! The command line: query formats, show, lineage, status, run-shard + commit, bench.
+//! The command line: query formats, show, lineage, status, run-shard + commit, bench; the
+//! shipped pipeline files.
 
+use std::path::Path;
+
+use multigrasp::pipeline::Registry;
 use multigrasp::store::Dataset;
 
 use crate::common::*;
@@ -373,4 +377,25 @@ fn bench_store_prints_one_json_object_per_figure() {
         "{}",
         stderr(&out)
     );
+}
+
+#[test]
+fn the_shipped_pipelines_load_and_quick_ends_in_rollouts() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines");
+    let mut names = Vec::new();
+    for e in std::fs::read_dir(&root).unwrap() {
+        let path = e.unwrap().path();
+        if path.extension().is_some_and(|x| x == "toml") {
+            let p = load(&path, &Registry::builtin());
+            names.push(path.file_name().unwrap().to_string_lossy().to_string());
+            if names.last().unwrap() == "quick.toml" {
+                let last = p.stages.last().unwrap();
+                assert_eq!(last.kind, "rollout");
+                assert_eq!(last.inputs["grasps"].stage, "filter", "{:?}", last.inputs);
+            }
+        }
+    }
+    names.sort();
+    assert!(names.contains(&"quick.toml".to_string()), "{names:?}");
+    assert!(names.len() >= 3, "{names:?}");
 }

@@ -11,6 +11,7 @@ mod hand;
 mod incremental;
 mod metrics;
 mod objects;
+mod sim;
 mod store;
 mod synth;
 

@@ -1,0 +1,28 @@
+//! Physics rollouts in MuJoCo (3.17, through mujoco-rs): scenes built from the hand model and
+//! the placed objects, reaching with a small trajectory optimisation, a controller that
+//! squeezes and lifts, and the rollout protocol with its success criterion.
+//!
+//! - `mjcf`: the MJCF scene (hand, actuated base, objects, table);
+//! - `world`: a compiled scene and the indices rollouts need;
+//! - `plan`: reaching path and squeeze targets from a pre-grasp;
+//! - `rollout`: the [`Controller`] trait, the scripted baseline, one simulated rollout;
+//! - `stages`: stage kind `rollout`.
+
+mod mjcf;
+mod plan;
+mod rollout;
+mod stages;
+mod world;
+
+pub use mjcf::{SceneObject, SimOptions, joint_name, scene_xml};
+pub use plan::{Plan, PlanOptions, plan, to_execution};
+pub use rollout::{
+    Action, Controller, Observation, Outcome, Protocol, Sample, Scripted, Start, simulate,
+};
+pub use stages::{AttemptRow, RolloutParams, RolloutStage, rollout_grasp};
+pub use world::{SimError, World};
+
+/// Adds this module's stage kinds.
+pub fn register(registry: &mut crate::pipeline::Registry) {
+    registry.register(RolloutStage);
+}

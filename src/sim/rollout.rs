@@ -1,0 +1,309 @@
+//! Rollouts: a controller drives the base and finger actuators from the reach start to the
+//! end of the lift; success means every object ends more than `success_m` above where it
+//! started. Instability (non-finite or exploding state) ends a rollout as a failure with its
+//! reason, never as a crash.
+
+use mujoco_rs::prelude::*;
+use mujoco_rs::wrappers::mj_data::MjtWarning;
+use serde::{Deserialize, Serialize};
+
+use super::world::World;
+
+/// Timing and thresholds of the protocol.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Protocol {
+    /// Reaching time (s).
+    pub reach_s: f64,
+    /// Closing time (s).
+    pub squeeze_s: f64,
+    /// Lifting time (s).
+    pub lift_s: f64,
+    /// Holding time at the top (s).
+    pub hold_s: f64,
+    /// How far the base lifts (m).
+    pub lift_m: f64,
+    /// An object counts as lifted above this height gain (m).
+    pub success_m: f64,
+    /// Record a trajectory sample every this many steps.
+    pub record_every: usize,
+}
+
+impl Default for Protocol {
+    fn default() -> Self {
+        Protocol {
+            reach_s: 1.0,
+            squeeze_s: 0.5,
+            lift_s: 1.0,
+            hold_s: 0.5,
+            lift_m: 0.2,
+            success_m: 0.10,
+            record_every: 20,
+        }
+    }
+}
+
+impl Protocol {
+    /// Total duration (s).
+    pub fn duration(&self) -> f64 {
+        self.reach_s + self.squeeze_s + self.lift_s + self.hold_s
+    }
+}
+
+/// What a controller sees.
+pub struct Observation<'a> {
+    /// Time since the start (s).
+    pub time: f64,
+    /// Base joint positions (x, y, z, rx, ry, rz).
+    pub base: [f64; 6],
+    /// Hand degrees of freedom.
+    pub q: &'a [f64],
+    /// Object positions (world).
+    pub objects: &'a [[f64; 3]],
+}
+
+/// What a controller commands: position targets.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Action {
+    /// Base targets (x, y, z, rx, ry, rz).
+    pub base: [f64; 6],
+    /// Hand dof targets.
+    pub q: Vec<f64>,
+}
+
+/// Drives a rollout. The scripted baseline is one implementation; a learned policy is
+/// another.
+pub trait Controller {
+    /// Name recorded in the rollouts table.
+    fn name(&self) -> &str;
+    /// Targets for the next step.
+    fn act(&mut self, obs: &Observation<'_>, action: &mut Action);
+}
+
+/// Where a rollout starts.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Start {
+    /// Base position (the hand root's position).
+    pub base: [f64; 3],
+    /// Hand dofs.
+    pub q: Vec<f64>,
+    /// Object poses: position and quaternion (w, x, y, z).
+    pub objects: Vec<([f64; 3], [f64; 4])>,
+}
+
+/// One recorded instant.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Sample {
+    /// Step index.
+    pub step: usize,
+    /// Time (s).
+    pub time: f64,
+    /// Base joints.
+    pub base: [f64; 6],
+    /// Hand dofs.
+    pub q: Vec<f64>,
+    /// Object heights.
+    pub objects_z: Vec<f64>,
+}
+
+/// The outcome of one rollout.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Outcome {
+    /// Every object lifted.
+    pub success: bool,
+    /// Height gain per object (m).
+    pub lifts: Vec<f64>,
+    /// Why it failed (empty on success).
+    pub failure: String,
+    /// Steps simulated.
+    pub steps: usize,
+    /// Recorded samples.
+    pub trajectory: Vec<Sample>,
+}
+
+/// Simulates one rollout.
+pub fn simulate(
+    world: &World,
+    start: &Start,
+    protocol: &Protocol,
+    controller: &mut dyn Controller,
+) -> Outcome {
+    let mut data = MjData::new(&world.model);
+    {
+        let qpos = data.qpos_mut();
+        for k in 0..3 {
+            qpos[world.base_qpos[k]] = start.base[k];
+        }
+        for (a, v) in world.dof_qpos.iter().zip(&start.q) {
+            qpos[*a] = *v;
+        }
+        for (j, (p, q)) in start.objects.iter().enumerate() {
+            let a = world.object_qpos[j];
+            qpos[a..a + 3].copy_from_slice(p);
+            qpos[a + 3..a + 7].copy_from_slice(q);
+        }
+    }
+    data.forward();
+    let start_z: Vec<f64> = world
+        .object_body
+        .iter()
+        .map(|&b| data.xpos()[b][2])
+        .collect();
+    let dt = world.model.opt().timestep;
+    let steps = (protocol.duration() / dt).round() as usize;
+    let n_dof = world.dof_qpos.len();
+    let mut action = Action {
+        base: [start.base[0], start.base[1], start.base[2], 0.0, 0.0, 0.0],
+        q: start.q.clone(),
+    };
+    let mut q = vec![0.0; n_dof];
+    let mut objects = vec![[0.0; 3]; world.object_body.len()];
+    let mut trajectory = Vec::with_capacity(steps / protocol.record_every.max(1) + 2);
+    let mut failure = String::new();
+    let mut done = 0;
+    for step in 0..steps {
+        let qpos = data.qpos();
+        let mut base = [0.0; 6];
+        for k in 0..6 {
+            base[k] = qpos[world.base_qpos[k]];
+        }
+        for (v, a) in q.iter_mut().zip(&world.dof_qpos) {
+            *v = qpos[*a];
+        }
+        for (o, &b) in objects.iter_mut().zip(&world.object_body) {
+            *o = data.xpos()[b];
+        }
+        if !qpos.iter().all(|v| v.is_finite() && v.abs() < 1e3) {
+            failure = format!(
+                "unstable: the state left the finite range at t = {:.3} s",
+                step as f64 * dt
+            );
+            break;
+        }
+        if protocol.record_every > 0 && step % protocol.record_every == 0 {
+            trajectory.push(Sample {
+                step,
+                time: step as f64 * dt,
+                base,
+                q: q.clone(),
+                objects_z: objects.iter().map(|o| o[2]).collect(),
+            });
+        }
+        let obs = Observation {
+            time: step as f64 * dt,
+            base,
+            q: &q,
+            objects: &objects,
+        };
+        controller.act(&obs, &mut action);
+        {
+            let ctrl = data.ctrl_mut();
+            ctrl[..6].copy_from_slice(&action.base);
+            for (c, v) in ctrl[6..6 + n_dof].iter_mut().zip(&action.q) {
+                *c = *v;
+            }
+        }
+        data.step();
+        done = step + 1;
+        // MuJoCo resets a diverging state itself and counts a warning: that is a failure too.
+        let w = data.warning();
+        let bad = [
+            MjtWarning::mjWARN_BADQPOS,
+            MjtWarning::mjWARN_BADQVEL,
+            MjtWarning::mjWARN_BADQACC,
+        ]
+        .iter()
+        .find(|k| w[**k as usize].number > 0);
+        if let Some(k) = bad {
+            failure = format!(
+                "unstable: MuJoCo reset a diverging state ({k:?}) at t = {:.3} s",
+                done as f64 * dt
+            );
+            break;
+        }
+    }
+    let lifts: Vec<f64> = world
+        .object_body
+        .iter()
+        .zip(&start_z)
+        .map(|(&b, z0)| {
+            let z = data.xpos()[b][2];
+            if z.is_finite() { z - z0 } else { f64::NAN }
+        })
+        .collect();
+    if failure.is_empty() && !data.qpos().iter().all(|v| v.is_finite()) {
+        failure = "unstable: non-finite state at the end".into();
+    }
+    let success = failure.is_empty() && lifts.iter().all(|l| *l > protocol.success_m);
+    if failure.is_empty() && !success {
+        let dropped: Vec<String> = lifts
+            .iter()
+            .enumerate()
+            .filter(|(_, l)| **l <= protocol.success_m)
+            // Rounded to millimetres, without a "-0".
+            .map(|(j, l)| format!("object {j} rose {:.0} mm", (l * 1000.0).round() + 0.0))
+            .collect();
+        failure = format!(
+            "not lifted (needs {:.0} mm): {}",
+            protocol.success_m * 1000.0,
+            dropped.join(", ")
+        );
+    }
+    Outcome {
+        success,
+        lifts,
+        failure,
+        steps: done,
+        trajectory,
+    }
+}
+
+/// The scripted baseline: reach along waypoints while the fingers move from open to the
+/// pre-grasp, squeeze (every in-contact link pushed toward its object along the contact
+/// normal, as joint targets past the pre-grasp), lift the base, hold.
+#[derive(Debug, Clone)]
+pub struct Scripted {
+    /// Reach waypoints: base position and finger targets, evenly spread over the reach.
+    pub waypoints: Vec<([f64; 3], Vec<f64>)>,
+    /// Finger targets while squeezing and lifting.
+    pub squeeze: Vec<f64>,
+    /// The protocol.
+    pub protocol: Protocol,
+}
+
+impl Controller for Scripted {
+    fn name(&self) -> &str {
+        "scripted"
+    }
+
+    fn act(&mut self, obs: &Observation<'_>, action: &mut Action) {
+        let p = &self.protocol;
+        let t = obs.time;
+        let n = self.waypoints.len();
+        let last = &self.waypoints[n - 1];
+        if t < p.reach_s && n > 1 {
+            let s = (t / p.reach_s).clamp(0.0, 1.0) * (n - 1) as f64;
+            let i = (s.floor() as usize).min(n - 2);
+            let f = s - i as f64;
+            let (a, b) = (&self.waypoints[i], &self.waypoints[i + 1]);
+            for k in 0..3 {
+                action.base[k] = a.0[k] + f * (b.0[k] - a.0[k]);
+            }
+            for (v, (x, y)) in action.q.iter_mut().zip(a.1.iter().zip(&b.1)) {
+                *v = x + f * (y - x);
+            }
+        } else if t < p.reach_s + p.squeeze_s {
+            action.base[..3].copy_from_slice(&last.0);
+            let f = ((t - p.reach_s) / p.squeeze_s).clamp(0.0, 1.0);
+            for (v, (x, y)) in action.q.iter_mut().zip(last.1.iter().zip(&self.squeeze)) {
+                *v = x + f * (y - x);
+            }
+        } else {
+            let f = ((t - p.reach_s - p.squeeze_s) / p.lift_s).clamp(0.0, 1.0);
+            action.base[..3].copy_from_slice(&last.0);
+            action.base[2] = last.0[2] + f * p.lift_m;
+            action.q.copy_from_slice(&self.squeeze);
+        }
+        action.base[3..].copy_from_slice(&[0.0; 3]);
+    }
+}

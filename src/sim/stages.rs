@@ -1,0 +1,504 @@
+//! Stage kind `rollout`: K attempts per pre-grasp (small perturbations of the start and of
+//! the pre-grasp), each simulated in MuJoCo with a controller; writes `rollouts` (one row per
+//! attempt: success, lift per object, failure reason) and `trajectories` (the executed base
+//! and joint trajectory, sampled).
+
+use std::collections::{BTreeMap, HashMap};
+use std::sync::Arc;
+
+use arrow::array::{
+    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Int32Array, StringArray,
+    UInt64Array,
+};
+use arrow::record_batch::RecordBatch;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::mjcf::{SceneObject, SimOptions, scene_xml};
+use super::plan::{PlanOptions, plan};
+use super::rollout::{Outcome, Protocol, simulate};
+use super::world::World;
+use crate::hand::{HandModel, HandOptions};
+use crate::math::Rng;
+use crate::object::{MAX_OBJECTS, content_id, decode_placements, load_object_defs};
+use crate::pipeline::{InputSlot, OutputDecl, ParamError, ShardContext, Stage, StageError};
+use crate::store::{SchemaSet, vector_column};
+use crate::synth::{HandSetup, PlacedBody, Scene, SynthParams};
+
+/// Stage kind `rollout`.
+pub struct RolloutStage;
+
+/// Parameters of `rollout`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RolloutParams {
+    /// The hand (as in `synthesize`).
+    pub hand: String,
+    /// Attempts per pre-grasp.
+    pub attempts: usize,
+    /// `"scripted"` (the baseline; the learned policy will be another).
+    pub controller: String,
+    /// Only grasps the filter accepted (when the input has the column).
+    pub accepted_only: bool,
+    /// At most this many grasps (the first ones), when given.
+    pub max_grasps: Option<usize>,
+    /// Standard deviation of the start and pre-grasp position perturbation (mm).
+    pub perturb_mm: f64,
+    /// Standard deviation of the pre-grasp joint perturbation (rad).
+    pub perturb_rad: f64,
+    /// Physics.
+    pub sim: SimOptions,
+    /// Reaching and squeezing.
+    pub plan: PlanOptions,
+    /// Timing and success threshold.
+    pub protocol: Protocol,
+}
+
+impl Default for RolloutParams {
+    fn default() -> Self {
+        RolloutParams {
+            hand: "shadow".into(),
+            attempts: 5,
+            controller: "scripted".into(),
+            accepted_only: true,
+            max_grasps: None,
+            perturb_mm: 3.0,
+            perturb_rad: 0.02,
+            sim: SimOptions::default(),
+            plan: PlanOptions::default(),
+            protocol: Protocol::default(),
+        }
+    }
+}
+
+impl RolloutParams {
+    /// The execution model: the synthesis root, J1 coupled to J2.
+    pub fn execution_hand(&self, syn: &HandModel) -> Result<HandModel, String> {
+        let root = syn.links[0].name.clone();
+        let opts = HandOptions {
+            root: Some(root),
+            ..Default::default()
+        };
+        if self.hand == "shadow" {
+            Ok(HandModel::shadow(&opts))
+        } else {
+            HandModel::load(std::path::Path::new(&self.hand), &opts).map_err(|e| e.to_string())
+        }
+    }
+}
+
+/// One attempt's result.
+pub struct AttemptRow {
+    /// The grasp.
+    pub grasp: usize,
+    /// Attempt index.
+    pub attempt: usize,
+    /// Seed of the perturbation.
+    pub seed: u64,
+    /// What happened.
+    pub outcome: Outcome,
+}
+
+/// Runs the attempts of one grasp (the kernel of the stage and of the benchmark).
+pub fn rollout_grasp(
+    exec: &HandModel,
+    syn: &HandSetup,
+    scene: &Scene,
+    state: &[f64],
+    p: &RolloutParams,
+    seeds: &[u64],
+) -> Vec<(u64, Outcome)> {
+    let base = plan(exec, syn, scene, state, &p.plan, &p.protocol);
+    let objects: Vec<SceneObject> = scene
+        .bodies
+        .iter()
+        .map(|b| SceneObject {
+            model: b.model.clone(),
+            rot: b.rot,
+            pos: b.pos,
+        })
+        .collect();
+    let xml = scene_xml(exec, &base.rotation, &objects, &p.sim);
+    let world = match World::new(&xml, exec, objects.len()) {
+        Ok(w) => w,
+        Err(e) => {
+            return seeds
+                .iter()
+                .map(|&s| {
+                    (
+                        s,
+                        Outcome {
+                            success: false,
+                            lifts: vec![f64::NAN; objects.len()],
+                            failure: format!("scene: {e}"),
+                            steps: 0,
+                            trajectory: Vec::new(),
+                        },
+                    )
+                })
+                .collect();
+        }
+    };
+    seeds
+        .iter()
+        .map(|&seed| {
+            let mut rng = Rng::new(seed);
+            let mut ctrl = base.controller.clone();
+            let mut start = base.start.clone();
+            let sp = p.perturb_mm / 1000.0;
+            let dp = [rng.normal() * sp, rng.normal() * sp, rng.normal() * sp];
+            for w in ctrl.waypoints.iter_mut() {
+                for k in 0..3 {
+                    w.0[k] += dp[k];
+                }
+            }
+            for k in 0..3 {
+                start.base[k] += dp[k];
+            }
+            for (i, v) in ctrl.squeeze.iter_mut().enumerate() {
+                let d = rng.normal() * p.perturb_rad;
+                *v += d;
+                if let Some(last) = ctrl.waypoints.last_mut() {
+                    last.1[i] += d;
+                }
+            }
+            (seed, simulate(&world, &start, &p.protocol, &mut ctrl))
+        })
+        .collect()
+}
+
+fn col<'a, T: 'static>(b: &'a RecordBatch, name: &str) -> Result<&'a T, StageError> {
+    b.column_by_name(name)
+        .and_then(|c| c.as_any().downcast_ref::<T>())
+        .ok_or_else(|| StageError::msg(format!("input has no column {name} of the expected type")))
+}
+
+impl Stage for RolloutStage {
+    type Params = RolloutParams;
+    const KIND: &'static str = "rollout";
+    const CODE_VERSION: u32 = 1;
+    const ABOUT: &'static str =
+        "physics rollouts in MuJoCo: reach, squeeze, lift; success per attempt";
+
+    fn inputs(&self) -> Vec<InputSlot> {
+        vec![
+            InputSlot {
+                name: "grasps",
+                schema: Some("grasps"),
+                required: true,
+            },
+            InputSlot {
+                name: "placements",
+                schema: Some("placements"),
+                required: true,
+            },
+            InputSlot {
+                name: "objects",
+                schema: Some("objects"),
+                required: true,
+            },
+        ]
+    }
+
+    fn outputs(&self, _: &RolloutParams) -> Vec<OutputDecl> {
+        vec![
+            OutputDecl::new("rollouts", "rollouts"),
+            OutputDecl::new("trajectories", "trajectories"),
+        ]
+    }
+
+    fn check(&self, p: &RolloutParams) -> Result<(), ParamError> {
+        if p.attempts == 0 {
+            return Err(ParamError::new("attempts", "must be at least 1"));
+        }
+        if p.controller != "scripted" {
+            return Err(ParamError::new(
+                "controller",
+                format!(
+                    "unknown controller {:?} (controllers: scripted)",
+                    p.controller
+                ),
+            ));
+        }
+        if !(p.sim.timestep.is_finite() && p.sim.timestep > 0.0 && p.sim.timestep <= 0.05) {
+            return Err(ParamError::new("sim.timestep", "must be in (0, 0.05] s"));
+        }
+        for (name, v) in [
+            ("perturb_mm", p.perturb_mm),
+            ("perturb_rad", p.perturb_rad),
+            ("sim.finger_kp", p.sim.finger_kp),
+            ("sim.base_kp", p.sim.base_kp),
+            ("plan.reach_back_m", p.plan.reach_back_m),
+            ("protocol.lift_m", p.protocol.lift_m),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(ParamError::new(
+                    name,
+                    format!("must be zero or positive, got {v}"),
+                ));
+            }
+        }
+        SynthParams {
+            hand: p.hand.clone(),
+            ..Default::default()
+        }
+        .hand_model()
+        .map(|_| ())
+        .map_err(|e| ParamError::new("hand", e))
+    }
+
+    fn run_shard(&self, p: &RolloutParams, ctx: &mut ShardContext<'_>) -> Result<(), StageError> {
+        let objects: BTreeMap<u64, crate::object::StoredObject> =
+            load_object_defs(ctx, "objects")?.into_iter().collect();
+        let mut placements = HashMap::new();
+        for b in ctx.input("placements")?.read_all()? {
+            for pl in decode_placements(&b)? {
+                placements.insert(pl.id, pl);
+            }
+        }
+        let syn = SynthParams {
+            hand: p.hand.clone(),
+            ..Default::default()
+        }
+        .hand_setup()?;
+        let exec = p.execution_hand(&syn.model).map_err(StageError::msg)?;
+        let input = ctx.input("grasps")?;
+        let range = ctx
+            .shard
+            .rows
+            .clone()
+            .unwrap_or_else(|| ctx.shard.split(input.rows));
+        // The grasps to roll out: (grasp id, placement id, state).
+        let mut grasps: Vec<(u64, u64, Vec<f64>)> = Vec::new();
+        for b in input.read_rows(range)? {
+            let ids = col::<UInt64Array>(&b, "grasp_id")?;
+            let pids = col::<UInt64Array>(&b, "placement_id")?;
+            let acc = b
+                .column_by_name("accepted")
+                .and_then(|c| c.as_any().downcast_ref::<BooleanArray>().cloned());
+            let f = |name: &str| -> Result<(Vec<f32>, usize), StageError> {
+                let a = col::<FixedSizeListArray>(&b, name)?;
+                let v = a
+                    .values()
+                    .as_any()
+                    .downcast_ref::<Float32Array>()
+                    .ok_or_else(|| StageError::msg(format!("{name}: not float32")))?;
+                Ok((v.values().to_vec(), a.value_length() as usize))
+            };
+            let (pos, _) = f("wrist_pos")?;
+            let (rot, _) = f("wrist_rot")?;
+            let (q, nq) = f("q")?;
+            for i in 0..b.num_rows() {
+                if p.accepted_only && acc.as_ref().is_some_and(|a| !a.value(i)) {
+                    continue;
+                }
+                let mut s: Vec<f64> = pos[3 * i..3 * i + 3]
+                    .iter()
+                    .map(|v| f64::from(*v))
+                    .collect();
+                s.extend(rot[6 * i..6 * i + 6].iter().map(|v| f64::from(*v)));
+                s.extend(q[nq * i..nq * (i + 1)].iter().map(|v| f64::from(*v)));
+                grasps.push((ids.value(i), pids.value(i), s));
+            }
+        }
+        if let Some(m) = p.max_grasps {
+            grasps.truncate(m);
+        }
+        let mut scenes: HashMap<u64, Scene> = HashMap::new();
+        for (_, pid, _) in &grasps {
+            if scenes.contains_key(pid) {
+                continue;
+            }
+            let pl = placements.get(pid).ok_or_else(|| {
+                StageError::msg(format!("placement {pid} is not in the placements table"))
+            })?;
+            let bodies = pl
+                .bodies
+                .iter()
+                .map(|(o, q, t)| {
+                    let m = objects
+                        .get(o)
+                        .ok_or_else(|| {
+                            StageError::msg(format!("object {o} is not in the objects table"))
+                        })?
+                        .compile()?;
+                    Ok(PlacedBody::new(m, *q, *t, 256))
+                })
+                .collect::<Result<Vec<_>, StageError>>()?;
+            scenes.insert(*pid, Scene { bodies });
+        }
+        let seeds: Vec<Vec<u64>> = grasps
+            .iter()
+            .map(|(gid, _, _)| (0..p.attempts).map(|a| ctx_seed(ctx, *gid, a)).collect())
+            .collect();
+        let results: Vec<Vec<AttemptRow>> = grasps
+            .par_iter()
+            .zip(seeds.par_iter())
+            .enumerate()
+            .with_max_len(1)
+            .map(|(gi, ((_, pid, state), seeds))| {
+                rollout_grasp(&exec, &syn, &scenes[pid], state, p, seeds)
+                    .into_iter()
+                    .enumerate()
+                    .map(|(a, (seed, outcome))| AttemptRow {
+                        grasp: gi,
+                        attempt: a,
+                        seed,
+                        outcome,
+                    })
+                    .collect()
+            })
+            .collect();
+        let rows: Vec<AttemptRow> = results.into_iter().flatten().collect();
+        let n_dof = exec.dofs.len();
+        let (rb, tb) = batches(&rows, &grasps, &placements, &p.controller, n_dof)?;
+        ctx.writer("trajectories")?
+            .set_vector_len("q", n_dof.max(1));
+        ctx.write("rollouts", &rb)?;
+        ctx.write("trajectories", &tb)
+    }
+}
+
+fn ctx_seed(ctx: &ShardContext<'_>, grasp: u64, attempt: usize) -> u64 {
+    ctx.item_seed(content_id("rollout", &format!("{grasp}/{attempt}")))
+}
+
+type Batches = (RecordBatch, RecordBatch);
+
+fn batches(
+    rows: &[AttemptRow],
+    grasps: &[(u64, u64, Vec<f64>)],
+    placements: &HashMap<u64, crate::object::PlacementRow>,
+    controller: &str,
+    n_dof: usize,
+) -> Result<Batches, StageError> {
+    let err = |e: arrow::error::ArrowError| StageError::msg(format!("building a batch: {e}"));
+    let pl = |r: &AttemptRow| &placements[&grasps[r.grasp].1];
+    let mut lifts = Vec::with_capacity(rows.len() * MAX_OBJECTS);
+    for r in rows {
+        for j in 0..MAX_OBJECTS {
+            lifts.push(r.outcome.lifts.get(j).map_or(0.0, |v| *v as f32));
+        }
+    }
+    let rcols: Vec<ArrayRef> = vec![
+        Arc::new(UInt64Array::from(
+            rows.iter()
+                .map(|r| content_id("rollout", &format!("{}/{}", grasps[r.grasp].0, r.attempt)))
+                .collect::<Vec<_>>(),
+        )),
+        Arc::new(UInt64Array::from(
+            rows.iter().map(|r| grasps[r.grasp].0).collect::<Vec<_>>(),
+        )),
+        Arc::new(UInt64Array::from(
+            rows.iter().map(|r| grasps[r.grasp].1).collect::<Vec<_>>(),
+        )),
+        Arc::new(StringArray::from(
+            rows.iter()
+                .map(|r| pl(r).combo.as_str())
+                .collect::<Vec<_>>(),
+        )),
+        Arc::new(StringArray::from(
+            rows.iter()
+                .map(|r| pl(r).split.as_str())
+                .collect::<Vec<_>>(),
+        )),
+        Arc::new(Int32Array::from(
+            rows.iter()
+                .map(|r| pl(r).bodies.len() as i32)
+                .collect::<Vec<_>>(),
+        )),
+        Arc::new(Int32Array::from(
+            rows.iter().map(|r| r.attempt as i32).collect::<Vec<_>>(),
+        )),
+        Arc::new(StringArray::from(vec![controller; rows.len()])),
+        Arc::new(BooleanArray::from(
+            rows.iter().map(|r| r.outcome.success).collect::<Vec<_>>(),
+        )),
+        Arc::new(vector_column(lifts, MAX_OBJECTS)),
+        Arc::new(StringArray::from(
+            rows.iter()
+                .map(|r| r.outcome.failure.as_str())
+                .collect::<Vec<_>>(),
+        )),
+        Arc::new(Int32Array::from(
+            rows.iter()
+                .map(|r| r.outcome.steps as i32)
+                .collect::<Vec<_>>(),
+        )),
+        Arc::new(UInt64Array::from(
+            rows.iter().map(|r| r.seed).collect::<Vec<_>>(),
+        )),
+    ];
+    let set = SchemaSet::builtin();
+    let rb = RecordBatch::try_new(
+        Arc::new(
+            set.get("rollouts")
+                .expect("shipped")
+                .arrow_schema(&BTreeMap::new()),
+        ),
+        rcols,
+    )
+    .map_err(err)?;
+    let samples: Vec<(&AttemptRow, &super::rollout::Sample)> = rows
+        .iter()
+        .flat_map(|r| r.outcome.trajectory.iter().map(move |s| (r, s)))
+        .collect();
+    let mut oz = Vec::with_capacity(samples.len() * MAX_OBJECTS);
+    for (_, s) in &samples {
+        for j in 0..MAX_OBJECTS {
+            oz.push(s.objects_z.get(j).map_or(0.0, |v| *v as f32));
+        }
+    }
+    let tcols: Vec<ArrayRef> = vec![
+        Arc::new(UInt64Array::from(
+            samples
+                .iter()
+                .map(|(r, _)| grasps[r.grasp].0)
+                .collect::<Vec<_>>(),
+        )),
+        Arc::new(Int32Array::from(
+            samples
+                .iter()
+                .map(|(r, _)| r.attempt as i32)
+                .collect::<Vec<_>>(),
+        )),
+        Arc::new(Int32Array::from(
+            samples
+                .iter()
+                .map(|(_, s)| s.step as i32)
+                .collect::<Vec<_>>(),
+        )),
+        Arc::new(Float32Array::from(
+            samples
+                .iter()
+                .map(|(_, s)| s.time as f32)
+                .collect::<Vec<_>>(),
+        )),
+        Arc::new(vector_column(
+            samples
+                .iter()
+                .flat_map(|(_, s)| s.base.map(|v| v as f32))
+                .collect(),
+            6,
+        )),
+        Arc::new(vector_column(
+            samples
+                .iter()
+                .flat_map(|(_, s)| s.q.iter().map(|v| *v as f32).collect::<Vec<_>>())
+                .collect(),
+            n_dof.max(1),
+        )),
+        Arc::new(vector_column(oz, MAX_OBJECTS)),
+    ];
+    let lens = BTreeMap::from([("q".to_string(), n_dof.max(1))]);
+    let tb = RecordBatch::try_new(
+        Arc::new(
+            set.get("trajectories")
+                .expect("shipped")
+                .arrow_schema(&lens),
+        ),
+        tcols,
+    )
+    .map_err(err)?;
+    Ok((rb, tb))
+}
