@@ -18,7 +18,7 @@ use rayon::prelude::*;
 use super::synth::scenes;
 use super::{BenchOptions, Figure, median};
 use crate::object::{CompileOptions, ObjectModel, default_objects};
-use crate::sim::{RolloutParams, SceneObject, World, plan, rollout_grasp, scene_xml, simulate};
+use crate::sim::{RolloutParams, World, plan, rollout_grasp, scene_xml, simulate};
 use crate::synth::{Measures, SynthParams, Thresholds, synthesize_one};
 
 pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
@@ -46,14 +46,7 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
             let s = i % scenes.len();
             let (p, _) = synthesize_one(&syn, &scenes[s], &sp, 70_000 + i as u64);
             let k = scenes[s].bodies.len();
-            let m = Measures {
-                fc_max: p.terms.fc_max(k),
-                contact_mm: p.terms.contact_mean * 1000.0,
-                pen_mm: p.terms.max_pen * 1000.0,
-                table_mm: p.terms.max_table * 1000.0,
-                spen_mm: p.terms.spen * 1000.0,
-                joints: p.terms.joints,
-            };
+            let m = Measures::of(&p.terms, k);
             (s, p.state, Thresholds::default().judge(&m).is_none())
         })
         .collect();
@@ -77,16 +70,8 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         .iter()
         .map(|(s, state)| {
             let pl = plan(&exec, &syn, &scenes[*s], state, &rp.plan, &rp.protocol);
-            let objects: Vec<SceneObject> = scenes[*s]
-                .bodies
-                .iter()
-                .map(|b| SceneObject {
-                    model: b.model.clone(),
-                    rot: b.rot,
-                    pos: b.pos,
-                })
-                .collect();
-            let xml = scene_xml(&exec, &pl.rotation, &objects, &rp.sim);
+            let objects = &scenes[*s].bodies;
+            let xml = scene_xml(&exec, &pl.rotation, objects, &rp.sim);
             World::new(&xml, &exec, objects.len()).map(|w| (w, pl))
         })
         .collect::<Result<_, _>>()?;

@@ -11,14 +11,11 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
-use nalgebra::UnitQuaternion;
 use rayon::prelude::*;
 
 use super::{BenchOptions, Figure, median};
 use crate::object::{CompileOptions, ObjectModel, default_objects, place};
-use crate::synth::{
-    HandSetup, Measures, PlacedBody, Scene, SynthParams, Thresholds, synthesize_one,
-};
+use crate::synth::{HandSetup, Measures, Scene, SynthParams, Thresholds, synthesize_one};
 
 /// Eight pairs that cover all eight default objects twice.
 const PAIRS: [(&str, &str); 8] = [
@@ -50,19 +47,7 @@ pub(super) fn scenes(
             let combo = [index(a), index(b)];
             let placed = place(&refs, &combo, 0.0375, 0.002, 1000 + i as u64, 5000)
                 .ok_or_else(|| anyhow::anyhow!("could not place {a}+{b}"))?;
-            Ok(Scene {
-                bodies: placed
-                    .iter()
-                    .map(|p| {
-                        PlacedBody::new(
-                            models[p.object].clone(),
-                            UnitQuaternion::from_quaternion(*p.rotation.quaternion()),
-                            p.position,
-                            object_points,
-                        )
-                    })
-                    .collect(),
-            })
+            Ok(Scene::from_placed(models, &placed, object_points))
         })
         .collect()
 }
@@ -135,14 +120,7 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         .map(|&(s, seed)| {
             let (p, _) = synthesize_one(&hand, &scenes[s], &params, seed);
             let k = scenes[s].bodies.len();
-            let m = Measures {
-                fc_max: p.terms.fc_max(k),
-                contact_mm: p.terms.contact_mean * 1000.0,
-                pen_mm: p.terms.max_pen * 1000.0,
-                table_mm: p.terms.max_table * 1000.0,
-                spen_mm: p.terms.spen * 1000.0,
-                joints: p.terms.joints,
-            };
+            let m = Measures::of(&p.terms, k);
             let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
             if opts.verbose && d.is_multiple_of(32) {
                 eprintln!(

@@ -10,9 +10,10 @@ use std::process::ExitCode;
 use arrow::array::{
     Array, BooleanArray, FixedSizeListArray, Float32Array, StringArray, UInt64Array,
 };
+use arrow::record_batch::RecordBatch;
 
 use crate::metrics::joint_diversity_deg;
-use crate::store::{Dataset, StoreError, read_parquet_files};
+use crate::store::{Dataset, StoreError, TableEntry, read_parquet_files};
 
 /// Arguments of `multigrasp report`.
 #[derive(Debug, clap::Args)]
@@ -35,10 +36,21 @@ struct Group {
     successes: usize,
 }
 
+/// Every batch of a committed table, after a quick check of its files.
+fn read_table(ds: &Dataset, t: &TableEntry) -> anyhow::Result<Vec<RecordBatch>> {
+    ds.check_files_quick([t])?;
+    let files: Vec<(PathBuf, u64)> = t
+        .files
+        .iter()
+        .map(|f| (ds.root().join(&f.path), f.rows))
+        .collect();
+    Ok(read_parquet_files(&files, None)?)
+}
+
 pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
     let ds = Dataset::open(&a.dataset)?;
     let snap = ds.latest()?;
-    let metric_tables: Vec<(&String, &crate::store::TableEntry)> = snap
+    let metric_tables: Vec<(&String, &TableEntry)> = snap
         .tables
         .iter()
         .filter(|(_, t)| t.schema == "metrics")
@@ -68,13 +80,7 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
     // Rollout outcomes by grasp id, from every rollouts table.
     let mut rollouts: BTreeMap<u64, (usize, usize)> = BTreeMap::new();
     for t in snap.tables.values().filter(|t| t.schema == "rollouts") {
-        ds.check_files_quick([t])?;
-        let files: Vec<(PathBuf, u64)> = t
-            .files
-            .iter()
-            .map(|f| (ds.root().join(&f.path), f.rows))
-            .collect();
-        for b in read_parquet_files(&files, None)? {
+        for b in read_table(&ds, t)? {
             let ids = b
                 .column_by_name("grasp_id")
                 .and_then(|c| c.as_any().downcast_ref::<UInt64Array>().cloned());
@@ -101,13 +107,7 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
         if let Some(gd) = &grasps_dir
             && let Some(g) = snap.tables.get(gd)
         {
-            ds.check_files_quick([g])?;
-            let files: Vec<(PathBuf, u64)> = g
-                .files
-                .iter()
-                .map(|f| (ds.root().join(&f.path), f.rows))
-                .collect();
-            for b in read_parquet_files(&files, None)? {
+            for b in read_table(&ds, g)? {
                 let ids = b
                     .column_by_name("grasp_id")
                     .and_then(|c| c.as_any().downcast_ref::<UInt64Array>().cloned());
@@ -142,13 +142,8 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
                 time_per_grasp = Some(rec.cpu_ms as f64 / 1000.0 / g.rows as f64);
             }
         }
-        let files: Vec<(PathBuf, u64)> = entry
-            .files
-            .iter()
-            .map(|f| (ds.root().join(&f.path), f.rows))
-            .collect();
         let mut groups: BTreeMap<(String, String), Group> = BTreeMap::new();
-        for b in read_parquet_files(&files, None)? {
+        for b in read_table(&ds, entry)? {
             let s = |name: &str| {
                 b.column_by_name(name)
                     .and_then(|c| c.as_any().downcast_ref::<StringArray>().cloned())

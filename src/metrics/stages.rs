@@ -6,20 +6,17 @@
 use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
 
-use arrow::array::{
-    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, StringArray, UInt64Array,
-};
+use arrow::array::{Array, ArrayRef, BooleanArray, Float32Array, StringArray, UInt64Array};
 use arrow::record_batch::RecordBatch;
-use nalgebra::{UnitQuaternion, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::contacts::grasp_geometry;
 use super::q1::q1;
-use crate::object::{MAX_OBJECTS, decode_placements, load_object_defs};
-use crate::pipeline::{InputSlot, OutputDecl, ParamError, ShardContext, Stage, StageError};
+use crate::object::{MAX_OBJECTS, load_object_defs, load_placements};
+use crate::pipeline::{InputSlot, OutputDecl, ParamError, ShardContext, Stage, StageError, column};
 use crate::store::{SchemaSet, int32_vector_column, vector_column};
-use crate::synth::{HandSetup, PlacedBody, Scene, SynthParams};
+use crate::synth::{HandSetup, Scene, SynthParams, decode_grasp_states, placement_scene};
 
 /// Stage kind `metrics`.
 pub struct MetricsStage;
@@ -79,34 +76,6 @@ struct MetricRow {
     pen_mm: f64,
     contacts: [i32; MAX_OBJECTS],
     ratio: f64,
-}
-
-type Bodies = Vec<(u64, UnitQuaternion<f64>, Vector3<f64>)>;
-
-fn read_placements(ctx: &ShardContext<'_>) -> Result<HashMap<u64, Bodies>, StageError> {
-    let mut out = HashMap::new();
-    for b in ctx.input("placements")?.read_all()? {
-        for pl in decode_placements(&b)? {
-            out.insert(pl.id, pl.bodies);
-        }
-    }
-    Ok(out)
-}
-
-fn col<'a, T: 'static>(b: &'a RecordBatch, name: &str) -> Result<&'a T, StageError> {
-    b.column_by_name(name)
-        .and_then(|c| c.as_any().downcast_ref::<T>())
-        .ok_or_else(|| StageError::msg(format!("input has no column {name} of the expected type")))
-}
-
-fn floats(b: &RecordBatch, name: &str) -> Result<(Vec<f32>, usize), StageError> {
-    let a = col::<FixedSizeListArray>(b, name)?;
-    let v = a
-        .values()
-        .as_any()
-        .downcast_ref::<Float32Array>()
-        .ok_or_else(|| StageError::msg(format!("{name}: not float32")))?;
-    Ok((v.values().to_vec(), a.value_length() as usize))
 }
 
 impl Stage for MetricsStage {
@@ -179,7 +148,7 @@ impl Stage for MetricsStage {
         // Only the objects this shard's placements use are compiled.
         let objects: BTreeMap<u64, crate::object::StoredObject> =
             load_object_defs(ctx, "objects")?.into_iter().collect();
-        let placements = read_placements(ctx)?;
+        let placements = load_placements(ctx, "placements")?;
         let hand = p.hand_setup()?;
         let input = ctx.input("grasps")?;
         let source = p.source.clone().unwrap_or_else(|| input.table.clone());
@@ -191,34 +160,21 @@ impl Stage for MetricsStage {
         let batches = input.read_rows(range)?;
         let mut scenes: HashMap<u64, Scene> = HashMap::new();
         for b in &batches {
-            let pids = col::<UInt64Array>(b, "placement_id")?;
+            let pids = column::<UInt64Array>(b, "placement_id")?;
             for i in 0..b.num_rows() {
                 let pid = pids.value(i);
                 if scenes.contains_key(&pid) {
                     continue;
                 }
-                let bodies = placements.get(&pid).ok_or_else(|| {
+                let pl = placements.get(&pid).ok_or_else(|| {
                     StageError::msg(format!(
                         "grasp of placement {pid}, which the placements table lacks"
                     ))
                 })?;
-                let scene = Scene {
-                    bodies: bodies
-                        .iter()
-                        .map(|(o, q, t)| {
-                            let m = objects
-                                .get(o)
-                                .ok_or_else(|| {
-                                    StageError::msg(format!(
-                                        "object {o} is not in the objects table"
-                                    ))
-                                })?
-                                .compile()?;
-                            Ok(PlacedBody::new(m, *q, *t, p.object_points))
-                        })
-                        .collect::<Result<_, StageError>>()?,
-                };
-                scenes.insert(pid, scene);
+                scenes.insert(
+                    pid,
+                    placement_scene(pid, &pl.bodies, &objects, p.object_points)?,
+                );
             }
         }
         let threshold = p.contact_threshold_mm / 1000.0;
@@ -228,27 +184,14 @@ impl Stage for MetricsStage {
             .arrow_schema(&BTreeMap::new());
         for b in &batches {
             let n = b.num_rows();
-            let pids = col::<UInt64Array>(b, "placement_id")?;
-            let (pos, _) = floats(b, "wrist_pos")?;
-            let (rot, _) = floats(b, "wrist_rot")?;
-            let (q, n_dof) = floats(b, "q")?;
-            if n_dof != hand.model.dofs.len() {
-                return Err(StageError::msg(format!(
-                    "grasps have {n_dof} joint values, the hand {:?} has {} dofs (set params.hand)",
-                    hand.model.name,
-                    hand.model.dofs.len()
-                )));
-            }
+            let pids = column::<UInt64Array>(b, "placement_id")?;
+            let states = decode_grasp_states(b, &hand.model)?;
             let rows: Vec<MetricRow> = (0..n)
                 .into_par_iter()
                 .map(|i| {
                     let scene = &scenes[&pids.value(i)];
-                    let mut state = Vec::with_capacity(9 + n_dof);
-                    state.extend(pos[3 * i..3 * i + 3].iter().map(|v| f64::from(*v)));
-                    state.extend(rot[6 * i..6 * i + 6].iter().map(|v| f64::from(*v)));
-                    state.extend(q[n_dof * i..n_dof * (i + 1)].iter().map(|v| f64::from(*v)));
                     let mut ws = hand.model.workspace();
-                    hand.model.forward(&state, &mut ws);
+                    hand.model.forward(&states[i], &mut ws);
                     let g = grasp_geometry(&hand, scene, &ws, threshold);
                     let mut q1_objects = [0.0; MAX_OBJECTS];
                     let mut contacts = [0i32; MAX_OBJECTS];

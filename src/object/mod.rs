@@ -30,7 +30,7 @@ pub use shapes::{Sdf, ShapeSpec};
 pub use stages::{
     Catalog, MAX_OBJECTS, ObjectsParams, ObjectsStage, PlacementRow, PlacementsParams,
     PlacementsStage, StoredObject, content_id, decode_placements, load_object_defs, load_objects,
-    object_point_cloud,
+    load_placements, object_point_cloud,
 };
 
 use std::path::PathBuf;

@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use super::catalog::{default_held_out_pairs, default_objects, held_out_objects};
 use super::model::{CompileOptions, ObjectDef, ObjectModel};
 use super::placement::{multisets, place, split_of};
-use crate::pipeline::{InputSlot, OutputDecl, ParamError, ShardContext, Stage, StageError};
+use crate::pipeline::{InputSlot, OutputDecl, ParamError, ShardContext, Stage, StageError, column};
 use crate::store::{SchemaSet, int32_vector_column, uint64_vector_column, vector_column};
 
 /// Most objects in one placement (the width of the fixed-size columns).
@@ -440,6 +440,20 @@ impl Default for PlacementsParams {
     }
 }
 
+/// Every placement of input `slot` (a placements table) by id.
+pub fn load_placements(
+    ctx: &ShardContext<'_>,
+    slot: &str,
+) -> Result<HashMap<u64, PlacementRow>, StageError> {
+    let mut out = HashMap::new();
+    for b in ctx.input(slot)?.read_all()? {
+        for pl in decode_placements(&b)? {
+            out.insert(pl.id, pl);
+        }
+    }
+    Ok(out)
+}
+
 /// The definitions of a committed objects table by id, in table order (compile what you
 /// need with [`StoredObject::compile`]).
 pub fn load_object_defs(
@@ -469,12 +483,6 @@ pub fn load_objects(
         .into_iter()
         .map(|(id, s)| Ok((id, s.compile()?)))
         .collect()
-}
-
-fn column<'a, T: 'static>(b: &'a RecordBatch, name: &str) -> Result<&'a T, StageError> {
-    b.column_by_name(name)
-        .and_then(|c| c.as_any().downcast_ref::<T>())
-        .ok_or_else(|| StageError::msg(format!("input has no column {name} of the expected type")))
 }
 
 /// A placement job: combination (object indices) and index within it.

@@ -24,7 +24,7 @@ pub use plan::{
 pub use spec::{InputSpec, PipelineSpec, Sharding, SpecError, StageSpec, line_of};
 pub use stage::{
     DynStage, InputSlot, InputTable, OutputDecl, ParamError, ParamsError, Prepared, Registry,
-    ShardContext, ShardInfo, Stage, StageError, derive_seed, mix_seed, stage_seed,
+    ShardContext, ShardInfo, Stage, StageError, column, derive_seed, mix_seed, stage_seed,
 };
 
 use std::path::Path;

@@ -109,6 +109,13 @@ impl StageError {
     }
 }
 
+/// Column `name` of an input batch as array type `T`, or an error naming it.
+pub fn column<'a, T: 'static>(b: &'a RecordBatch, name: &str) -> Result<&'a T, StageError> {
+    b.column_by_name(name)
+        .and_then(|c| c.as_any().downcast_ref::<T>())
+        .ok_or_else(|| StageError::msg(format!("input has no column {name} of the expected type")))
+}
+
 /// A stage kind.
 pub trait Stage: Send + Sync + 'static {
     /// Parameters, from the pipeline file's `params` table.

@@ -8,13 +8,13 @@
 //! hinge angles are small turns about the pre-grasp orientation (no gimbal lock).
 
 use std::fmt::Write;
-use std::sync::Arc;
 
 use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::hand::{Drive, HandModel, JointKind, Shape};
 use crate::object::{ObjectModel, ShapeSpec};
+use crate::synth::PlacedBody;
 
 /// Physics settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -47,17 +47,6 @@ impl Default for SimOptions {
     }
 }
 
-/// An object placed in the scene.
-#[derive(Debug, Clone)]
-pub struct SceneObject {
-    /// The object.
-    pub model: Arc<ObjectModel>,
-    /// Rotation of the object frame.
-    pub rot: UnitQuaternion<f64>,
-    /// Position of the object frame.
-    pub pos: Vector3<f64>,
-}
-
 fn v3(v: &Vector3<f64>) -> String {
     format!("{} {} {}", v.x, v.y, v.z)
 }
@@ -81,7 +70,7 @@ pub fn joint_name(name: &str) -> String {
 pub fn scene_xml(
     hand: &HandModel,
     base_rot: &Matrix3<f64>,
-    objects: &[SceneObject],
+    objects: &[PlacedBody],
     opts: &SimOptions,
 ) -> String {
     let mut x = String::new();

@@ -209,14 +209,7 @@ pub fn plan(
     let start = Start {
         base: waypoints[0].0,
         q: waypoints[0].1.clone(),
-        objects: scene
-            .bodies
-            .iter()
-            .map(|b| {
-                let q = b.rot.quaternion();
-                ([b.pos.x, b.pos.y, b.pos.z], [q.w, q.i, q.j, q.k])
-            })
-            .collect(),
+        objects: Start::poses_of(&scene.bodies),
     };
     Plan {
         rotation: rot,

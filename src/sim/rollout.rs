@@ -8,6 +8,7 @@ use mujoco_rs::wrappers::mj_data::MjtWarning;
 use serde::{Deserialize, Serialize};
 
 use super::world::World;
+use crate::synth::PlacedBody;
 
 /// Timing and thresholds of the protocol.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -89,6 +90,19 @@ pub struct Start {
     pub q: Vec<f64>,
     /// Object poses: position and quaternion (w, x, y, z).
     pub objects: Vec<([f64; 3], [f64; 4])>,
+}
+
+impl Start {
+    /// The poses of placed objects, as `objects` holds them.
+    pub fn poses_of(bodies: &[PlacedBody]) -> Vec<([f64; 3], [f64; 4])> {
+        bodies
+            .iter()
+            .map(|b| {
+                let q = b.rot.quaternion();
+                ([b.pos.x, b.pos.y, b.pos.z], [q.w, q.i, q.j, q.k])
+            })
+            .collect()
+    }
 }
 
 /// One recorded instant.

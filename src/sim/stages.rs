@@ -7,23 +7,22 @@ use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
 
 use arrow::array::{
-    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Int32Array, StringArray,
-    UInt64Array,
+    Array, ArrayRef, BooleanArray, Float32Array, Int32Array, StringArray, UInt64Array,
 };
 use arrow::record_batch::RecordBatch;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::mjcf::{SceneObject, SimOptions, scene_xml};
+use super::mjcf::{SimOptions, scene_xml};
 use super::plan::{PlanOptions, plan};
 use super::rollout::{Outcome, Protocol, simulate};
 use super::world::World;
 use crate::hand::{HandModel, HandOptions};
 use crate::math::Rng;
-use crate::object::{MAX_OBJECTS, content_id, decode_placements, load_object_defs};
-use crate::pipeline::{InputSlot, OutputDecl, ParamError, ShardContext, Stage, StageError};
+use crate::object::{MAX_OBJECTS, content_id, load_object_defs, load_placements};
+use crate::pipeline::{InputSlot, OutputDecl, ParamError, ShardContext, Stage, StageError, column};
 use crate::store::{SchemaSet, vector_column};
-use crate::synth::{HandSetup, PlacedBody, Scene, SynthParams};
+use crate::synth::{HandSetup, Scene, SynthParams, decode_grasp_states, placement_scene};
 
 /// Stage kind `rollout`.
 pub struct RolloutStage;
@@ -109,16 +108,8 @@ pub fn rollout_grasp(
     seeds: &[u64],
 ) -> Vec<(u64, Outcome)> {
     let base = plan(exec, syn, scene, state, &p.plan, &p.protocol);
-    let objects: Vec<SceneObject> = scene
-        .bodies
-        .iter()
-        .map(|b| SceneObject {
-            model: b.model.clone(),
-            rot: b.rot,
-            pos: b.pos,
-        })
-        .collect();
-    let xml = scene_xml(exec, &base.rotation, &objects, &p.sim);
+    let objects = &scene.bodies;
+    let xml = scene_xml(exec, &base.rotation, objects, &p.sim);
     let world = match World::new(&xml, exec, objects.len()) {
         Ok(w) => w,
         Err(e) => {
@@ -165,12 +156,6 @@ pub fn rollout_grasp(
             (seed, simulate(&world, &start, &p.protocol, &mut ctrl))
         })
         .collect()
-}
-
-fn col<'a, T: 'static>(b: &'a RecordBatch, name: &str) -> Result<&'a T, StageError> {
-    b.column_by_name(name)
-        .and_then(|c| c.as_any().downcast_ref::<T>())
-        .ok_or_else(|| StageError::msg(format!("input has no column {name} of the expected type")))
 }
 
 impl Stage for RolloutStage {
@@ -247,15 +232,17 @@ impl Stage for RolloutStage {
         .map_err(|e| ParamError::new("hand", e))
     }
 
+    fn external_files(&self, p: &RolloutParams) -> Vec<std::path::PathBuf> {
+        crate::synth::SynthesizeStage.external_files(&SynthParams {
+            hand: p.hand.clone(),
+            ..Default::default()
+        })
+    }
+
     fn run_shard(&self, p: &RolloutParams, ctx: &mut ShardContext<'_>) -> Result<(), StageError> {
         let objects: BTreeMap<u64, crate::object::StoredObject> =
             load_object_defs(ctx, "objects")?.into_iter().collect();
-        let mut placements = HashMap::new();
-        for b in ctx.input("placements")?.read_all()? {
-            for pl in decode_placements(&b)? {
-                placements.insert(pl.id, pl);
-            }
-        }
+        let placements = load_placements(ctx, "placements")?;
         let syn = SynthParams {
             hand: p.hand.clone(),
             ..Default::default()
@@ -271,34 +258,17 @@ impl Stage for RolloutStage {
         // The grasps to roll out: (grasp id, placement id, state).
         let mut grasps: Vec<(u64, u64, Vec<f64>)> = Vec::new();
         for b in input.read_rows(range)? {
-            let ids = col::<UInt64Array>(&b, "grasp_id")?;
-            let pids = col::<UInt64Array>(&b, "placement_id")?;
+            let ids = column::<UInt64Array>(&b, "grasp_id")?;
+            let pids = column::<UInt64Array>(&b, "placement_id")?;
             let acc = b
                 .column_by_name("accepted")
                 .and_then(|c| c.as_any().downcast_ref::<BooleanArray>().cloned());
-            let f = |name: &str| -> Result<(Vec<f32>, usize), StageError> {
-                let a = col::<FixedSizeListArray>(&b, name)?;
-                let v = a
-                    .values()
-                    .as_any()
-                    .downcast_ref::<Float32Array>()
-                    .ok_or_else(|| StageError::msg(format!("{name}: not float32")))?;
-                Ok((v.values().to_vec(), a.value_length() as usize))
-            };
-            let (pos, _) = f("wrist_pos")?;
-            let (rot, _) = f("wrist_rot")?;
-            let (q, nq) = f("q")?;
-            for i in 0..b.num_rows() {
+            let states = decode_grasp_states(&b, &syn.model)?;
+            for (i, state) in states.into_iter().enumerate() {
                 if p.accepted_only && acc.as_ref().is_some_and(|a| !a.value(i)) {
                     continue;
                 }
-                let mut s: Vec<f64> = pos[3 * i..3 * i + 3]
-                    .iter()
-                    .map(|v| f64::from(*v))
-                    .collect();
-                s.extend(rot[6 * i..6 * i + 6].iter().map(|v| f64::from(*v)));
-                s.extend(q[nq * i..nq * (i + 1)].iter().map(|v| f64::from(*v)));
-                grasps.push((ids.value(i), pids.value(i), s));
+                grasps.push((ids.value(i), pids.value(i), state));
             }
         }
         if let Some(m) = p.max_grasps {
@@ -312,20 +282,13 @@ impl Stage for RolloutStage {
             let pl = placements.get(pid).ok_or_else(|| {
                 StageError::msg(format!("placement {pid} is not in the placements table"))
             })?;
-            let bodies = pl
-                .bodies
-                .iter()
-                .map(|(o, q, t)| {
-                    let m = objects
-                        .get(o)
-                        .ok_or_else(|| {
-                            StageError::msg(format!("object {o} is not in the objects table"))
-                        })?
-                        .compile()?;
-                    Ok(PlacedBody::new(m, *q, *t, 256))
-                })
-                .collect::<Result<Vec<_>, StageError>>()?;
-            scenes.insert(*pid, Scene { bodies });
+            let scene = placement_scene(
+                *pid,
+                &pl.bodies,
+                &objects,
+                SynthParams::default().object_points,
+            )?;
+            scenes.insert(*pid, scene);
         }
         let seeds: Vec<Vec<u64>> = grasps
             .iter()

@@ -4,6 +4,8 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::energy::Terms;
+
 /// Acceptance thresholds.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -50,6 +52,20 @@ pub struct Measures {
     pub spen_mm: f64,
     /// Joint-limit violation (rad).
     pub joints: f64,
+}
+
+impl Measures {
+    /// The measures of an optimised proposal's energy terms, for a scene of `objects` objects.
+    pub fn of(terms: &Terms, objects: usize) -> Measures {
+        Measures {
+            fc_max: terms.fc_max(objects),
+            contact_mm: terms.contact_mean * 1000.0,
+            pen_mm: terms.max_pen * 1000.0,
+            table_mm: terms.max_table * 1000.0,
+            spen_mm: terms.spen * 1000.0,
+            joints: terms.joints,
+        }
+    }
 }
 
 impl Thresholds {

@@ -24,7 +24,9 @@ pub use force_closure::force_closure_error;
 pub use init::{InitOptions, initial_proposal};
 pub use mala::{Proposal, Schedule, optimize};
 pub use setup::{HandSetup, PlacedBody, Scene};
-pub use stages::{FilterStage, SynthParams, SynthesizeStage, synthesize_one};
+pub use stages::{
+    FilterStage, SynthParams, SynthesizeStage, decode_grasp_states, placement_scene, synthesize_one,
+};
 
 /// Adds this module's stage kinds.
 pub fn register(registry: &mut crate::pipeline::Registry) {

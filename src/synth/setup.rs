@@ -6,7 +6,7 @@ use std::sync::Arc;
 use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::hand::{HandModel, PointSet};
-use crate::object::ObjectModel;
+use crate::object::{ObjectModel, PlacedObject};
 
 /// A hand prepared for synthesis.
 #[derive(Debug, Clone)]
@@ -135,6 +135,28 @@ pub struct Scene {
 }
 
 impl Scene {
+    /// The scene of a layout from [`crate::object::place`]: `models` is the object list its
+    /// indices refer to; `object_points` surface samples per object.
+    pub fn from_placed(
+        models: &[Arc<ObjectModel>],
+        placed: &[PlacedObject],
+        object_points: usize,
+    ) -> Scene {
+        Scene {
+            bodies: placed
+                .iter()
+                .map(|p| {
+                    PlacedBody::new(
+                        models[p.object].clone(),
+                        p.rotation,
+                        p.position,
+                        object_points,
+                    )
+                })
+                .collect(),
+        }
+    }
+
     /// The centre of the placement (mean of the objects' centres of mass, on the table).
     pub fn centre(&self) -> Vector3<f64> {
         let c: Vector3<f64> =

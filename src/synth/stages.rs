@@ -7,9 +7,11 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex, OnceLock};
 
 use arrow::array::{
-    Array, ArrayRef, BooleanArray, Float32Array, Int32Array, StringArray, UInt64Array,
+    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Int32Array, StringArray,
+    UInt64Array,
 };
 use arrow::record_batch::RecordBatch;
+use nalgebra::{UnitQuaternion, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -20,8 +22,8 @@ use super::mala::{Proposal, Schedule, optimize};
 use super::setup::{HandSetup, PlacedBody, Scene};
 use crate::hand::{HandModel, HandOptions};
 use crate::math::Rng;
-use crate::object::{PlacementRow, content_id, decode_placements, load_object_defs};
-use crate::pipeline::{InputSlot, OutputDecl, ParamError, ShardContext, Stage, StageError};
+use crate::object::{PlacementRow, StoredObject, content_id, decode_placements, load_object_defs};
+use crate::pipeline::{InputSlot, OutputDecl, ParamError, ShardContext, Stage, StageError, column};
 use crate::store::{SchemaSet, int32_vector_column, vector_column};
 
 /// Stage kind `synthesize`.
@@ -392,25 +394,7 @@ impl Stage for SynthesizeStage {
         let hand = p.hand_setup()?;
         let scenes: Vec<Scene> = placements
             .iter()
-            .map(|pl| {
-                let bodies = pl
-                    .bodies
-                    .iter()
-                    .map(|(o, q, t)| {
-                        let m = objects
-                            .get(o)
-                            .ok_or_else(|| {
-                                StageError::msg(format!(
-                                    "placement {}: object {o} is not in the objects table",
-                                    pl.id
-                                ))
-                            })?
-                            .compile()?;
-                        Ok(PlacedBody::new(m, *q, *t, p.object_points))
-                    })
-                    .collect::<Result<Vec<_>, StageError>>()?;
-                Ok(Scene { bodies })
-            })
+            .map(|pl| placement_scene(pl.id, &pl.bodies, &objects, p.object_points))
             .collect::<Result<_, StageError>>()?;
         let jobs: Vec<(usize, usize)> = (0..placements.len())
             .flat_map(|i| (0..p.proposals).map(move |k| (i, k)))
@@ -465,6 +449,65 @@ impl Stage for SynthesizeStage {
         }
         ctx.write("grasps", &batch)
     }
+}
+
+/// The scene of one placement: its objects (compiled from `objects`, the stored definitions
+/// by id) posed as placed, `object_points` surface samples each.
+pub fn placement_scene(
+    placement: u64,
+    bodies: &[(u64, UnitQuaternion<f64>, Vector3<f64>)],
+    objects: &BTreeMap<u64, StoredObject>,
+    object_points: usize,
+) -> Result<Scene, StageError> {
+    let bodies = bodies
+        .iter()
+        .map(|(o, q, t)| {
+            let m = objects
+                .get(o)
+                .ok_or_else(|| {
+                    StageError::msg(format!(
+                        "placement {placement}: object {o} is not in the objects table"
+                    ))
+                })?
+                .compile()?;
+            Ok(PlacedBody::new(m, *q, *t, object_points))
+        })
+        .collect::<Result<Vec<_>, StageError>>()?;
+    Ok(Scene { bodies })
+}
+
+fn floats(b: &RecordBatch, name: &str) -> Result<(Vec<f32>, usize), StageError> {
+    let a = column::<FixedSizeListArray>(b, name)?;
+    let v = a
+        .values()
+        .as_any()
+        .downcast_ref::<Float32Array>()
+        .ok_or_else(|| StageError::msg(format!("{name}: not float32")))?;
+    Ok((v.values().to_vec(), a.value_length() as usize))
+}
+
+/// The hand states [p, rot6d, q] of a batch of a grasps table, one per row; the joint values
+/// must match `hand`'s degrees of freedom.
+pub fn decode_grasp_states(b: &RecordBatch, hand: &HandModel) -> Result<Vec<Vec<f64>>, StageError> {
+    let (pos, _) = floats(b, "wrist_pos")?;
+    let (rot, _) = floats(b, "wrist_rot")?;
+    let (q, n_dof) = floats(b, "q")?;
+    if n_dof != hand.dofs.len() {
+        return Err(StageError::msg(format!(
+            "grasps have {n_dof} joint values, the hand {:?} has {} dofs (set params.hand)",
+            hand.name,
+            hand.dofs.len()
+        )));
+    }
+    Ok((0..b.num_rows())
+        .map(|i| {
+            let mut state = Vec::with_capacity(9 + n_dof);
+            state.extend(pos[3 * i..3 * i + 3].iter().map(|v| f64::from(*v)));
+            state.extend(rot[6 * i..6 * i + 6].iter().map(|v| f64::from(*v)));
+            state.extend(q[n_dof * i..n_dof * (i + 1)].iter().map(|v| f64::from(*v)));
+            state
+        })
+        .collect())
 }
 
 fn grasp_batch(

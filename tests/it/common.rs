@@ -4,9 +4,12 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
+use multigrasp::object::{CompileOptions, ObjectModel, default_objects, place};
 use multigrasp::pipeline::{self, Collect, Event, Pipeline, Registry, RunOptions, RunSummary};
+use multigrasp::synth::Scene;
 
 /// A scratch directory removed on drop.
 pub struct Scratch {
@@ -152,4 +155,22 @@ pub fn gen_and_summary(name: &str, dataset: &Path, rows: u64, shards: u32) -> St
          [[stage]]\nid = \"sum\"\nkind = \"table_summary\"\ninputs = {{ rows = \"gen\" }}\n",
         header(name, dataset, 7)
     )
+}
+
+/// Two default objects placed on the table (seeded); one object when `a == b`.
+pub fn pair_scene(a: &str, b: &str, seed: u64) -> Scene {
+    let models: Vec<Arc<ObjectModel>> = default_objects()
+        .into_iter()
+        .filter(|d| d.name == a || d.name == b)
+        .map(|d| {
+            Arc::new(
+                d.compile(Path::new("."), &CompileOptions::default())
+                    .unwrap(),
+            )
+        })
+        .collect();
+    let refs: Vec<&ObjectModel> = models.iter().map(|m| m.as_ref()).collect();
+    let combo: Vec<usize> = (0..models.len()).collect();
+    let placed = place(&refs, &combo, 0.0375, 0.002, seed, 5000).unwrap();
+    Scene::from_placed(&models, &placed, 256)
 }

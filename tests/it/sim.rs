@@ -2,20 +2,16 @@
 //! recorded for an unstable simulation, a good power grasp lifts, a hand 10 cm away never
 //! succeeds, determinism of the rollout table.
 
-use std::path::Path;
-use std::sync::Arc;
-
 use multigrasp::hand::{HandModel, HandOptions};
 use multigrasp::math::Rng;
-use multigrasp::object::{CompileOptions, ObjectModel, default_objects, place};
 use multigrasp::pipeline::{Registry, RunOptions};
 use multigrasp::sim::{
-    Action, Controller, Observation, Protocol, RolloutParams, SceneObject, SimOptions, Start,
-    World, rollout_grasp, scene_xml, simulate,
+    Action, Controller, Observation, Protocol, RolloutParams, SimOptions, Start, World,
+    rollout_grasp, scene_xml, simulate,
 };
 use multigrasp::store::{Dataset, query_dataset};
-use multigrasp::synth::{PlacedBody, Scene, SynthParams, Thresholds, synthesize_one};
-use nalgebra::{Matrix3, UnitQuaternion};
+use multigrasp::synth::{Scene, SynthParams, Thresholds, synthesize_one};
+use nalgebra::Matrix3;
 
 use crate::common::*;
 
@@ -92,59 +88,18 @@ fn joint_targets_are_tracked_and_limits_hold() {
     }
 }
 
-fn pair_scene(a: &str, b: &str, seed: u64) -> Scene {
-    let models: Vec<Arc<ObjectModel>> = default_objects()
-        .into_iter()
-        .filter(|d| d.name == a || d.name == b)
-        .map(|d| {
-            Arc::new(
-                d.compile(Path::new("."), &CompileOptions::default())
-                    .unwrap(),
-            )
-        })
-        .collect();
-    let refs: Vec<&ObjectModel> = models.iter().map(|m| m.as_ref()).collect();
-    let combo: Vec<usize> = if models.len() == 1 {
-        vec![0]
-    } else {
-        vec![0, 1]
-    };
-    let placed = place(&refs, &combo, 0.0375, 0.002, seed, 5000).unwrap();
-    Scene {
-        bodies: placed
-            .iter()
-            .map(|p| {
-                PlacedBody::new(
-                    models[p.object].clone(),
-                    UnitQuaternion::from_quaternion(*p.rotation.quaternion()),
-                    p.position,
-                    256,
-                )
-            })
-            .collect(),
-    }
-}
-
 #[test]
 fn a_thousand_random_rollouts_stay_finite_and_an_unstable_one_is_a_recorded_failure() {
     let hand = exec_hand();
     let scene = pair_scene("cube", "cylinder", 2);
-    let objects: Vec<SceneObject> = scene
-        .bodies
-        .iter()
-        .map(|b| SceneObject {
-            model: b.model.clone(),
-            rot: b.rot,
-            pos: b.pos,
-        })
-        .collect();
+    let objects = &scene.bodies;
     let rot = Matrix3::from_columns(&[
         nalgebra::Vector3::x(),
         nalgebra::Vector3::z(),
         -nalgebra::Vector3::y(),
     ]);
     let world = World::new(
-        &scene_xml(&hand, &rot, &objects, &SimOptions::default()),
+        &scene_xml(&hand, &rot, objects, &SimOptions::default()),
         &hand,
         2,
     )
@@ -172,14 +127,7 @@ fn a_thousand_random_rollouts_stay_finite_and_an_unstable_one_is_a_recorded_fail
         let start = Start {
             base,
             q: q.clone(),
-            objects: scene
-                .bodies
-                .iter()
-                .map(|b| {
-                    let r = b.rot.quaternion();
-                    ([b.pos.x, b.pos.y, b.pos.z], [r.w, r.i, r.j, r.k])
-                })
-                .collect(),
+            objects: Start::poses_of(&scene.bodies),
         };
         let target: Vec<f64> = hand
             .dofs
@@ -210,18 +158,11 @@ fn a_thousand_random_rollouts_stay_finite_and_an_unstable_one_is_a_recorded_fail
         base_kp: 1e9,
         ..Default::default()
     };
-    let world = World::new(&scene_xml(&hand, &rot, &objects, &wild), &hand, 2).unwrap();
+    let world = World::new(&scene_xml(&hand, &rot, objects, &wild), &hand, 2).unwrap();
     let start = Start {
         base: [0.0, 0.0, 0.05],
         q: vec![0.0; hand.dofs.len()],
-        objects: scene
-            .bodies
-            .iter()
-            .map(|b| {
-                let r = b.rot.quaternion();
-                ([b.pos.x, b.pos.y, b.pos.z], [r.w, r.i, r.j, r.k])
-            })
-            .collect(),
+        objects: Start::poses_of(&scene.bodies),
     };
     let target: Vec<f64> = hand.dofs.iter().map(|d| d.upper).collect();
     let out = simulate(
@@ -246,14 +187,7 @@ fn good_grasp(scene: &Scene, n: u64) -> Vec<f64> {
     for seed in 0..n {
         let (p, _) = synthesize_one(&hand, scene, &params, seed);
         let k = scene.bodies.len();
-        let m = multigrasp::synth::Measures {
-            fc_max: p.terms.fc_max(k),
-            contact_mm: p.terms.contact_mean * 1000.0,
-            pen_mm: p.terms.max_pen * 1000.0,
-            table_mm: p.terms.max_table * 1000.0,
-            spen_mm: p.terms.spen * 1000.0,
-            joints: p.terms.joints,
-        };
+        let m = multigrasp::synth::Measures::of(&p.terms, k);
         if Thresholds::default().judge(&m).is_none()
             && best.as_ref().is_none_or(|b| p.terms.total < b.0)
         {

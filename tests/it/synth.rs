@@ -2,47 +2,17 @@
 //! closure on known configurations, a short run that works, determinism, bad parameters.
 
 use std::path::Path;
-use std::sync::Arc;
 
 use multigrasp::math::Rng;
-use multigrasp::object::{CompileOptions, ObjectModel, default_objects, place};
 use multigrasp::pipeline::{Registry, RunOptions};
 use multigrasp::store::{Dataset, query_dataset};
 use multigrasp::synth::{
-    EnergyOptions, Evaluator, HandSetup, PlacedBody, Scene, SynthParams, Weights,
-    force_closure_error, initial_proposal, synthesize_one,
+    EnergyOptions, Evaluator, HandSetup, Scene, SynthParams, Weights, force_closure_error,
+    initial_proposal, synthesize_one,
 };
-use nalgebra::{UnitQuaternion, Vector3};
+use nalgebra::Vector3;
 
 use crate::common::*;
-
-fn pair_scene(a: &str, b: &str, seed: u64) -> Scene {
-    let models: Vec<Arc<ObjectModel>> = default_objects()
-        .into_iter()
-        .filter(|d| d.name == a || d.name == b)
-        .map(|d| {
-            Arc::new(
-                d.compile(Path::new("."), &CompileOptions::default())
-                    .unwrap(),
-            )
-        })
-        .collect();
-    let refs: Vec<&ObjectModel> = models.iter().map(|m| m.as_ref()).collect();
-    let placed = place(&refs, &[0, 1], 0.0375, 0.002, seed, 5000).unwrap();
-    Scene {
-        bodies: placed
-            .iter()
-            .map(|p| {
-                PlacedBody::new(
-                    models[p.object].clone(),
-                    UnitQuaternion::from_quaternion(*p.rotation.quaternion()),
-                    p.position,
-                    256,
-                )
-            })
-            .collect(),
-    }
-}
 
 /// A state with the hand pressed into the objects: close standoff, some steps of descent.
 fn near_state(hand: &HandSetup, scene: &Scene, seed: u64) -> (Vec<f64>, Vec<u16>) {
@@ -190,14 +160,7 @@ fn a_short_run_lowers_the_energy_and_finds_grasps_that_pass() {
         before += eval.evaluate(&s, &c, None).total;
         let (p, _) = synthesize_one(&hand, &scene, &params, seed);
         after += p.terms.total;
-        let m = multigrasp::synth::Measures {
-            fc_max: p.terms.fc_max(2),
-            contact_mm: p.terms.contact_mean * 1000.0,
-            pen_mm: p.terms.max_pen * 1000.0,
-            table_mm: p.terms.max_table * 1000.0,
-            spen_mm: p.terms.spen * 1000.0,
-            joints: p.terms.joints,
-        };
+        let m = multigrasp::synth::Measures::of(&p.terms, 2);
         if multigrasp::synth::Thresholds::default().judge(&m).is_none() {
             accepted.push(m.pen_mm);
         }
