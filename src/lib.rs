@@ -3,20 +3,24 @@
 //!
 //! The crate is a dataflow pipeline over an on-disk Parquet dataset with lineage:
 //!
+//! - [`cli`]: the `multigrasp` command line; [`bench`]: the benchmarks of `multigrasp bench`;
+//! - [`stages`]: the registry of every shipped stage kind, assembled from the areas;
+//! - areas, each with one `stages.rs` adapter to the engine and the store:
+//!   [`synth`] (multi-object grasp synthesis: augmented DFC energy, annealed Langevin),
+//!   [`metrics`] (Q1 through an exact 6-D hull, penetration, diversity),
+//!   [`sim`] (physics rollouts in MuJoCo: reach, squeeze, lift, success),
+//!   [`synthetic`] (grasp-like tables for benchmarks and smoke tests);
+//! - [`scene`]: the posed world of one placement (prepared hand, placed objects);
 //! - [`hand`]: URDF hands, batched forward kinematics with analytic gradients, surface points;
-//! - [`metrics`]: grasp metrics (Q1 through an exact 6-D hull, penetration, diversity);
 //! - [`object`]: objects with signed distances, resting poses and tabletop placements;
-//! - [`sim`]: physics rollouts in MuJoCo (reach, squeeze, lift, success);
+//! - [`pipeline`]: the engine: pipeline files, the stage trait, stage keys, freshness and
+//!   execution (it knows no stage kind);
 //! - [`store`]: the dataset directory, Parquet tables checked against `schemas/`,
 //!   snapshots, the writer lock, crash recovery, verification and SQL queries;
-//! - [`pipeline`]: pipeline files, stage kinds, stage keys, freshness and execution;
-//! - [`synth`]: multi-object grasp synthesis (augmented DFC energy, annealed Langevin);
-//! - [`synthetic`]: grasp-like tables for benchmarks and smoke tests;
-//! - [`math`]: shared numeric building blocks;
-//! - [`bench`]: the benchmarks of `multigrasp bench`;
-//! - [`cli`]: the `multigrasp` command line.
+//! - [`math`], [`text`]: shared building blocks (random streams, seeds, ids; line numbers).
 //!
-//! Modules depend downward only: `cli -> pipeline -> stages -> store, math`.
+//! Modules depend downward only: `cli -> stages -> areas -> scene -> hand, object -> math`,
+//! and `areas' stages.rs -> pipeline -> store`; geometry and kinematics know no tables.
 #![warn(missing_docs)]
 // Numeric kernels index several arrays by one loop variable; iterator chains read worse there.
 #![allow(clippy::needless_range_loop)]
@@ -28,7 +32,10 @@ pub mod math;
 pub mod metrics;
 pub mod object;
 pub mod pipeline;
+pub mod scene;
 pub mod sim;
+pub mod stages;
 pub mod store;
 pub mod synth;
 pub mod synthetic;
+pub mod text;

@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use super::{BenchOptions, Figure, median};
-use crate::pipeline::{self, Collect, PipelineSpec, Registry, RunOptions};
+use crate::pipeline::{self, Collect, PipelineSpec, RunOptions};
 use crate::store::{Dataset, query_dataset};
 
 /// The query that is timed.
@@ -26,7 +26,7 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         .clone()
         .unwrap_or_else(std::env::temp_dir)
         .join(format!("multigrasp-bench-store-{}", std::process::id()));
-    let registry = Registry::builtin();
+    let registry = crate::stages::builtin();
     let (mut write_s, mut query_s, mut query_cli_s) = (Vec::new(), Vec::new(), Vec::new());
     let mut bytes = 0u64;
     for run in 0..runs {

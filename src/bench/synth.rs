@@ -15,7 +15,8 @@ use rayon::prelude::*;
 
 use super::{BenchOptions, Figure, median};
 use crate::object::{CompileOptions, ObjectModel, default_objects, place};
-use crate::synth::{HandSetup, Measures, Scene, SynthParams, Thresholds, synthesize_one};
+use crate::scene::{HandSetup, Scene};
+use crate::synth::{Measures, SynthParams, Thresholds, synthesize_one};
 
 /// Eight pairs that cover all eight default objects twice.
 const PAIRS: [(&str, &str); 8] = [

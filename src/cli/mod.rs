@@ -124,7 +124,7 @@ pub struct PipelineArg {
 impl PipelineArg {
     /// Loads and resolves the pipeline against the built-in stage kinds.
     pub fn load(&self) -> anyhow::Result<crate::pipeline::Pipeline> {
-        let registry = crate::pipeline::Registry::builtin();
+        let registry = crate::stages::builtin();
         Ok(crate::pipeline::load(
             &self.pipeline,
             &registry,

@@ -3,7 +3,6 @@
 use std::io::Write;
 use std::process::ExitCode;
 
-use crate::pipeline::Registry;
 use crate::store::SchemaSet;
 
 /// Arguments of `multigrasp stages`.
@@ -17,7 +16,7 @@ pub struct StagesArgs {
 pub(super) fn stages(a: StagesArgs) -> anyhow::Result<ExitCode> {
     let mut out = std::io::stdout().lock();
     writeln!(out, "stage kinds:")?;
-    for (kind, st) in Registry::builtin().iter() {
+    for (kind, st) in crate::stages::builtin().iter() {
         let inputs: Vec<&str> = st.inputs().iter().map(|s| s.name).collect();
         writeln!(
             out,

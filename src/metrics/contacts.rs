@@ -6,11 +6,9 @@
 //! both directions: hand surface points inside objects and object surface points inside
 //! the hand's collision geometry.
 
-use nalgebra::Vector3;
-
 use super::q1::Contact;
 use crate::hand::Workspace;
-use crate::synth::{HandSetup, Scene};
+use crate::scene::{HandSetup, Scene, nearest_per_link};
 
 /// What the geometry of one grasp says.
 #[derive(Debug, Clone, Default)]
@@ -36,32 +34,16 @@ pub fn grasp_geometry(
         pen: 0.0,
     };
     for b in &scene.bodies {
-        // Nearest point per link within the threshold: (distance, point, SDF gradient).
-        type Near = Option<(f64, Vector3<f64>, Vector3<f64>)>;
-        let mut best: Vec<Near> = vec![None; n_links];
-        for (i, x) in world.iter().enumerate() {
-            let xw = Vector3::from(*x);
-            if (xw - b.centre).norm() > b.radius + threshold {
-                continue;
-            }
-            let (d, g) = b.sdf_world(&xw);
-            if d < 0.0 {
-                out.pen = out.pen.max(-d);
-            }
-            if d < threshold {
-                let l = hand.pen_points.link[i];
-                if best[l].is_none_or(|bb| d < bb.0) {
-                    best[l] = Some((d, xw, g));
-                }
-            }
-        }
-        let contacts = best
+        let near = nearest_per_link(&hand.pen_points, &world, b, threshold, n_links);
+        out.pen = out.pen.max(near.deepest);
+        let contacts = near
+            .per_link
             .into_iter()
             .flatten()
-            .map(|(d, x, g)| {
-                let n = g / g.norm().max(1e-12);
+            .map(|p| {
+                let n = p.gradient / p.gradient.norm().max(1e-12);
                 Contact {
-                    pos: x - n * d,
+                    pos: nalgebra::Vector3::from(world[p.index]) - n * p.distance,
                     normal: n,
                 }
             })

@@ -1,7 +1,6 @@
 //! Grasp metrics as incremental stages: Q1 (Ferrari-Canny, through an exact 6-D convex hull),
 //! penetration depth in both directions, contacts per object and contact ratio, diversity.
 //!
-//! - `hull`: convex hulls in D dimensions and the inscribed radius about the origin;
 //! - `q1`: contact wrenches of friction pyramids and Q1;
 //! - `contacts`: contacts and penetration of a posed hand;
 //! - `diversity`: mean per-joint standard deviation (degrees);
@@ -9,17 +8,10 @@
 
 mod contacts;
 mod diversity;
-mod hull;
 mod q1;
 mod stages;
 
 pub use contacts::{GraspGeometry, grasp_geometry};
 pub use diversity::joint_diversity_deg;
-pub use hull::{Hull, convex_hull, inscribed_radius};
 pub use q1::{Contact, contact_wrenches, q1};
-pub use stages::{MetricsParams, MetricsStage, grasp_q1};
-
-/// Adds this module's stage kinds.
-pub fn register(registry: &mut crate::pipeline::Registry) {
-    registry.register(MetricsStage);
-}
+pub use stages::{MetricsParams, MetricsStage, grasp_q1, register};

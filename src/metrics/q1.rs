@@ -9,7 +9,7 @@
 
 use nalgebra::Vector3;
 
-use super::hull::inscribed_radius;
+use crate::math::inscribed_radius;
 
 /// A contact on an object: surface position and outward normal (world frame).
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -13,10 +13,24 @@ use serde::{Deserialize, Serialize};
 
 use super::contacts::grasp_geometry;
 use super::q1::q1;
-use crate::object::{MAX_OBJECTS, load_object_defs, load_placements};
-use crate::pipeline::{InputSlot, OutputDecl, ParamError, ShardContext, Stage, StageError, column};
+use crate::hand::HandError;
+use crate::object::{MAX_OBJECTS, StoredObject, load_object_defs, load_placements};
+use crate::pipeline::{
+    InputSlot, OutputDecl, ParamError, Registry, ShardContext, Stage, StageError, column,
+};
+use crate::scene::{
+    HandSetup, Scene, decode_grasp_states, hand_files, placement_scene, synthesis_hand,
+};
 use crate::store::{SchemaSet, int32_vector_column, vector_column};
-use crate::synth::{HandSetup, Scene, SynthParams, decode_grasp_states, placement_scene};
+
+/// Adds this area's stage kinds.
+pub fn register(registry: &mut Registry) {
+    registry.register(MetricsStage);
+}
+
+/// Contact candidates per link of the prepared hand (unused by the metrics, which take the
+/// penetration points; the value synthesis uses, so both share one prepared hand).
+const CONTACTS_PER_LINK: usize = 10;
 
 /// Stage kind `metrics`.
 pub struct MetricsStage;
@@ -59,13 +73,8 @@ impl Default for MetricsParams {
 }
 
 impl MetricsParams {
-    fn hand_setup(&self) -> Result<Arc<HandSetup>, StageError> {
-        SynthParams {
-            hand: self.hand.clone(),
-            pen_points: self.pen_points,
-            ..Default::default()
-        }
-        .hand_setup()
+    fn hand_setup(&self) -> Result<Arc<HandSetup>, HandError> {
+        HandSetup::shared(&self.hand, self.pen_points, CONTACTS_PER_LINK)
     }
 }
 
@@ -128,25 +137,18 @@ impl Stage for MetricsStage {
                 "need at least 10 hand and 1 object points",
             ));
         }
-        SynthParams {
-            hand: p.hand.clone(),
-            ..Default::default()
-        }
-        .hand_model()
-        .map(|_| ())
-        .map_err(|e| ParamError::new("hand", e))
+        synthesis_hand(&p.hand)
+            .map(|_| ())
+            .map_err(|e| ParamError::new("hand", e.to_string()))
     }
 
     fn external_files(&self, p: &MetricsParams) -> Vec<std::path::PathBuf> {
-        crate::synth::SynthesizeStage.external_files(&SynthParams {
-            hand: p.hand.clone(),
-            ..Default::default()
-        })
+        hand_files(&p.hand)
     }
 
     fn run_shard(&self, p: &MetricsParams, ctx: &mut ShardContext<'_>) -> Result<(), StageError> {
         // Only the objects this shard's placements use are compiled.
-        let objects: BTreeMap<u64, crate::object::StoredObject> =
+        let objects: BTreeMap<u64, StoredObject> =
             load_object_defs(ctx, "objects")?.into_iter().collect();
         let placements = load_placements(ctx, "placements")?;
         let hand = p.hand_setup()?;
@@ -166,10 +168,11 @@ impl Stage for MetricsStage {
                 if scenes.contains_key(&pid) {
                     continue;
                 }
-                let pl = placements.get(&pid).ok_or_else(|| {
-                    StageError::msg(format!(
-                        "grasp of placement {pid}, which the placements table lacks"
-                    ))
+                let pl = placements.get(&pid).ok_or_else(|| StageError::MissingRow {
+                    referrer: "a grasp".into(),
+                    what: "placement",
+                    id: pid,
+                    table: "placements",
                 })?;
                 scenes.insert(
                     pid,
@@ -227,7 +230,7 @@ impl Stage for MetricsStage {
             let pass = |name: &str| -> Result<ArrayRef, StageError> {
                 b.column_by_name(name)
                     .cloned()
-                    .ok_or_else(|| StageError::msg(format!("grasps has no column {name}")))
+                    .ok_or_else(|| StageError::column("grasps", name, "its schema's type"))
             };
             let columns: Vec<ArrayRef> = vec![
                 pass("grasp_id")?,
@@ -258,7 +261,7 @@ impl Stage for MetricsStage {
                 )),
             ];
             let batch = RecordBatch::try_new(Arc::new(schema.clone()), columns)
-                .map_err(|e| StageError::msg(format!("building a batch: {e}")))?;
+                .map_err(StageError::batch("metrics"))?;
             ctx.write("metrics", &batch)?;
         }
         Ok(())

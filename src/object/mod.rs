@@ -22,15 +22,17 @@ mod stages;
 
 pub use catalog::{default_held_out_pairs, default_objects, held_out_objects};
 pub use mesh::{MeshReport, TriMesh, icosphere, read_mesh_file};
-pub use model::{CompileOptions, ObjectDef, ObjectModel, ObjectSplit, integrate, surface_samples};
+pub use model::{
+    CompileOptions, MAX_OBJECTS, ObjectDef, ObjectModel, ObjectSplit, integrate,
+    object_point_cloud, surface_samples,
+};
 pub use placement::{PlacedObject, multisets, place, split_of, too_close};
-pub use rest::{Hull, RestPose, analytic_rest_poses, convex_hull, rest_poses};
+pub use rest::{RestPose, analytic_rest_poses, rest_poses};
 pub use sdf::VoxelGrid;
 pub use shapes::{Sdf, ShapeSpec};
 pub use stages::{
-    Catalog, MAX_OBJECTS, ObjectsParams, ObjectsStage, PlacementRow, PlacementsParams,
-    PlacementsStage, StoredObject, content_id, decode_placements, load_object_defs, load_objects,
-    load_placements, object_point_cloud,
+    Catalog, ObjectsParams, ObjectsStage, PlacementRow, PlacementsParams, PlacementsStage,
+    StoredObject, decode_placements, load_object_defs, load_objects, load_placements, register,
 };
 
 use std::path::PathBuf;
@@ -63,9 +65,16 @@ pub enum ObjectError {
         /// What is wrong.
         message: String,
     },
-}
-
-/// Adds this module's stage kinds.
-pub fn register(registry: &mut crate::pipeline::Registry) {
-    registry.register(ObjectsStage).register(PlacementsStage);
+    /// A combination cannot be placed on the table without overlap.
+    #[error(
+        "could not place {combo} without overlap in {tries} tries (span {span_m} m); raise span or lower clearance"
+    )]
+    Unplaceable {
+        /// The combination (`cube+pear`).
+        combo: String,
+        /// Attempts made.
+        tries: usize,
+        /// The span the objects were placed in (m).
+        span_m: f64,
+    },
 }

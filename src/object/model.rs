@@ -14,6 +14,9 @@ use super::sdf::VoxelGrid;
 use super::shapes::{Sdf, ShapeSpec};
 use crate::hand::rpy_to_matrix;
 
+/// Most objects in one placement (the width of the fixed-size columns).
+pub const MAX_OBJECTS: usize = 5;
+
 /// Which split an object belongs to.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -141,7 +144,7 @@ impl ObjectDef {
         } else {
             Sdf::Scale(self.scale, Box::new(inner))
         };
-        let seed = crate::pipeline::stage_seed(0, &self.name);
+        let seed = crate::math::stage_seed(0, &self.name);
         // A single mesh at the top: exact mass properties and surface samples from it.
         let single_mesh = match (&self.shape, meshes.as_slice()) {
             (ShapeSpec::Mesh { .. }, [(m, _, _)]) => Some(m),
@@ -534,4 +537,17 @@ pub fn farthest_point_sampling(
         cur = best.0;
     }
     chosen
+}
+
+/// `n` surface points with normals for the learned models: a farthest-point subset of the
+/// object's surface samples when it has enough, else fresh samples; deterministic.
+pub fn object_point_cloud(m: &ObjectModel, n: usize, seed: u64) -> Vec<([f64; 3], [f64; 3])> {
+    let pts = if m.surface.len() >= n {
+        farthest_point_sampling(&m.surface, n)
+    } else {
+        surface_samples(&m.sdf, n, seed)
+    };
+    pts.into_iter()
+        .map(|(p, q)| ([p.x, p.y, p.z], [q.x, q.y, q.z]))
+        .collect()
 }

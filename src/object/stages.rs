@@ -9,14 +9,26 @@ use arrow::array::{Array, ArrayRef, Float32Array, Int32Array, StringArray, UInt6
 use arrow::record_batch::RecordBatch;
 use serde::{Deserialize, Serialize};
 
+use super::ObjectError;
 use super::catalog::{default_held_out_pairs, default_objects, held_out_objects};
-use super::model::{CompileOptions, ObjectDef, ObjectModel};
+use super::model::{CompileOptions, MAX_OBJECTS, ObjectDef, ObjectModel, object_point_cloud};
 use super::placement::{multisets, place, split_of};
-use crate::pipeline::{InputSlot, OutputDecl, ParamError, ShardContext, Stage, StageError, column};
-use crate::store::{SchemaSet, int32_vector_column, uint64_vector_column, vector_column};
+use crate::math::content_id;
+use crate::pipeline::{
+    InputSlot, OutputDecl, ParamError, Registry, ShardContext, Stage, StageError, column,
+};
 
-/// Most objects in one placement (the width of the fixed-size columns).
-pub const MAX_OBJECTS: usize = 5;
+/// Adds this area's stage kinds.
+pub fn register(registry: &mut Registry) {
+    registry.register(ObjectsStage).register(PlacementsStage);
+}
+
+impl From<ObjectError> for StageError {
+    fn from(e: ObjectError) -> StageError {
+        StageError::area(e)
+    }
+}
+use crate::store::{SchemaSet, int32_vector_column, uint64_vector_column, vector_column};
 
 /// Stage kind `objects`.
 pub struct ObjectsStage;
@@ -137,29 +149,16 @@ impl StoredObject {
         if let Some(m) = cache.lock().expect("not poisoned").get(&key) {
             return Ok(m.clone());
         }
-        let m = Arc::new(
-            self.def
-                .compile(
-                    Path::new("."),
-                    &CompileOptions {
-                        grid_resolution: self.grid_resolution,
-                        surface_samples: self.surface_samples,
-                    },
-                )
-                .map_err(|e| StageError::msg(e.to_string()))?,
-        );
+        let m = Arc::new(self.def.compile(
+            Path::new("."),
+            &CompileOptions {
+                grid_resolution: self.grid_resolution,
+                surface_samples: self.surface_samples,
+            },
+        )?);
         cache.lock().expect("not poisoned").insert(key, m.clone());
         Ok(m)
     }
-}
-
-/// A stable id: BLAKE3 of a tag and text, first 8 bytes.
-pub fn content_id(tag: &str, text: &str) -> u64 {
-    let mut h = blake3::Hasher::new();
-    h.update(tag.as_bytes());
-    h.update(&[0]);
-    h.update(text.as_bytes());
-    u64::from_le_bytes(h.finalize().as_bytes()[..8].try_into().expect("8 bytes"))
 }
 
 impl Stage for ObjectsStage {
@@ -215,9 +214,7 @@ impl Stage for ObjectsStage {
     }
 
     fn run_shard(&self, p: &ObjectsParams, ctx: &mut ShardContext<'_>) -> Result<(), StageError> {
-        let defs = p
-            .definitions()
-            .map_err(|e| StageError::msg(e.to_string()))?;
+        let defs = p.definitions()?;
         let mine = ctx.shard.split(defs.len() as u64);
         let n = p.points;
         let mut rows = ObjectRows::default();
@@ -252,22 +249,24 @@ impl Stage for ObjectsStage {
                 .expect("shipped")
                 .arrow_schema(&lens),
         );
-        let err = |e: arrow::error::ArrowError| StageError::msg(format!("building a batch: {e}"));
         let (objects, rest, points) = rows.finish();
         ctx.write(
             "objects",
-            &RecordBatch::try_new(schema("objects"), objects).map_err(err)?,
+            &RecordBatch::try_new(schema("objects"), objects)
+                .map_err(StageError::batch("objects"))?,
         )?;
         ctx.write(
             "rest_poses",
-            &RecordBatch::try_new(schema("rest_poses"), rest).map_err(err)?,
+            &RecordBatch::try_new(schema("rest_poses"), rest)
+                .map_err(StageError::batch("rest_poses"))?,
         )?;
         ctx.writer("object_points")?.set_vector_len("points", 3 * n);
         ctx.writer("object_points")?
             .set_vector_len("normals", 3 * n);
         ctx.write(
             "object_points",
-            &RecordBatch::try_new(pts_schema, points).map_err(err)?,
+            &RecordBatch::try_new(pts_schema, points)
+                .map_err(StageError::batch("object_points"))?,
         )?;
         Ok(())
     }
@@ -383,19 +382,6 @@ impl ObjectRows {
     }
 }
 
-/// `n` surface points with normals for the learned models: a farthest-point subset of the
-/// object's surface samples when it has enough, else fresh samples; deterministic.
-pub fn object_point_cloud(m: &ObjectModel, n: usize, seed: u64) -> Vec<([f64; 3], [f64; 3])> {
-    let pts = if m.surface.len() >= n {
-        super::model::farthest_point_sampling(&m.surface, n)
-    } else {
-        super::model::surface_samples(&m.sdf, n, seed)
-    };
-    pts.into_iter()
-        .map(|(p, q)| ([p.x, p.y, p.z], [q.x, q.y, q.z]))
-        .collect()
-}
-
 /// Stage kind `placements`.
 pub struct PlacementsStage;
 
@@ -466,8 +452,13 @@ pub fn load_object_defs(
         let ids = column::<UInt64Array>(&b, "object_id")?;
         let params = column::<StringArray>(&b, "params")?;
         for i in 0..b.num_rows() {
-            let stored: StoredObject = serde_json::from_str(params.value(i))
-                .map_err(|e| StageError::msg(format!("objects table: params of row {i}: {e}")))?;
+            let stored: StoredObject =
+                serde_json::from_str(params.value(i)).map_err(|e| StageError::BadRow {
+                    table: "objects",
+                    column: "params",
+                    row: i,
+                    message: e.to_string(),
+                })?;
             out.push((ids.value(i), stored));
         }
     }
@@ -521,10 +512,12 @@ impl PlacementsParams {
                         .iter()
                         .map(|n| {
                             names.iter().position(|x| x == n).ok_or_else(|| {
-                                StageError::msg(format!(
-                                    "combos: unknown object {n:?} (objects: {})",
-                                    names.join(", ")
-                                ))
+                                StageError::UnknownName {
+                                    field: "combos",
+                                    what: "object",
+                                    name: n.clone(),
+                                    known: format!("objects: {}", names.join(", ")),
+                                }
                             })
                         })
                         .collect::<Result<Vec<_>, _>>()?;
@@ -653,9 +646,15 @@ impl Stage for PlacementsStage {
             .iter()
             .map(|[a, b]| {
                 let f = |n: &String| {
-                    names.iter().position(|x| x == n).ok_or_else(|| {
-                        StageError::msg(format!("held_out_pairs: unknown object {n:?}"))
-                    })
+                    names
+                        .iter()
+                        .position(|x| x == n)
+                        .ok_or_else(|| StageError::UnknownName {
+                            field: "held_out_pairs",
+                            what: "object",
+                            name: n.clone(),
+                            known: format!("objects: {}", names.join(", ")),
+                        })
                 };
                 Ok([f(a)?, f(b)?])
             })
@@ -686,12 +685,14 @@ impl Stage for PlacementsStage {
             let id = content_id("placement", &format!("{}/{key}", ctx.pipeline_seed));
             let seed = ctx.item_seed(id);
             let span = p.span_for(job.combo.len());
-            let placed = place(&models, &job.combo, span, p.clearance, seed, p.max_attempts).ok_or_else(|| {
-                StageError::msg(format!(
-                    "could not place {combo_id} without overlap in {} tries (span {span} m); raise span or lower clearance",
-                    p.max_attempts
-                ))
-            })?;
+            let placed = place(&models, &job.combo, span, p.clearance, seed, p.max_attempts)
+                .ok_or_else(|| {
+                    StageError::from(ObjectError::Unplaceable {
+                        combo: combo_id.clone(),
+                        tries: p.max_attempts,
+                        span_m: span,
+                    })
+                })?;
             let split = split_of(&job.combo, &models, &held, job.index, test_n, p.per_combo);
             rows.id.push(id);
             rows.combo.push(combo_id);
@@ -744,7 +745,7 @@ impl Stage for PlacementsStage {
                 Arc::new(UInt64Array::from(rows.seed)),
             ],
         )
-        .map_err(|e| StageError::msg(format!("building a batch: {e}")))?;
+        .map_err(StageError::batch("placements"))?;
         ctx.write("placements", &batch)
     }
 }
@@ -790,12 +791,12 @@ pub fn decode_placements(b: &RecordBatch) -> Result<Vec<PlacementRow>, StageErro
         .values()
         .as_any()
         .downcast_ref::<UInt64Array>()
-        .ok_or_else(|| StageError::msg("placements.object_ids: not uint64"))?;
+        .ok_or_else(|| StageError::column("placements", "object_ids", "FixedSizeList<UInt64>"))?;
     let pv = poses
         .values()
         .as_any()
         .downcast_ref::<Float32Array>()
-        .ok_or_else(|| StageError::msg("placements.poses: not float32"))?;
+        .ok_or_else(|| StageError::column("placements", "poses", "FixedSizeList<Float32>"))?;
     Ok((0..b.num_rows())
         .map(|i| PlacementRow {
             id: ids.value(i),

@@ -18,13 +18,13 @@ mod stage;
 pub use events::{Collect, Event, EventLog, Fanout, Observer, Progress};
 pub use exec::{RunError, RunOptions, RunSummary, commit, fragment_path, run, run_shard};
 pub use plan::{
-    Pipeline, PlannedStage, ResolvedInput, ResolvedOutput, StageKey, StageState, StageStatus,
-    shard_key,
+    KeyError, Pipeline, PlannedStage, ResolvedInput, ResolvedOutput, StageKey, StageState,
+    StageStatus, shard_key,
 };
-pub use spec::{InputSpec, PipelineSpec, Sharding, SpecError, StageSpec, line_of};
+pub use spec::{InputSpec, PipelineSpec, Sharding, SpecError, StageSpec};
 pub use stage::{
     DynStage, InputSlot, InputTable, OutputDecl, ParamError, ParamsError, Prepared, Registry,
-    ShardContext, ShardInfo, Stage, StageError, column, derive_seed, mix_seed, stage_seed,
+    ShardContext, ShardInfo, Stage, StageError, column,
 };
 
 use std::path::Path;

@@ -23,6 +23,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::ops::Range;
 use std::path::{Path, PathBuf};
 
+use crate::text::line_of;
 use serde::Deserialize;
 use toml::Spanned;
 
@@ -145,15 +146,6 @@ struct RawShards {
     count: Option<u32>,
     over: Option<String>,
     size: Option<u64>,
-}
-
-/// Line number (from 1) of a byte offset.
-pub fn line_of(text: &str, offset: usize) -> usize {
-    text.as_bytes()[..offset.min(text.len())]
-        .iter()
-        .filter(|b| **b == b'\n')
-        .count()
-        + 1
 }
 
 impl PipelineSpec {
@@ -455,12 +447,5 @@ mod tests {
         let e = parse(&text).unwrap_err();
         assert!(e.message.contains("cycle: a -> b -> a"), "{e}");
         assert_eq!(e.line, Some(5));
-    }
-
-    #[test]
-    fn line_of_counts_newlines() {
-        assert_eq!(line_of("a\nb\nc", 0), 1);
-        assert_eq!(line_of("a\nb\nc", 2), 2);
-        assert_eq!(line_of("a\nb\nc", 4), 3);
     }
 }

@@ -20,6 +20,7 @@ use serde::de::DeserializeOwned;
 use toml::Spanned;
 use toml::de::DeValue;
 
+use crate::math::{mix_seed, stage_seed};
 use crate::store::{StoreError, TableSchema, TableWriter, WrittenFile, read_parquet_files};
 
 /// An input slot a stage kind reads.
@@ -75,7 +76,8 @@ impl ParamError {
     }
 }
 
-/// Errors a stage reports while running.
+/// Errors a stage reports while running. Each names the table, column, row or object a
+/// user needs to find the problem.
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum StageError {
@@ -94,18 +96,106 @@ pub enum StageError {
         /// The output.
         output: String,
     },
-    /// Anything else, in words.
-    #[error("{0}")]
-    Failed(String),
+    /// An input table that must have rows has none.
+    #[error("input {slot} (table {table}) has no rows: {consequence}")]
+    EmptyInput {
+        /// The input slot.
+        slot: String,
+        /// The table connected to it.
+        table: String,
+        /// What cannot be done without rows.
+        consequence: &'static str,
+    },
+    /// An input batch lacks a column, or has it with another type.
+    #[error("{table} has no column {column} of type {expected}")]
+    Column {
+        /// The table (or slot) the batch came from.
+        table: String,
+        /// The column.
+        column: String,
+        /// The Arrow type expected.
+        expected: &'static str,
+    },
+    /// A row refers to an id that the table it names does not contain.
+    #[error("{referrer} refers to {what} {id}, which the {table} table lacks")]
+    MissingRow {
+        /// What refers to it (`placement 123`, `a grasp`).
+        referrer: String,
+        /// What is missing (`object`, `placement`).
+        what: &'static str,
+        /// Its id.
+        id: u64,
+        /// The table that should have it.
+        table: &'static str,
+    },
+    /// A row of an input table cannot be decoded.
+    #[error("{table} table: {column} of row {row}: {message}")]
+    BadRow {
+        /// The table.
+        table: &'static str,
+        /// The column.
+        column: &'static str,
+        /// The row (within its batch).
+        row: usize,
+        /// What is wrong.
+        message: String,
+    },
+    /// A parameter found unacceptable only once the stage runs.
+    #[error(transparent)]
+    Param(#[from] ParamError),
+    /// A parameter names something the inputs do not have (an object, a combination).
+    #[error("{field}: unknown {what} {name:?} ({known})")]
+    UnknownName {
+        /// The parameter.
+        field: &'static str,
+        /// What kind of thing (`object`).
+        what: &'static str,
+        /// The name given.
+        name: String,
+        /// What exists, as a list for the message.
+        known: String,
+    },
+    /// A typed error of the area that runs the stage (a hand, an object, a grasps table
+    /// made for another hand, ...); areas convert theirs with `From` in their adapters.
+    #[error(transparent)]
+    Area(Box<dyn std::error::Error + Send + Sync + 'static>),
+    /// Assembling an output batch failed (a bug: the stage and its schema disagree).
+    #[error("building a {table} batch: {source}")]
+    Batch {
+        /// The output table.
+        table: &'static str,
+        /// Arrow's error.
+        source: arrow::error::ArrowError,
+    },
+    /// The stage's code panicked; the message is the panic's.
+    #[error("panicked: {message}")]
+    Panicked {
+        /// The panic message.
+        message: String,
+    },
     /// The run was cancelled.
     #[error("cancelled")]
     Cancelled,
 }
 
 impl StageError {
-    /// A failure described in words.
-    pub fn msg(message: impl Into<String>) -> StageError {
-        StageError::Failed(message.into())
+    /// An area's typed error.
+    pub fn area(e: impl std::error::Error + Send + Sync + 'static) -> StageError {
+        StageError::Area(Box::new(e))
+    }
+
+    /// A [`StageError::Batch`] maker for output `table`, for `map_err`.
+    pub fn batch(table: &'static str) -> impl Fn(arrow::error::ArrowError) -> StageError {
+        move |source| StageError::Batch { table, source }
+    }
+
+    /// A [`StageError::Column`] for `column` of `table`, expected to be of type `expected`.
+    pub fn column(table: &str, column: &str, expected: &'static str) -> StageError {
+        StageError::Column {
+            table: table.to_string(),
+            column: column.to_string(),
+            expected,
+        }
     }
 }
 
@@ -113,7 +203,14 @@ impl StageError {
 pub fn column<'a, T: 'static>(b: &'a RecordBatch, name: &str) -> Result<&'a T, StageError> {
     b.column_by_name(name)
         .and_then(|c| c.as_any().downcast_ref::<T>())
-        .ok_or_else(|| StageError::msg(format!("input has no column {name} of the expected type")))
+        .ok_or_else(|| StageError::column("input", name, short_type_name::<T>()))
+}
+
+/// `Float32Array` for `arrow::array::Float32Array`, for messages.
+fn short_type_name<T>() -> &'static str {
+    let full = std::any::type_name::<T>();
+    let base = full.split('<').next().unwrap_or(full);
+    base.rsplit("::").next().unwrap_or(base)
 }
 
 /// A stage kind.
@@ -300,20 +397,10 @@ pub struct Registry {
 }
 
 impl Registry {
-    /// An empty registry (tests fill their own).
+    /// An empty registry; [`crate::stages::builtin`] fills one with the kinds this program
+    /// ships (the engine itself knows none).
     pub fn new() -> Registry {
         Registry::default()
-    }
-
-    /// Every stage kind this program ships.
-    pub fn builtin() -> Registry {
-        let mut r = Registry::new();
-        crate::synthetic::register(&mut r);
-        crate::object::register(&mut r);
-        crate::synth::register(&mut r);
-        crate::metrics::register(&mut r);
-        crate::sim::register(&mut r);
-        r
     }
 
     /// Adds a stage kind, replacing one of the same name.
@@ -490,24 +577,4 @@ impl<'a> ShardContext<'a> {
         }
         Ok(done)
     }
-}
-
-/// A 64-bit seed from (pipeline seed, stage id, index), stable across versions.
-pub fn derive_seed(pipeline_seed: u64, stage_id: &str, index: u64) -> u64 {
-    mix_seed(stage_seed(pipeline_seed, stage_id), index)
-}
-
-/// The seed of a stage: BLAKE3 of (pipeline seed, stage id).
-pub fn stage_seed(pipeline_seed: u64, stage_id: &str) -> u64 {
-    let mut h = blake3::Hasher::new();
-    h.update(b"multigrasp-seed-v1");
-    h.update(&pipeline_seed.to_le_bytes());
-    h.update(stage_id.as_bytes());
-    let bytes = h.finalize();
-    u64::from_le_bytes(bytes.as_bytes()[..8].try_into().expect("8 bytes"))
-}
-
-/// Item `index` of a stream seeded `seed` (SplitMix64's finaliser: cheap, well mixed).
-pub fn mix_seed(seed: u64, index: u64) -> u64 {
-    crate::math::splitmix64(seed ^ index.wrapping_mul(0x9E37_79B9_7F4A_7C15))
 }

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::hand::{Drive, HandModel, JointKind, Shape};
 use crate::object::{ObjectModel, ShapeSpec};
-use crate::synth::PlacedBody;
+use crate::scene::PlacedBody;
 
 /// Physics settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -19,10 +19,5 @@ pub use plan::{Plan, PlanOptions, plan, to_execution};
 pub use rollout::{
     Action, Controller, Observation, Outcome, Protocol, Sample, Scripted, Start, simulate,
 };
-pub use stages::{AttemptRow, RolloutParams, RolloutStage, rollout_grasp};
+pub use stages::{AttemptRow, RolloutParams, RolloutStage, register, rollout_grasp};
 pub use world::{SimError, World};
-
-/// Adds this module's stage kinds.
-pub fn register(registry: &mut crate::pipeline::Registry) {
-    registry.register(RolloutStage);
-}

@@ -14,7 +14,8 @@ use serde::{Deserialize, Serialize};
 
 use super::rollout::{Protocol, Scripted, Start};
 use crate::hand::{HandModel, PointSet, rot6d_to_matrix};
-use crate::synth::{EnergyOptions, Evaluator, HandSetup, Scene, Weights};
+use crate::scene::{HandSetup, Scene, nearest_per_link};
+use crate::synth::{EnergyOptions, Evaluator, Weights};
 
 /// Planning settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -154,22 +155,12 @@ pub fn plan(
     let mut pts = Vec::new();
     let mut dirs = Vec::new();
     for b in &scene.bodies {
-        let mut best: Vec<Option<(f64, usize, Vector3<f64>)>> = vec![None; m.links.len()];
-        for (i, x) in world.iter().enumerate() {
-            let xw = Vector3::from(*x);
-            if (xw - b.centre).norm() > b.radius + threshold {
-                continue;
-            }
-            let (d, g) = b.sdf_world(&xw);
-            let l = syn.pen_points.link[i];
-            if d < threshold && best[l].is_none_or(|bb| d < bb.0) {
-                best[l] = Some((d, i, g));
-            }
-        }
-        for (l, v) in best.into_iter().enumerate() {
-            if let Some((_, i, g)) = v {
-                pts.push((l, Vector3::from(syn.pen_points.local[i]), Vector3::zeros()));
-                dirs.push(-g / g.norm().max(1e-12));
+        let near = nearest_per_link(&syn.pen_points, &world, b, threshold, m.links.len());
+        for (l, v) in near.per_link.into_iter().enumerate() {
+            if let Some(p) = v {
+                let local = Vector3::from(syn.pen_points.local[p.index]);
+                pts.push((l, local, Vector3::zeros()));
+                dirs.push(-p.gradient / p.gradient.norm().max(1e-12));
             }
         }
     }

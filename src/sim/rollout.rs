@@ -8,7 +8,7 @@ use mujoco_rs::wrappers::mj_data::MjtWarning;
 use serde::{Deserialize, Serialize};
 
 use super::world::World;
-use crate::synth::PlacedBody;
+use crate::scene::PlacedBody;
 
 /// Timing and thresholds of the protocol.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

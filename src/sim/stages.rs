@@ -17,12 +17,27 @@ use super::mjcf::{SimOptions, scene_xml};
 use super::plan::{PlanOptions, plan};
 use super::rollout::{Outcome, Protocol, simulate};
 use super::world::World;
-use crate::hand::{HandModel, HandOptions};
-use crate::math::Rng;
-use crate::object::{MAX_OBJECTS, content_id, load_object_defs, load_placements};
-use crate::pipeline::{InputSlot, OutputDecl, ParamError, ShardContext, Stage, StageError, column};
+use crate::hand::{HandError, HandModel, HandOptions};
+use crate::math::{Rng, content_id};
+use crate::object::{MAX_OBJECTS, StoredObject, load_object_defs, load_placements};
+use crate::pipeline::{
+    InputSlot, OutputDecl, ParamError, Registry, ShardContext, Stage, StageError, column,
+};
+use crate::scene::{
+    HandSetup, Scene, decode_grasp_states, hand_files, placement_scene, synthesis_hand,
+};
 use crate::store::{SchemaSet, vector_column};
-use crate::synth::{HandSetup, Scene, SynthParams, decode_grasp_states, placement_scene};
+
+/// Adds this area's stage kinds.
+pub fn register(registry: &mut Registry) {
+    registry.register(RolloutStage);
+}
+
+/// The prepared hand the reaching planner uses (penetration points, contact candidates per
+/// link) and the object surface samples of its scenes: synthesis's defaults.
+const PLAN_PEN_POINTS: usize = 1000;
+const PLAN_CONTACTS_PER_LINK: usize = 10;
+const PLAN_OBJECT_POINTS: usize = 256;
 
 /// Stage kind `rollout`.
 pub struct RolloutStage;
@@ -71,8 +86,13 @@ impl Default for RolloutParams {
 }
 
 impl RolloutParams {
+    /// The prepared synthesis-model hand the reaching planner works with.
+    pub fn planning_hand(&self) -> Result<Arc<HandSetup>, HandError> {
+        HandSetup::shared(&self.hand, PLAN_PEN_POINTS, PLAN_CONTACTS_PER_LINK)
+    }
+
     /// The execution model: the synthesis root, J1 coupled to J2.
-    pub fn execution_hand(&self, syn: &HandModel) -> Result<HandModel, String> {
+    pub fn execution_hand(&self, syn: &HandModel) -> Result<HandModel, HandError> {
         let root = syn.links[0].name.clone();
         let opts = HandOptions {
             root: Some(root),
@@ -81,7 +101,7 @@ impl RolloutParams {
         if self.hand == "shadow" {
             Ok(HandModel::shadow(&opts))
         } else {
-            HandModel::load(std::path::Path::new(&self.hand), &opts).map_err(|e| e.to_string())
+            HandModel::load(std::path::Path::new(&self.hand), &opts)
         }
     }
 }
@@ -223,32 +243,21 @@ impl Stage for RolloutStage {
                 ));
             }
         }
-        SynthParams {
-            hand: p.hand.clone(),
-            ..Default::default()
-        }
-        .hand_model()
-        .map(|_| ())
-        .map_err(|e| ParamError::new("hand", e))
+        synthesis_hand(&p.hand)
+            .map(|_| ())
+            .map_err(|e| ParamError::new("hand", e.to_string()))
     }
 
     fn external_files(&self, p: &RolloutParams) -> Vec<std::path::PathBuf> {
-        crate::synth::SynthesizeStage.external_files(&SynthParams {
-            hand: p.hand.clone(),
-            ..Default::default()
-        })
+        hand_files(&p.hand)
     }
 
     fn run_shard(&self, p: &RolloutParams, ctx: &mut ShardContext<'_>) -> Result<(), StageError> {
-        let objects: BTreeMap<u64, crate::object::StoredObject> =
+        let objects: BTreeMap<u64, StoredObject> =
             load_object_defs(ctx, "objects")?.into_iter().collect();
         let placements = load_placements(ctx, "placements")?;
-        let syn = SynthParams {
-            hand: p.hand.clone(),
-            ..Default::default()
-        }
-        .hand_setup()?;
-        let exec = p.execution_hand(&syn.model).map_err(StageError::msg)?;
+        let syn = p.planning_hand()?;
+        let exec = p.execution_hand(&syn.model)?;
         let input = ctx.input("grasps")?;
         let range = ctx
             .shard
@@ -279,15 +288,13 @@ impl Stage for RolloutStage {
             if scenes.contains_key(pid) {
                 continue;
             }
-            let pl = placements.get(pid).ok_or_else(|| {
-                StageError::msg(format!("placement {pid} is not in the placements table"))
+            let pl = placements.get(pid).ok_or_else(|| StageError::MissingRow {
+                referrer: "a grasp".into(),
+                what: "placement",
+                id: *pid,
+                table: "placements",
             })?;
-            let scene = placement_scene(
-                *pid,
-                &pl.bodies,
-                &objects,
-                SynthParams::default().object_points,
-            )?;
+            let scene = placement_scene(*pid, &pl.bodies, &objects, PLAN_OBJECT_POINTS)?;
             scenes.insert(*pid, scene);
         }
         let seeds: Vec<Vec<u64>> = grasps
@@ -335,7 +342,6 @@ fn batches(
     controller: &str,
     n_dof: usize,
 ) -> Result<Batches, StageError> {
-    let err = |e: arrow::error::ArrowError| StageError::msg(format!("building a batch: {e}"));
     let pl = |r: &AttemptRow| &placements[&grasps[r.grasp].1];
     let mut lifts = Vec::with_capacity(rows.len() * MAX_OBJECTS);
     for r in rows {
@@ -401,7 +407,7 @@ fn batches(
         ),
         rcols,
     )
-    .map_err(err)?;
+    .map_err(StageError::batch("rollouts"))?;
     let samples: Vec<(&AttemptRow, &super::rollout::Sample)> = rows
         .iter()
         .flat_map(|r| r.outcome.trajectory.iter().map(move |s| (r, s)))
@@ -462,6 +468,6 @@ fn batches(
         ),
         tcols,
     )
-    .map_err(err)?;
+    .map_err(StageError::batch("trajectories"))?;
     Ok((rb, tb))
 }

@@ -6,9 +6,9 @@
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
-use super::setup::{HandSetup, Scene};
 use crate::hand::matrix_to_rot6d;
 use crate::math::Rng;
+use crate::scene::{HandSetup, Scene};
 
 /// Initialisation settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -50,11 +50,7 @@ pub fn initial_proposal(
     let phi = rng.range(0.0, std::f64::consts::TAU);
     let r = (1.0 - z * z).max(0.0).sqrt();
     let dir = Vector3::new(r * phi.cos(), r * phi.sin(), z);
-    let centre = {
-        let c: Vector3<f64> =
-            scene.bodies.iter().map(|b| b.centre).sum::<Vector3<f64>>() / scene.bodies.len() as f64;
-        c
-    };
+    let centre = scene.mean_centre();
     let standoff = rng.range(opts.standoff_min, opts.standoff_max);
     let palm_world = centre + dir * standoff;
     // Palm frame: palmar normal -> -dir; the finger direction at a random roll about dir.

@@ -2,29 +2,34 @@
 //! (the acceptance verdict, with thresholds as parameters, so changing a threshold does not
 //! rerun synthesis).
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::Arc;
 
 use arrow::array::{
-    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Int32Array, StringArray,
-    UInt64Array,
+    Array, ArrayRef, BooleanArray, Float32Array, Int32Array, StringArray, UInt64Array,
 };
 use arrow::record_batch::RecordBatch;
-use nalgebra::{UnitQuaternion, Vector3};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::energy::{EnergyOptions, Evaluator, MAX_OBJECTS, Weights};
+use super::energy::{EnergyOptions, Evaluator, Terms, Weights};
 use super::filter::{Measures, Thresholds};
 use super::init::{InitOptions, initial_proposal};
 use super::mala::{Proposal, Schedule, optimize};
-use super::setup::{HandSetup, PlacedBody, Scene};
-use crate::hand::{HandModel, HandOptions};
-use crate::math::Rng;
-use crate::object::{PlacementRow, StoredObject, content_id, decode_placements, load_object_defs};
-use crate::pipeline::{InputSlot, OutputDecl, ParamError, ShardContext, Stage, StageError, column};
+use crate::hand::HandError;
+use crate::math::{Rng, content_id};
+use crate::object::{MAX_OBJECTS, PlacementRow, StoredObject, decode_placements, load_object_defs};
+use crate::pipeline::{
+    InputSlot, OutputDecl, ParamError, Registry, ShardContext, Stage, StageError,
+};
+use crate::scene::{HandSetup, Scene, hand_files, placement_scene, synthesis_hand};
 use crate::store::{SchemaSet, int32_vector_column, vector_column};
+
+/// Adds this area's stage kinds.
+pub fn register(registry: &mut Registry) {
+    registry.register(SynthesizeStage).register(FilterStage);
+}
 
 /// Stage kind `synthesize`.
 pub struct SynthesizeStage;
@@ -98,39 +103,9 @@ impl Default for SynthParams {
 }
 
 impl SynthParams {
-    /// The hand model synthesis uses: rooted at the palm, mimic joints independent.
-    pub fn hand_model(&self) -> Result<HandModel, String> {
-        if self.hand == "shadow" {
-            return Ok(HandModel::shadow_for_synthesis());
-        }
-        let path = PathBuf::from(&self.hand);
-        let plain = HandModel::load(&path, &HandOptions::default()).map_err(|e| e.to_string())?;
-        let palm = plain
-            .palm_link
-            .map(|p| plain.links[p].name.clone())
-            .unwrap_or_else(|| plain.links[0].name.clone());
-        HandModel::load(&path, &HandOptions::synthesis(&palm)).map_err(|e| e.to_string())
-    }
-
     /// The prepared hand, built once per process for the same settings.
-    pub fn hand_setup(&self) -> Result<Arc<HandSetup>, StageError> {
-        static CACHE: OnceLock<Mutex<HashMap<String, Arc<HandSetup>>>> = OnceLock::new();
-        let key = format!(
-            "{}|{}|{}",
-            self.hand, self.pen_points, self.contacts_per_link
-        );
-        let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
-        if let Some(h) = cache.lock().expect("not poisoned").get(&key) {
-            return Ok(h.clone());
-        }
-        let model = self.hand_model().map_err(StageError::msg)?;
-        let h = Arc::new(HandSetup::new(
-            model,
-            self.pen_points,
-            self.contacts_per_link,
-        ));
-        cache.lock().expect("not poisoned").insert(key, h.clone());
-        Ok(h)
+    pub fn hand_setup(&self) -> Result<Arc<HandSetup>, HandError> {
+        HandSetup::shared(&self.hand, self.pen_points, self.contacts_per_link)
     }
 
     fn energy_options(&self) -> EnergyOptions {
@@ -257,7 +232,7 @@ fn check_params(p: &SynthParams) -> Result<(), ParamError> {
             format!("unknown split {bad:?} (splits: {})", SPLITS.join(", ")),
         ));
     }
-    let model = p.hand_model().map_err(|e| ParamError::new("hand", e))?;
+    let model = synthesis_hand(&p.hand).map_err(|e| ParamError::new("hand", e.to_string()))?;
     let cands = model.contact_candidates(p.contacts_per_link).len();
     if cands == 0 || cands > u16::MAX as usize {
         return Err(ParamError::new(
@@ -271,10 +246,11 @@ fn check_params(p: &SynthParams) -> Result<(), ParamError> {
 fn placements_in(ctx: &ShardContext<'_>, p: &SynthParams) -> Result<Vec<PlacementRow>, StageError> {
     let input = ctx.input("placements")?;
     if input.rows == 0 {
-        return Err(StageError::msg(format!(
-            "input placements (table {}) has no rows: nothing to synthesize",
-            input.dir
-        )));
+        return Err(StageError::EmptyInput {
+            slot: "placements".into(),
+            table: input.dir.clone(),
+            consequence: "nothing to synthesize",
+        });
     }
     let range = ctx
         .shard
@@ -302,7 +278,7 @@ struct GraspRow {
     state: Vec<f64>,
     keypoints: Vec<f64>,
     contacts: Vec<i32>,
-    terms: super::energy::Terms,
+    terms: Terms,
     steps: usize,
     accepted_steps: usize,
 }
@@ -374,21 +350,12 @@ impl Stage for SynthesizeStage {
     }
 
     fn external_files(&self, p: &SynthParams) -> Vec<PathBuf> {
-        if p.hand == "shadow" {
-            return Vec::new();
-        }
-        let urdf = PathBuf::from(&p.hand);
-        let side = urdf.with_extension("toml");
-        let mut v = vec![urdf];
-        if side.is_file() {
-            v.push(side);
-        }
-        v
+        hand_files(&p.hand)
     }
 
     fn run_shard(&self, p: &SynthParams, ctx: &mut ShardContext<'_>) -> Result<(), StageError> {
         // Only the objects this shard's placements use are compiled.
-        let objects: BTreeMap<u64, crate::object::StoredObject> =
+        let objects: BTreeMap<u64, StoredObject> =
             load_object_defs(ctx, "objects")?.into_iter().collect();
         let placements = placements_in(ctx, p)?;
         let hand = p.hand_setup()?;
@@ -449,65 +416,6 @@ impl Stage for SynthesizeStage {
         }
         ctx.write("grasps", &batch)
     }
-}
-
-/// The scene of one placement: its objects (compiled from `objects`, the stored definitions
-/// by id) posed as placed, `object_points` surface samples each.
-pub fn placement_scene(
-    placement: u64,
-    bodies: &[(u64, UnitQuaternion<f64>, Vector3<f64>)],
-    objects: &BTreeMap<u64, StoredObject>,
-    object_points: usize,
-) -> Result<Scene, StageError> {
-    let bodies = bodies
-        .iter()
-        .map(|(o, q, t)| {
-            let m = objects
-                .get(o)
-                .ok_or_else(|| {
-                    StageError::msg(format!(
-                        "placement {placement}: object {o} is not in the objects table"
-                    ))
-                })?
-                .compile()?;
-            Ok(PlacedBody::new(m, *q, *t, object_points))
-        })
-        .collect::<Result<Vec<_>, StageError>>()?;
-    Ok(Scene { bodies })
-}
-
-fn floats(b: &RecordBatch, name: &str) -> Result<(Vec<f32>, usize), StageError> {
-    let a = column::<FixedSizeListArray>(b, name)?;
-    let v = a
-        .values()
-        .as_any()
-        .downcast_ref::<Float32Array>()
-        .ok_or_else(|| StageError::msg(format!("{name}: not float32")))?;
-    Ok((v.values().to_vec(), a.value_length() as usize))
-}
-
-/// The hand states [p, rot6d, q] of a batch of a grasps table, one per row; the joint values
-/// must match `hand`'s degrees of freedom.
-pub fn decode_grasp_states(b: &RecordBatch, hand: &HandModel) -> Result<Vec<Vec<f64>>, StageError> {
-    let (pos, _) = floats(b, "wrist_pos")?;
-    let (rot, _) = floats(b, "wrist_rot")?;
-    let (q, n_dof) = floats(b, "q")?;
-    if n_dof != hand.dofs.len() {
-        return Err(StageError::msg(format!(
-            "grasps have {n_dof} joint values, the hand {:?} has {} dofs (set params.hand)",
-            hand.name,
-            hand.dofs.len()
-        )));
-    }
-    Ok((0..b.num_rows())
-        .map(|i| {
-            let mut state = Vec::with_capacity(9 + n_dof);
-            state.extend(pos[3 * i..3 * i + 3].iter().map(|v| f64::from(*v)));
-            state.extend(rot[6 * i..6 * i + 6].iter().map(|v| f64::from(*v)));
-            state.extend(q[n_dof * i..n_dof * (i + 1)].iter().map(|v| f64::from(*v)));
-            state
-        })
-        .collect())
 }
 
 fn grasp_batch(
@@ -577,14 +485,14 @@ fn grasp_batch(
             flat(&|r| r.terms.fc.iter().map(|v| *v as f32).collect()),
             MAX_OBJECTS,
         )),
-        f32s(&|r| r.terms.dis),
-        f32s(&|r| r.terms.pen_hand + r.terms.pen_object),
-        f32s(&|r| r.terms.table),
-        f32s(&|r| r.terms.spen),
-        f32s(&|r| r.terms.joints),
-        f32s(&|r| r.terms.max_pen * 1000.0),
-        f32s(&|r| r.terms.max_table * 1000.0),
-        f32s(&|r| r.terms.contact_mean * 1000.0),
+        f32s(&|r| r.terms.dis_m),
+        f32s(&|r| r.terms.pen_hand_m + r.terms.pen_object_m),
+        f32s(&|r| r.terms.table_m),
+        f32s(&|r| r.terms.spen_m),
+        f32s(&|r| r.terms.joints_rad),
+        f32s(&|r| r.terms.max_pen_m * 1000.0),
+        f32s(&|r| r.terms.max_table_m * 1000.0),
+        f32s(&|r| r.terms.contact_mean_m * 1000.0),
         Arc::new(Int32Array::from(
             rows.iter().map(|r| r.steps as i32).collect::<Vec<_>>(),
         )),
@@ -606,8 +514,7 @@ fn grasp_batch(
         .get("grasps")
         .expect("shipped schema")
         .arrow_schema(&lens);
-    RecordBatch::try_new(Arc::new(schema), columns)
-        .map_err(|e| StageError::msg(format!("building a batch: {e}")))
+    RecordBatch::try_new(Arc::new(schema), columns).map_err(StageError::batch("grasps"))
 }
 
 /// Stage kind `filter`.
@@ -651,7 +558,7 @@ impl Stage for FilterStage {
             let f32col = |name: &str| -> Result<Float32Array, StageError> {
                 b.column_by_name(name)
                     .and_then(|c| c.as_any().downcast_ref::<Float32Array>().cloned())
-                    .ok_or_else(|| StageError::msg(format!("grasps has no float32 column {name}")))
+                    .ok_or_else(|| StageError::column("grasps", name, "Float32"))
             };
             let (fc, contact, pen, table, spen, joints) = (
                 f32col("e_fc")?,
@@ -686,7 +593,7 @@ impl Stage for FilterStage {
             fields.push(extra.fields()[k - 2].clone());
             fields.push(extra.fields()[k - 1].clone());
             let out = RecordBatch::try_new(Arc::new(arrow::datatypes::Schema::new(fields)), cols)
-                .map_err(|e| StageError::msg(format!("building a batch: {e}")))?;
+                .map_err(StageError::batch("filtered"))?;
             ctx.write("filtered", &out)?;
         }
         Ok(())

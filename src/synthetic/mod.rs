@@ -12,14 +12,14 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use arrow::array::{
-    Array, ArrayRef, BooleanArray, Float32Array, Float64Array, Int32Array, StringArray, UInt64Array,
+    ArrayRef, BooleanArray, Float32Array, Float64Array, Int32Array, StringArray, UInt64Array,
 };
 use arrow::record_batch::RecordBatch;
 use serde::{Deserialize, Serialize};
 
 use crate::math::Rng;
 use crate::pipeline::{
-    InputSlot, OutputDecl, ParamError, Registry, ShardContext, Stage, StageError,
+    InputSlot, OutputDecl, ParamError, Registry, ShardContext, Stage, StageError, column,
 };
 use crate::store::{SchemaSet, vector_column};
 
@@ -196,8 +196,7 @@ fn synthetic_batch(
         .get("synthetic_grasps")
         .expect("shipped schema")
         .arrow_schema(&BTreeMap::new());
-    RecordBatch::try_new(Arc::new(schema), columns)
-        .map_err(|e| StageError::msg(format!("building a batch: {e}")))
+    RecordBatch::try_new(Arc::new(schema), columns).map_err(StageError::batch("synthetic_grasps"))
 }
 
 /// Stage kind `table_summary`.
@@ -237,25 +236,9 @@ impl Stage for TableSummary {
         // split -> (rows, accepted, energy sum)
         let mut acc: BTreeMap<String, (u64, u64, f64)> = BTreeMap::new();
         for b in &batches {
-            let col = |name: &str| {
-                b.column_by_name(name)
-                    .ok_or_else(|| StageError::msg(format!("input has no column {name}")))
-            };
-            let split = col("split")?
-                .as_any()
-                .downcast_ref::<StringArray>()
-                .ok_or_else(|| StageError::msg("split is not utf8"))?
-                .clone();
-            let accepted = col("accepted")?
-                .as_any()
-                .downcast_ref::<BooleanArray>()
-                .ok_or_else(|| StageError::msg("accepted is not bool"))?
-                .clone();
-            let energy = col("energy")?
-                .as_any()
-                .downcast_ref::<Float32Array>()
-                .ok_or_else(|| StageError::msg("energy is not float32"))?
-                .clone();
+            let split = column::<StringArray>(b, "split")?.clone();
+            let accepted = column::<BooleanArray>(b, "accepted")?.clone();
+            let energy = column::<Float32Array>(b, "energy")?.clone();
             for i in 0..b.num_rows() {
                 let e = f64::from(energy.value(i));
                 if p.max_energy.is_some_and(|m| e >= m) {
@@ -288,7 +271,7 @@ impl Stage for TableSummary {
                 )),
             ],
         )
-        .map_err(|e| StageError::msg(format!("building a batch: {e}")))?;
+        .map_err(StageError::batch("summary"))?;
         ctx.write("summary", &batch)
     }
 }

@@ -3,7 +3,7 @@
 
 use std::path::Path;
 
-use multigrasp::pipeline::{Registry, RunOptions};
+use multigrasp::pipeline::RunOptions;
 
 use crate::common::*;
 
@@ -16,7 +16,10 @@ fn committed_dataset(
 ) {
     let ds = s.join("ds");
     let file = write_pipeline(&s.path, "good", &gen_and_summary("good", &ds, 2000, 2));
-    run_in_process(&load(&file, &Registry::builtin()), &RunOptions::default());
+    run_in_process(
+        &load(&file, &multigrasp::stages::builtin()),
+        &RunOptions::default(),
+    );
     let digest = tree_digest(&ds);
     (ds, digest)
 }

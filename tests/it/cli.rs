@@ -3,7 +3,6 @@
 
 use std::path::Path;
 
-use multigrasp::pipeline::Registry;
 use multigrasp::store::Dataset;
 
 use crate::common::*;
@@ -386,7 +385,7 @@ fn the_shipped_pipelines_load_and_quick_ends_in_rollouts() {
     for e in std::fs::read_dir(&root).unwrap() {
         let path = e.unwrap().path();
         if path.extension().is_some_and(|x| x == "toml") {
-            let p = load(&path, &Registry::builtin());
+            let p = load(&path, &multigrasp::stages::builtin());
             names.push(path.file_name().unwrap().to_string_lossy().to_string());
             if names.last().unwrap() == "quick.toml" {
                 let last = p.stages.last().unwrap();

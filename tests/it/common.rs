@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use multigrasp::object::{CompileOptions, ObjectModel, default_objects, place};
 use multigrasp::pipeline::{self, Collect, Event, Pipeline, Registry, RunOptions, RunSummary};
-use multigrasp::synth::Scene;
+use multigrasp::scene::Scene;
 
 /// A scratch directory removed on drop.
 pub struct Scratch {

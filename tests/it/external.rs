@@ -4,7 +4,7 @@
 
 use std::process::Command;
 
-use multigrasp::pipeline::{Registry, RunOptions};
+use multigrasp::pipeline::RunOptions;
 use multigrasp::store::{Dataset, query_dataset};
 
 use crate::common::*;
@@ -44,7 +44,10 @@ fn duckdb_and_polars_read_committed_tables_by_glob() {
     let s = Scratch::new("external");
     let ds = s.join("ds");
     let file = write_pipeline(&s.path, "p", &gen_and_summary("ext", &ds, 4000, 3));
-    run_in_process(&load(&file, &Registry::builtin()), &RunOptions::default());
+    run_in_process(
+        &load(&file, &multigrasp::stages::builtin()),
+        &RunOptions::default(),
+    );
     let d = Dataset::open(&ds).unwrap();
     let snap = d.latest().unwrap();
     let q = query_dataset(&d, "SELECT sum(energy) AS e FROM grasps").unwrap();

@@ -54,7 +54,7 @@ impl<const V: u32> Stage for Copy<V> {
 }
 
 fn registry<const V: u32>(counter: &Arc<AtomicUsize>) -> Registry {
-    let mut r = Registry::builtin();
+    let mut r = multigrasp::stages::builtin();
     r.register(Copy::<V> {
         shards_run: counter.clone(),
     });
@@ -256,7 +256,7 @@ fn results_do_not_depend_on_the_thread_count() {
     let mut digests = Vec::new();
     for jobs in [1, 2] {
         let ds = s.join(&format!("ds{jobs}"));
-        let reg = Registry::builtin();
+        let reg = multigrasp::stages::builtin();
         let file = write_pipeline(
             &s.path,
             &format!("p{jobs}"),

@@ -9,6 +9,7 @@ mod crash;
 mod external;
 mod hand;
 mod incremental;
+mod layers;
 mod metrics;
 mod objects;
 mod sim;

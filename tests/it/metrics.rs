@@ -5,12 +5,13 @@ use std::path::Path;
 use std::process::Command;
 use std::sync::Arc;
 
-use multigrasp::metrics::{Contact, contact_wrenches, grasp_geometry, inscribed_radius, q1};
+use multigrasp::math::inscribed_radius;
+use multigrasp::metrics::{Contact, contact_wrenches, grasp_geometry, q1};
 use multigrasp::object::{CompileOptions, ObjectDef, ObjectSplit, ShapeSpec};
 use multigrasp::pipeline::{
-    InputSlot, OutputDecl, ParamError, Registry, RunOptions, ShardContext, Stage, StageError,
+    InputSlot, OutputDecl, ParamError, RunOptions, ShardContext, Stage, StageError,
 };
-use multigrasp::synth::{HandSetup, PlacedBody, Scene};
+use multigrasp::scene::{HandSetup, PlacedBody, Scene};
 use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::common::*;
@@ -341,7 +342,7 @@ fn a_metric_change_recomputes_the_metrics_table_only() {
     let s = Scratch::new("metricsinc");
     let ds = s.join("ds");
     let file = write_pipeline(&s.path, "m", &metrics_pipeline(&ds, 0.5));
-    let p = load(&file, &Registry::builtin());
+    let p = load(&file, &multigrasp::stages::builtin());
     let (sum, _) = run_in_process(&p, &RunOptions::default());
     assert_eq!(
         sum.ran,
@@ -350,7 +351,7 @@ fn a_metric_change_recomputes_the_metrics_table_only() {
     let d = multigrasp::store::Dataset::open(&ds).unwrap();
     let grasps_version = d.latest().unwrap().tables["grasps"].version.clone();
     // Version bump of the metrics kind: metrics alone, and the event log says so.
-    let mut reg = Registry::builtin();
+    let mut reg = multigrasp::stages::builtin();
     reg.register(MetricsV2);
     let p2 = load(&file, &reg);
     let (sum, ev) = run_in_process(&p2, &RunOptions::default());

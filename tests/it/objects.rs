@@ -8,7 +8,7 @@ use multigrasp::object::{
     CompileOptions, ObjectDef, ObjectSplit, Sdf, ShapeSpec, TriMesh, default_objects,
     held_out_objects, icosphere,
 };
-use multigrasp::pipeline::{Registry, RunOptions};
+use multigrasp::pipeline::RunOptions;
 use multigrasp::store::{Dataset, query_dataset};
 use nalgebra::Vector3;
 
@@ -329,7 +329,7 @@ fn placements_rest_on_the_table_without_overlap_and_splits_are_right() {
     let s = Scratch::new("placements");
     let ds = s.join("ds");
     let file = write_pipeline(&s.path, "p", &placements_pipeline(&ds, 3));
-    let p = load(&file, &Registry::builtin());
+    let p = load(&file, &multigrasp::stages::builtin());
     run_in_process(&p, &RunOptions::default());
     let d = Dataset::open(&ds).unwrap();
     let q = query_dataset(&d, "SELECT name, params, split FROM objects").unwrap();
@@ -555,7 +555,7 @@ fn same_seed_gives_identical_placements_whatever_the_thread_count() {
             &placements_pipeline(&ds, shards),
         );
         run_in_process(
-            &load(&file, &Registry::builtin()),
+            &load(&file, &multigrasp::stages::builtin()),
             &RunOptions {
                 jobs: Some(jobs),
                 ..Default::default()

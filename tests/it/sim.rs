@@ -4,13 +4,14 @@
 
 use multigrasp::hand::{HandModel, HandOptions};
 use multigrasp::math::Rng;
-use multigrasp::pipeline::{Registry, RunOptions};
+use multigrasp::pipeline::RunOptions;
+use multigrasp::scene::Scene;
 use multigrasp::sim::{
     Action, Controller, Observation, Protocol, RolloutParams, SimOptions, Start, World,
     rollout_grasp, scene_xml, simulate,
 };
 use multigrasp::store::{Dataset, query_dataset};
-use multigrasp::synth::{Scene, SynthParams, Thresholds, synthesize_one};
+use multigrasp::synth::{SynthParams, Thresholds, synthesize_one};
 use nalgebra::Matrix3;
 
 use crate::common::*;
@@ -252,7 +253,7 @@ fn the_rollout_stage_writes_the_same_table_for_the_same_seed() {
         );
         let file = write_pipeline(&s.path, &format!("r{jobs}"), &text);
         run_in_process(
-            &load(&file, &Registry::builtin()),
+            &load(&file, &multigrasp::stages::builtin()),
             &RunOptions {
                 jobs: Some(jobs),
                 ..Default::default()

@@ -7,7 +7,7 @@ use std::sync::Arc;
 use arrow::array::{Array, FixedSizeListArray, Float32Array, UInt64Array};
 use arrow::datatypes::DataType;
 use arrow::record_batch::RecordBatch;
-use multigrasp::pipeline::{Registry, RunOptions};
+use multigrasp::pipeline::RunOptions;
 use multigrasp::store::{
     Dataset, Problem, SchemaSet, StoreError, TableSchema, TableWriter, query_dataset,
     read_file_metadata, read_parquet_files,
@@ -20,7 +20,7 @@ fn committed_rows_read_back_through_arrow_and_polars() {
     let s = Scratch::new("roundtrip");
     let ds_path = s.join("ds");
     let file = write_pipeline(&s.path, "p", &gen_and_summary("rt", &ds_path, 5000, 3));
-    let p = load(&file, &Registry::builtin());
+    let p = load(&file, &multigrasp::stages::builtin());
     let (summary, _) = run_in_process(&p, &RunOptions::default());
     assert_eq!(summary.ran, ["gen", "sum"]);
 
@@ -227,7 +227,7 @@ fn schema_files_are_the_source_of_truth() {
     on_disk.sort();
     assert_eq!(set.names().collect::<Vec<_>>(), on_disk);
     // Every stage kind writes only tables that have a schema file.
-    let reg = Registry::builtin();
+    let reg = multigrasp::stages::builtin();
     for kind in reg.kinds() {
         let st = reg.get(kind).unwrap();
         let prepared = st.prepare(None).unwrap();
@@ -257,7 +257,7 @@ fn a_second_writer_is_refused_with_the_holders_pid() {
     let s = Scratch::new("lock");
     let ds_path = s.join("ds");
     let file = write_pipeline(&s.path, "p", &gen_and_summary("lock", &ds_path, 100, 1));
-    let p = load(&file, &Registry::builtin());
+    let p = load(&file, &multigrasp::stages::builtin());
     run_in_process(&p, &RunOptions::default());
     let ds = Dataset::open(&ds_path).unwrap();
     let before = tree_digest(&ds_path);
@@ -294,7 +294,7 @@ fn verify_names_missing_corrupt_and_unlisted_files() {
     let s = Scratch::new("verify");
     let ds_path = s.join("ds");
     let file = write_pipeline(&s.path, "p", &gen_and_summary("v", &ds_path, 3000, 3));
-    let p = load(&file, &Registry::builtin());
+    let p = load(&file, &multigrasp::stages::builtin());
     run_in_process(&p, &RunOptions::default());
     let ds = Dataset::open(&ds_path).unwrap();
     let out = cli(&s.path, &["verify", ds_path.to_str().unwrap()]);
@@ -358,13 +358,13 @@ fn snapshots_are_immutable_and_replaced_tables_are_kept() {
     let s = Scratch::new("snapshots");
     let ds_path = s.join("ds");
     let file = write_pipeline(&s.path, "p", &gen_and_summary("snap", &ds_path, 500, 2));
-    let p = load(&file, &Registry::builtin());
+    let p = load(&file, &multigrasp::stages::builtin());
     run_in_process(&p, &RunOptions::default());
     let first = std::fs::read(ds_path.join("_meta/snapshots/00000001.json")).unwrap();
     let old_files = visible_parquet(&ds_path);
     // New params for gen: new version of both tables.
     let file = write_pipeline(&s.path, "p", &gen_and_summary("snap", &ds_path, 600, 2));
-    let p = load(&file, &Registry::builtin());
+    let p = load(&file, &multigrasp::stages::builtin());
     run_in_process(&p, &RunOptions::default());
     assert_eq!(
         std::fs::read(ds_path.join("_meta/snapshots/00000001.json")).unwrap(),
@@ -395,7 +395,7 @@ fn recovery_finishes_a_commit_interrupted_after_its_snapshot() {
     let s = Scratch::new("recover");
     let ds_path = s.join("ds");
     let file = write_pipeline(&s.path, "p", &gen_and_summary("rec", &ds_path, 800, 2));
-    let p = load(&file, &Registry::builtin());
+    let p = load(&file, &multigrasp::stages::builtin());
     run_in_process(&p, &RunOptions::default());
     let ds = Dataset::open(&ds_path).unwrap();
     let snap = ds.latest().unwrap();

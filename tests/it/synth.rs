@@ -4,11 +4,12 @@
 use std::path::Path;
 
 use multigrasp::math::Rng;
-use multigrasp::pipeline::{Registry, RunOptions};
+use multigrasp::pipeline::RunOptions;
+use multigrasp::scene::{HandSetup, Scene};
 use multigrasp::store::{Dataset, query_dataset};
 use multigrasp::synth::{
-    EnergyOptions, Evaluator, HandSetup, Scene, SynthParams, Weights, force_closure_error,
-    initial_proposal, synthesize_one,
+    EnergyOptions, Evaluator, SynthParams, Weights, force_closure_error, initial_proposal,
+    synthesize_one,
 };
 use nalgebra::Vector3;
 
@@ -199,7 +200,7 @@ fn same_seed_gives_the_same_grasps_with_one_or_two_threads() {
             &pipeline(&ds, "proposals = 6, steps = 60, mala_steps = 50"),
         );
         run_in_process(
-            &load(&file, &Registry::builtin()),
+            &load(&file, &multigrasp::stages::builtin()),
             &RunOptions {
                 jobs: Some(jobs),
                 ..Default::default()

@@ -1,12 +1,15 @@
-//! Convex hulls in D dimensions (beneath-beyond), for the 6-D grasp wrench space.
+//! Convex hulls in D dimensions (beneath-beyond): the 6-D grasp wrench space of Q1 and the
+//! 3-D hulls that objects rest on.
 //!
 //! The hull is built incrementally: a starting simplex of D + 1 affinely independent
 //! points, then every other point replaces the facets it sees by a cone of new facets over
 //! the horizon. Facets are simplices with unit outward normals and offsets (n . x = b on
 //! the facet) and know their neighbours across each ridge. Wrench sets are degenerate by
-//! construction (the eight edges of a friction pyramid share a plane), so points are
-//! first moved by a deterministic joggle of 1e-10 of the set's size, which puts them in
-//! general position and changes distances by about that much.
+//! construction (the eight edges of a friction pyramid share a plane), so [`convex_hull`]
+//! first moves the points by a deterministic joggle of 1e-10 of the set's size, which puts
+//! them in general position and changes distances by about that much.
+//! [`convex_hull_unjoggled`] keeps the points as given (points within 1e-10 of the set's
+//! size of a facet's plane count as on it), for surfaces whose faces must stay exact.
 //!
 //! [`inscribed_radius`] is the distance from the origin to the hull's boundary (0 when the
 //! origin is not strictly inside): the Ferrari-Canny Q1 of a wrench set.
@@ -42,6 +45,14 @@ impl<const D: usize> Hull<D> {
     /// Number of live facets.
     pub fn facet_count(&self) -> usize {
         self.facets.iter().filter(|f| f.alive).count()
+    }
+
+    /// Live facets as (vertex indices into [`Hull::points`], unit outward normal).
+    pub fn facet_vertices(&self) -> impl Iterator<Item = ([usize; D], &[f64; D])> {
+        self.facets
+            .iter()
+            .filter(|f| f.alive)
+            .map(|f| (f.verts.map(usize::from), &f.normal))
     }
 }
 
@@ -123,9 +134,10 @@ struct Builder<const D: usize> {
 }
 
 impl<const D: usize> Builder<D> {
-    /// Joggles the points and builds the starting simplex; `None` when they do not span
-    /// D dimensions.
-    fn new(points: &[[f64; D]]) -> Option<Builder<D>> {
+    /// Joggles the points by `joggle` of the set's size (none when 0) and builds the
+    /// starting simplex; `None` when they do not span D dimensions. Points less than `eps`
+    /// of the size above a facet count as on it.
+    fn new(points: &[[f64; D]], joggle: f64, eps: f64) -> Option<Builder<D>> {
         let n = points.len();
         if n <= D || n > u16::MAX as usize {
             return None;
@@ -137,16 +149,20 @@ impl<const D: usize> Builder<D> {
             .max(1e-300);
         // Deterministic joggle into general position.
         let mut rng = crate::math::Rng::new(0x9e37_79b9);
-        let pts: Vec<[f64; D]> = points
-            .iter()
-            .map(|p| {
-                let mut q = *p;
-                for v in &mut q {
-                    *v += (rng.uniform() * 2.0 - 1.0) * 1e-10 * scale;
-                }
-                q
-            })
-            .collect();
+        let pts: Vec<[f64; D]> = if joggle > 0.0 {
+            points
+                .iter()
+                .map(|p| {
+                    let mut q = *p;
+                    for v in &mut q {
+                        *v += (rng.uniform() * 2.0 - 1.0) * joggle * scale;
+                    }
+                    q
+                })
+                .collect()
+        } else {
+            points.to_vec()
+        };
         // Starting simplex: greedily the point farthest from the affine span so far.
         let mut chosen: Vec<usize> = Vec::with_capacity(D + 1);
         let mut basis: Vec<[f64; D]> = Vec::with_capacity(D);
@@ -234,7 +250,7 @@ impl<const D: usize> Builder<D> {
             hull,
             inside,
             scale,
-            eps: 1e-12 * scale,
+            eps: eps * scale,
             in_hull,
             mark: Vec::new(),
             stamp: 0,
@@ -335,10 +351,28 @@ impl<const D: usize> Builder<D> {
     }
 }
 
-/// Builds the hull of `points` (at most 65,535). `None` when they do not span D dimensions.
+/// Joggle of [`convex_hull`] and [`inscribed_radius`], relative to the set's size.
+const JOGGLE: f64 = 1e-10;
+/// Tolerance of "above a facet" after joggling, relative to the set's size.
+const EPS_JOGGLED: f64 = 1e-12;
+/// Tolerance of "above a facet" without joggling, relative to the set's size.
+const EPS_EXACT: f64 = 1e-10;
+
+/// Builds the hull of `points` (at most 65,535), joggled into general position. `None`
+/// when they do not span D dimensions.
 pub fn convex_hull<const D: usize>(points: &[[f64; D]]) -> Option<Hull<D>> {
-    let mut b = Builder::new(points)?;
-    for p in 0..points.len() {
+    build(Builder::new(points, JOGGLE, EPS_JOGGLED)?, points.len())
+}
+
+/// Builds the hull of `points` (at most 65,535) as given: no joggle, and points within
+/// 1e-10 of the set's size of a facet's plane are not added. `None` when they do not span
+/// D dimensions or the construction fails numerically.
+pub fn convex_hull_unjoggled<const D: usize>(points: &[[f64; D]]) -> Option<Hull<D>> {
+    build(Builder::new(points, 0.0, EPS_EXACT)?, points.len())
+}
+
+fn build<const D: usize>(mut b: Builder<D>, n: usize) -> Option<Hull<D>> {
+    for p in 0..n {
         if b.in_hull[p] {
             continue;
         }
@@ -386,7 +420,7 @@ fn plane<const D: usize>(
 /// of the full hull and its distance is the answer; otherwise add the farthest point beyond
 /// it and repeat.
 pub fn inscribed_radius<const D: usize>(points: &[[f64; D]]) -> f64 {
-    let Some(mut b) = Builder::new(points) else {
+    let Some(mut b) = Builder::new(points, JOGGLE, EPS_JOGGLED) else {
         return 0.0;
     };
     let mut heap: std::collections::BinaryHeap<std::cmp::Reverse<(OrdF64, u32)>> =

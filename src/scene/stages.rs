@@ -1,0 +1,97 @@
+//! The adapter between tables and scenes: the scene of a row of a placements table, and
+//! the hand states of a grasps table. The only file of `scene` that knows about tables.
+
+use std::collections::BTreeMap;
+
+use arrow::array::{Array, FixedSizeListArray, Float32Array};
+use arrow::record_batch::RecordBatch;
+use nalgebra::{UnitQuaternion, Vector3};
+
+use super::{PlacedBody, Scene};
+use crate::hand::{HandError, HandModel};
+use crate::object::StoredObject;
+use crate::pipeline::{StageError, column};
+
+impl From<HandError> for StageError {
+    fn from(e: HandError) -> StageError {
+        StageError::area(e)
+    }
+}
+
+/// A grasps table that does not fit the hand it is read with.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum GraspsError {
+    /// The table's joint vectors have another length than the hand's degrees of freedom.
+    #[error(
+        "grasps have {table_dofs} joint values, the hand {hand:?} has {hand_dofs} dofs (set params.hand)"
+    )]
+    HandMismatch {
+        /// The hand in use.
+        hand: String,
+        /// Its degrees of freedom.
+        hand_dofs: usize,
+        /// The length of the table's joint vectors.
+        table_dofs: usize,
+    },
+}
+
+/// The scene of one placement: its objects (compiled from `objects`, the stored definitions
+/// by id) posed as placed, `object_points` surface samples each.
+pub fn placement_scene(
+    placement: u64,
+    bodies: &[(u64, UnitQuaternion<f64>, Vector3<f64>)],
+    objects: &BTreeMap<u64, StoredObject>,
+    object_points: usize,
+) -> Result<Scene, StageError> {
+    let bodies = bodies
+        .iter()
+        .map(|(o, q, t)| {
+            let m = objects
+                .get(o)
+                .ok_or_else(|| StageError::MissingRow {
+                    referrer: format!("placement {placement}"),
+                    what: "object",
+                    id: *o,
+                    table: "objects",
+                })?
+                .compile()?;
+            Ok(PlacedBody::new(m, *q, *t, object_points))
+        })
+        .collect::<Result<Vec<_>, StageError>>()?;
+    Ok(Scene { bodies })
+}
+
+fn floats(b: &RecordBatch, name: &str) -> Result<(Vec<f32>, usize), StageError> {
+    let a = column::<FixedSizeListArray>(b, name)?;
+    let v = a
+        .values()
+        .as_any()
+        .downcast_ref::<Float32Array>()
+        .ok_or_else(|| StageError::column("grasps", name, "FixedSizeList<Float32>"))?;
+    Ok((v.values().to_vec(), a.value_length() as usize))
+}
+
+/// The hand states [p, rot6d, q] of a batch of a grasps table, one per row; the joint values
+/// must match `hand`'s degrees of freedom.
+pub fn decode_grasp_states(b: &RecordBatch, hand: &HandModel) -> Result<Vec<Vec<f64>>, StageError> {
+    let (pos, _) = floats(b, "wrist_pos")?;
+    let (rot, _) = floats(b, "wrist_rot")?;
+    let (q, n_dof) = floats(b, "q")?;
+    if n_dof != hand.dofs.len() {
+        return Err(StageError::area(GraspsError::HandMismatch {
+            hand: hand.name.clone(),
+            hand_dofs: hand.dofs.len(),
+            table_dofs: n_dof,
+        }));
+    }
+    Ok((0..b.num_rows())
+        .map(|i| {
+            let mut state = Vec::with_capacity(9 + n_dof);
+            state.extend(pos[3 * i..3 * i + 3].iter().map(|v| f64::from(*v)));
+            state.extend(rot[6 * i..6 * i + 6].iter().map(|v| f64::from(*v)));
+            state.extend(q[n_dof * i..n_dof * (i + 1)].iter().map(|v| f64::from(*v)));
+            state
+        })
+        .collect())
+}
