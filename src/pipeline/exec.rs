@@ -15,7 +15,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::events::{Event, EventLog, Fanout, Observer};
-use super::plan::{Pipeline, PlannedStage, StageKey, StageState, shard_key};
+use super::plan::{KeyError, Pipeline, PlannedStage, StageKey, StageState, shard_key};
 use super::spec::SpecError;
 use super::stage::{InputTable, OutputTarget, ShardContext, ShardInfo, StageError};
 use crate::store::{
@@ -33,23 +33,54 @@ pub enum RunError {
     /// The store refused or failed.
     #[error(transparent)]
     Store(#[from] StoreError),
-    /// A stage cannot run because an input table is not committed.
-    #[error("stage {stage}: {message}")]
+    /// A stage has no key yet: an input table is not committed or an external file is
+    /// unreadable.
+    #[error("stage {stage}: {reason}{hint}")]
     NotReady {
         /// Stage id.
         stage: String,
-        /// What is missing.
-        message: String,
+        /// Why it has no key.
+        reason: KeyError,
+        /// What to do about it (may be empty).
+        hint: &'static str,
+    },
+    /// `run-shard` was asked for a shard the pipeline does not give the stage.
+    #[error(
+        "stage {stage}: the pipeline gives this stage {shards} shards; asked for shard {shard} of {of}"
+    )]
+    NoSuchShard {
+        /// Stage id.
+        stage: String,
+        /// Shards the pipeline gives the stage.
+        shards: u32,
+        /// The shard asked for.
+        shard: u32,
+        /// The shard count asked for.
+        of: u32,
+    },
+    /// `commit` found shards of the stage missing from staging.
+    #[error(
+        "stage {stage}: {} of {shards} shards are not in staging (missing: {})",
+        missing.len(),
+        missing.iter().map(u32::to_string).collect::<Vec<_>>().join(", ")
+    )]
+    ShardsMissing {
+        /// Stage id.
+        stage: String,
+        /// Shards of the stage.
+        shards: u32,
+        /// The shards not in staging.
+        missing: Vec<u32>,
     },
     /// Shards of a stage failed; nothing of it was committed.
-    #[error("stage {stage}: shard {shard} failed: {message}{more}", more = if *failed > 1 { format!(" ({failed} shards failed)") } else { String::new() })]
+    #[error("stage {stage}: shard {shard} failed: {error}{more}", more = if *failed > 1 { format!(" ({failed} shards failed)") } else { String::new() })]
     StageFailed {
         /// Stage id.
         stage: String,
         /// First failed shard.
         shard: u32,
         /// Its error.
-        message: String,
+        error: Box<StageError>,
         /// Number of failed shards.
         failed: u32,
     },
@@ -226,9 +257,10 @@ pub fn run(
             }
             let key = pipeline
                 .stage_key(st, &snap)
-                .map_err(|message| RunError::NotReady {
+                .map_err(|reason| RunError::NotReady {
                     stage: st.id.clone(),
-                    message: format!("{message}; run the pipeline without --only to compute it"),
+                    reason,
+                    hint: "; run the pipeline without --only to compute it",
                 })?;
             let state = pipeline.judge(st, &key, snap.stages.get(&st.id), &snap);
             let forced = opts.force.contains(&st.id);
@@ -286,17 +318,17 @@ pub fn run_shard(
     let snap = dataset.latest()?;
     let key = pipeline
         .stage_key(st, &snap)
-        .map_err(|message| RunError::NotReady {
+        .map_err(|reason| RunError::NotReady {
             stage: st.id.clone(),
-            message,
+            reason,
+            hint: "",
         })?;
     if of != key.shards || shard >= of {
-        return Err(RunError::NotReady {
+        return Err(RunError::NoSuchShard {
             stage: st.id.clone(),
-            message: format!(
-                "the pipeline gives this stage {} shards; asked for shard {shard} of {of}",
-                key.shards
-            ),
+            shards: key.shards,
+            shard,
+            of,
         });
     }
     let work = StageRun::new(&dataset, pipeline, st, &key, &snap, None);
@@ -309,7 +341,7 @@ pub fn run_shard(
         .map_err(|e| RunError::StageFailed {
             stage: st.id.clone(),
             shard,
-            message: e.to_string(),
+            error: Box::new(e),
             failed: 1,
         })?;
     Ok((path, false))
@@ -331,27 +363,20 @@ pub fn commit(
     let snap = dataset.latest()?;
     let key = pipeline
         .stage_key(st, &snap)
-        .map_err(|message| RunError::NotReady {
+        .map_err(|reason| RunError::NotReady {
             stage: st.id.clone(),
-            message,
+            reason,
+            hint: "",
         })?;
     let work = StageRun::new(&dataset, pipeline, st, &key, &snap, None);
     let missing: Vec<u32> = (0..key.shards)
         .filter(|&i| work.cached(i).is_none())
         .collect();
     if !missing.is_empty() {
-        return Err(RunError::NotReady {
+        return Err(RunError::ShardsMissing {
             stage: st.id.clone(),
-            message: format!(
-                "{} of {} shards are not in staging (missing: {})",
-                missing.len(),
-                key.shards,
-                missing
-                    .iter()
-                    .map(u32::to_string)
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            ),
+            shards: key.shards,
+            missing,
         });
     }
     let pool = thread_pool(Some(1));
@@ -544,7 +569,7 @@ impl<'a> StageRun<'a> {
                     .map(|s| s.to_string())
                     .or_else(|| panic.downcast_ref::<String>().cloned())
                     .unwrap_or_else(|| "unknown panic".into());
-                Err(StageError::msg(format!("panicked: {text}")))
+                Err(StageError::Panicked { message: text })
             }
         };
         let written = match written {
@@ -634,24 +659,25 @@ impl<'a> StageRun<'a> {
                     .map(|&i| (i, self.run_one(i, observer, cancel)))
                     .collect()
             });
-            let mut failures: Vec<(u32, String)> = Vec::new();
+            let mut failures: Vec<(u32, StageError)> = Vec::new();
             for (i, r) in results {
                 match r {
                     Ok(f) => fragments[i as usize] = Some(f),
-                    Err(e) => failures.push((i, e.to_string())),
+                    Err(e) => failures.push((i, e)),
                 }
             }
-            if let Some((shard, message)) = failures.first().cloned() {
+            let failed = failures.len() as u32;
+            if let Some((shard, error)) = failures.into_iter().next() {
                 observer.event(&Event::StageFailed {
                     stage: self.stage.id.clone(),
-                    failed: failures.len() as u32,
-                    error: message.clone(),
+                    failed,
+                    error: error.to_string(),
                 });
                 return Err(RunError::StageFailed {
                     stage: self.stage.id.clone(),
                     shard,
-                    message,
-                    failed: failures.len() as u32,
+                    error: Box::new(error),
+                    failed,
                 });
             }
         }
@@ -712,7 +738,7 @@ impl<'a> StageRun<'a> {
             outputs: Vec::new(),
             committed_in: 0,
             run_id: self.run_id.map(str::to_string),
-            cpu_ms: fragments.iter().map(|f| f.ms).sum(),
+            shard_wall_ms: fragments.iter().map(|f| f.ms).sum(),
         };
         let snap = self
             .dataset

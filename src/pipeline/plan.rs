@@ -14,9 +14,10 @@ use std::sync::Arc;
 
 use toml::de::DeTable;
 
-use super::spec::{PipelineSpec, Sharding, SpecError, line_of};
+use super::spec::{InputSpec, PipelineSpec, Sharding, SpecError, StageSpec};
 use super::stage::{DynStage, OutputDecl, Prepared, Registry};
 use crate::store::{InputRef, SchemaSet, Snapshot, StageRecord, TableSchema, hash_file, hash_hex};
+use crate::text::line_of;
 
 /// An input slot connected to a table of an upstream stage.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -70,6 +71,30 @@ pub struct Pipeline {
     pub stages: Vec<PlannedStage>,
 }
 
+/// Why a stage has no key yet.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum KeyError {
+    /// An input table is not committed (its stage has not run).
+    #[error("input {slot} (table {table} of stage {stage}) is not committed")]
+    InputNotCommitted {
+        /// The input slot.
+        slot: String,
+        /// The table folder.
+        table: String,
+        /// The stage that writes it.
+        stage: String,
+    },
+    /// A file outside the dataset that the stage reads (a URDF, a mesh) cannot be read.
+    #[error("cannot read {}: {message}", file.display())]
+    ExternalFile {
+        /// The file.
+        file: std::path::PathBuf,
+        /// The system's message.
+        message: String,
+    },
+}
+
 /// A stage's key and what it was computed from.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StageKey {
@@ -116,261 +141,28 @@ impl Pipeline {
         registry: &Registry,
         schemas: &SchemaSet,
     ) -> Result<Pipeline, SpecError> {
-        let file = spec.file.clone();
-        let at = |line: usize, field: String, message: String| SpecError {
-            file: file.clone(),
-            line: Some(line),
-            field,
-            message,
+        let mut stages = {
+            let doc = DeTable::parse(&spec.text).map_err(|e| SpecError {
+                file: spec.file.clone(),
+                line: e.span().map(|s| line_of(&spec.text, s.start)),
+                field: String::new(),
+                message: e.message().to_string(),
+            })?;
+            let r = Resolver {
+                spec: &spec,
+                doc,
+                registry,
+                schemas,
+            };
+            let stages = spec
+                .stages
+                .iter()
+                .map(|s| r.plan_stage(s))
+                .collect::<Result<Vec<_>, _>>()?;
+            r.check_distinct_outputs(&stages)?;
+            stages
         };
-        let doc = DeTable::parse(&spec.text).map_err(|e| SpecError {
-            file: file.clone(),
-            line: e.span().map(|s| line_of(&spec.text, s.start)),
-            field: String::new(),
-            message: e.message().to_string(),
-        })?;
-
-        let mut stages: Vec<PlannedStage> = Vec::with_capacity(spec.stages.len());
-        for s in &spec.stages {
-            let field = format!("stage \"{}\"", s.id);
-            let stage = registry.get(&s.kind).ok_or_else(|| {
-                at(
-                    s.kind_line,
-                    format!("{field}.kind"),
-                    format!(
-                        "unknown stage kind {:?} (known kinds: {})",
-                        s.kind,
-                        registry.kinds().collect::<Vec<_>>().join(", ")
-                    ),
-                )
-            })?;
-            let params_value = doc
-                .get_ref()
-                .get("stage")
-                .and_then(|st| st.get_ref().get(s.index))
-                .and_then(|st| st.get_ref().get("params"))
-                .cloned();
-            let params_table = params_value.clone();
-            let params = stage.prepare(params_value).map_err(|e| {
-                let line = e
-                    .span
-                    .clone()
-                    .map(|sp| line_of(&spec.text, sp.start))
-                    .unwrap_or(s.line);
-                let name = e.field.clone().or_else(|| {
-                    let offset = e.span.as_ref()?.start;
-                    let toml::de::DeValue::Table(t) = params_table.as_ref()?.get_ref() else {
-                        return None;
-                    };
-                    t.iter()
-                        .find(|(k, v)| {
-                            k.span().contains(&offset)
-                                || v.span().contains(&offset)
-                                || v.span().end == offset
-                        })
-                        .map(|(k, _)| k.get_ref().to_string())
-                });
-                // A named parameter we can point at more precisely than the table.
-                let line = match (&e.field, &params_table) {
-                    (Some(f), Some(p)) => p
-                        .get_ref()
-                        .get(f.as_str())
-                        .map(|v| line_of(&spec.text, v.span().start))
-                        .unwrap_or(line),
-                    _ => line,
-                };
-                let field = match name {
-                    Some(n) => format!("{field}.params.{n}"),
-                    None => format!("{field}.params"),
-                };
-                at(line, field, format!("{} (kind {})", e.message, s.kind))
-            })?;
-
-            // Input slots: required ones present, none unknown.
-            let slots = stage.inputs();
-            for slot in &slots {
-                if slot.required && !s.inputs.contains_key(slot.name) {
-                    return Err(at(
-                        s.line,
-                        format!("{field}.inputs"),
-                        format!("missing input: kind {} needs input {:?}", s.kind, slot.name),
-                    ));
-                }
-            }
-            for (name, input) in &s.inputs {
-                if !slots.iter().any(|sl| sl.name == name) {
-                    return Err(at(
-                        input.line,
-                        format!("{field}.inputs.{name}"),
-                        format!(
-                            "kind {} has no input {name:?} (inputs: {})",
-                            s.kind,
-                            slots.iter().map(|s| s.name).collect::<Vec<_>>().join(", ")
-                        ),
-                    ));
-                }
-            }
-
-            // Outputs, renamed as the file asks, with their schemas.
-            for name in s.outputs.keys() {
-                if !params.outputs.iter().any(|o| &o.name == name) {
-                    return Err(at(
-                        s.line,
-                        format!("{field}.outputs.{name}"),
-                        format!(
-                            "kind {} has no output {name:?} (outputs: {})",
-                            s.kind,
-                            params
-                                .outputs
-                                .iter()
-                                .map(|o| o.name.as_str())
-                                .collect::<Vec<_>>()
-                                .join(", ")
-                        ),
-                    ));
-                }
-            }
-            let mut outputs = Vec::new();
-            for decl in &params.outputs {
-                let table = s.outputs.get(&decl.name).unwrap_or(&decl.name).clone();
-                if table.is_empty()
-                    || table.starts_with('_')
-                    || !table
-                        .chars()
-                        .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
-                {
-                    return Err(at(
-                        s.line,
-                        format!("{field}.outputs.{}", decl.name),
-                        format!(
-                            "{table:?} is not a table name (letters, digits, '_', '-'; not starting with '_')"
-                        ),
-                    ));
-                }
-                let dir = match &decl.partition {
-                    Some((k, v)) => format!("{table}/{k}={v}"),
-                    None => table.clone(),
-                };
-                let schema = schemas.get(&decl.schema).cloned().ok_or_else(|| {
-                    at(
-                        s.line,
-                        format!("{field}.outputs.{}", decl.name),
-                        format!(
-                            "kind {} writes schema {:?}, which schemas/ lacks",
-                            s.kind, decl.schema
-                        ),
-                    )
-                })?;
-                outputs.push(ResolvedOutput {
-                    decl: decl.clone(),
-                    table,
-                    dir,
-                    schema,
-                });
-            }
-
-            stages.push(PlannedStage {
-                id: s.id.clone(),
-                kind: s.kind.clone(),
-                stage: stage.clone(),
-                params,
-                inputs: BTreeMap::new(),
-                outputs,
-                sharding: s.shards.clone(),
-                line: s.line,
-            });
-        }
-
-        // Two stages may not write the same table folder.
-        let mut owners: BTreeMap<&str, &str> = BTreeMap::new();
-        for st in &stages {
-            for o in &st.outputs {
-                if let Some(first) = owners.insert(o.dir.as_str(), st.id.as_str()) {
-                    return Err(at(
-                        st.line,
-                        format!("stage \"{}\".outputs", st.id),
-                        format!(
-                            "table {} is also written by stage {first:?}; rename one with outputs = {{ {} = \"...\" }}",
-                            o.dir, o.decl.name
-                        ),
-                    ));
-                }
-            }
-        }
-
-        // Connect inputs to upstream output folders.
-        let outputs_of: BTreeMap<String, Vec<ResolvedOutput>> = stages
-            .iter()
-            .map(|s| (s.id.clone(), s.outputs.clone()))
-            .collect();
-        for (st, s) in stages.iter_mut().zip(&spec.stages) {
-            let slots = st.stage.inputs();
-            for (slot, input) in &s.inputs {
-                let field = format!("stage \"{}\".inputs.{slot}", s.id);
-                let ups = &outputs_of[&input.stage];
-                let chosen = match &input.output {
-                    Some(o) => ups.iter().find(|u| &u.decl.name == o).ok_or_else(|| {
-                        at(
-                            input.line,
-                            field.clone(),
-                            format!(
-                                "missing input: stage {:?} has no output {o:?} (outputs: {})",
-                                input.stage,
-                                ups.iter()
-                                    .map(|u| u.decl.name.as_str())
-                                    .collect::<Vec<_>>()
-                                    .join(", ")
-                            ),
-                        )
-                    })?,
-                    None if ups.len() == 1 => &ups[0],
-                    // Several outputs: the one named like the slot.
-                    None if ups.iter().any(|u| &u.decl.name == slot) => {
-                        ups.iter().find(|u| &u.decl.name == slot).expect("checked")
-                    }
-                    None => {
-                        return Err(at(
-                            input.line,
-                            field,
-                            format!(
-                                "stage {:?} writes {} tables; say which with \"{}.<output>\" (outputs: {})",
-                                input.stage,
-                                ups.len(),
-                                input.stage,
-                                ups.iter()
-                                    .map(|u| u.decl.name.as_str())
-                                    .collect::<Vec<_>>()
-                                    .join(", ")
-                            ),
-                        ));
-                    }
-                };
-                if let Some(want) = slots
-                    .iter()
-                    .find(|sl| sl.name == slot)
-                    .and_then(|sl| sl.schema)
-                    && chosen.schema.name != want
-                    && chosen.schema.extends.as_deref() != Some(want)
-                {
-                    return Err(at(
-                        input.line,
-                        field,
-                        format!(
-                            "input {slot:?} needs a table of schema {want}, stage {:?} writes {}",
-                            input.stage, chosen.schema.name
-                        ),
-                    ));
-                }
-                st.inputs.insert(
-                    slot.clone(),
-                    ResolvedInput {
-                        stage: input.stage.clone(),
-                        dir: chosen.dir.clone(),
-                    },
-                );
-            }
-        }
-
+        Resolver::connect_inputs(&spec, &mut stages)?;
         let order = spec.topological_order()?;
         let mut by_index: Vec<Option<PlannedStage>> = stages.into_iter().map(Some).collect();
         let stages = order
@@ -404,15 +196,17 @@ impl Pipeline {
 
     /// The key of a stage given the committed tables of `snap`, or why it has none
     /// (an input is not committed).
-    pub fn stage_key(&self, stage: &PlannedStage, snap: &Snapshot) -> Result<StageKey, String> {
+    pub fn stage_key(&self, stage: &PlannedStage, snap: &Snapshot) -> Result<StageKey, KeyError> {
         let mut inputs = BTreeMap::new();
         for (slot, input) in &stage.inputs {
-            let entry = snap.tables.get(&input.dir).ok_or_else(|| {
-                format!(
-                    "input {slot} (table {} of stage {}) is not committed",
-                    input.dir, input.stage
-                )
-            })?;
+            let entry = snap
+                .tables
+                .get(&input.dir)
+                .ok_or_else(|| KeyError::InputNotCommitted {
+                    slot: slot.clone(),
+                    table: input.dir.clone(),
+                    stage: input.stage.clone(),
+                })?;
             inputs.insert(
                 slot.clone(),
                 InputRef {
@@ -436,8 +230,10 @@ impl Pipeline {
         let outputs: Vec<&str> = stage.outputs.iter().map(|o| o.dir.as_str()).collect();
         let mut files = BTreeMap::new();
         for f in &stage.params.files {
-            let (hash, _) =
-                hash_file(f).map_err(|e| format!("cannot read {}: {e}", f.display()))?;
+            let (hash, _) = hash_file(f).map_err(|e| KeyError::ExternalFile {
+                file: f.clone(),
+                message: e.to_string(),
+            })?;
             files.insert(f.display().to_string(), hash);
         }
         let mut doc = serde_json::json!({
@@ -613,4 +409,317 @@ fn params_diff(old: &serde_json::Value, new: &serde_json::Value) -> String {
         }
     }
     parts.join(", ")
+}
+
+/// What resolving a pipeline file needs at hand: the spec, its TOML document (for the
+/// positions of parameters), the registry and the schemas.
+struct Resolver<'a> {
+    spec: &'a PipelineSpec,
+    doc: toml::Spanned<DeTable<'a>>,
+    registry: &'a Registry,
+    schemas: &'a SchemaSet,
+}
+
+/// An error at `line` of the pipeline file, for `field`.
+fn spec_error(spec: &PipelineSpec, line: usize, field: String, message: String) -> SpecError {
+    SpecError {
+        file: spec.file.clone(),
+        line: Some(line),
+        field,
+        message,
+    }
+}
+
+impl Resolver<'_> {
+    fn at(&self, line: usize, field: String, message: String) -> SpecError {
+        spec_error(self.spec, line, field, message)
+    }
+
+    /// One stage: its kind, checked parameters, input slots and outputs (inputs are
+    /// connected once every stage is planned).
+    fn plan_stage(&self, s: &StageSpec) -> Result<PlannedStage, SpecError> {
+        let field = format!("stage \"{}\"", s.id);
+        let stage = self.registry.get(&s.kind).ok_or_else(|| {
+            self.at(
+                s.kind_line,
+                format!("{field}.kind"),
+                format!(
+                    "unknown stage kind {:?} (known kinds: {})",
+                    s.kind,
+                    self.registry.kinds().collect::<Vec<_>>().join(", ")
+                ),
+            )
+        })?;
+        let params = self.prepare_params(s, stage.as_ref(), &field)?;
+        self.check_input_slots(s, stage.as_ref(), &field)?;
+        let outputs = self.resolve_outputs(s, &params, &field)?;
+        Ok(PlannedStage {
+            id: s.id.clone(),
+            kind: s.kind.clone(),
+            stage: stage.clone(),
+            params,
+            inputs: BTreeMap::new(),
+            outputs,
+            sharding: s.shards.clone(),
+            line: s.line,
+        })
+    }
+
+    /// The stage's `params` table deserialised and checked by its kind; an error points at
+    /// the parameter (its line and dotted name) when it can.
+    fn prepare_params(
+        &self,
+        s: &StageSpec,
+        stage: &dyn DynStage,
+        field: &str,
+    ) -> Result<Prepared, SpecError> {
+        let text = &self.spec.text;
+        let params_table = self
+            .doc
+            .get_ref()
+            .get("stage")
+            .and_then(|st| st.get_ref().get(s.index))
+            .and_then(|st| st.get_ref().get("params"))
+            .cloned();
+        stage.prepare(params_table.clone()).map_err(|e| {
+            let line = e
+                .span
+                .clone()
+                .map(|sp| line_of(text, sp.start))
+                .unwrap_or(s.line);
+            let name = e.field.clone().or_else(|| {
+                let offset = e.span.as_ref()?.start;
+                let toml::de::DeValue::Table(t) = params_table.as_ref()?.get_ref() else {
+                    return None;
+                };
+                t.iter()
+                    .find(|(k, v)| {
+                        k.span().contains(&offset)
+                            || v.span().contains(&offset)
+                            || v.span().end == offset
+                    })
+                    .map(|(k, _)| k.get_ref().to_string())
+            });
+            // A named parameter we can point at more precisely than the table.
+            let line = match (&e.field, &params_table) {
+                (Some(f), Some(p)) => p
+                    .get_ref()
+                    .get(f.as_str())
+                    .map(|v| line_of(text, v.span().start))
+                    .unwrap_or(line),
+                _ => line,
+            };
+            let field = match name {
+                Some(n) => format!("{field}.params.{n}"),
+                None => format!("{field}.params"),
+            };
+            self.at(line, field, format!("{} (kind {})", e.message, s.kind))
+        })
+    }
+
+    /// Required input slots present, none unknown.
+    fn check_input_slots(
+        &self,
+        s: &StageSpec,
+        stage: &dyn DynStage,
+        field: &str,
+    ) -> Result<(), SpecError> {
+        let slots = stage.inputs();
+        for slot in &slots {
+            if slot.required && !s.inputs.contains_key(slot.name) {
+                return Err(self.at(
+                    s.line,
+                    format!("{field}.inputs"),
+                    format!("missing input: kind {} needs input {:?}", s.kind, slot.name),
+                ));
+            }
+        }
+        for (name, input) in &s.inputs {
+            if !slots.iter().any(|sl| sl.name == name) {
+                return Err(self.at(
+                    input.line,
+                    format!("{field}.inputs.{name}"),
+                    format!(
+                        "kind {} has no input {name:?} (inputs: {})",
+                        s.kind,
+                        slots.iter().map(|s| s.name).collect::<Vec<_>>().join(", ")
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// The outputs for these parameters, renamed as the file asks, with their schemas.
+    fn resolve_outputs(
+        &self,
+        s: &StageSpec,
+        params: &Prepared,
+        field: &str,
+    ) -> Result<Vec<ResolvedOutput>, SpecError> {
+        for name in s.outputs.keys() {
+            if !params.outputs.iter().any(|o| &o.name == name) {
+                return Err(self.at(
+                    s.line,
+                    format!("{field}.outputs.{name}"),
+                    format!(
+                        "kind {} has no output {name:?} (outputs: {})",
+                        s.kind,
+                        params
+                            .outputs
+                            .iter()
+                            .map(|o| o.name.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ),
+                ));
+            }
+        }
+        let mut outputs = Vec::new();
+        for decl in &params.outputs {
+            let table = s.outputs.get(&decl.name).unwrap_or(&decl.name).clone();
+            if table.is_empty()
+                || table.starts_with('_')
+                || !table
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+            {
+                return Err(self.at(
+                    s.line,
+                    format!("{field}.outputs.{}", decl.name),
+                    format!(
+                        "{table:?} is not a table name (letters, digits, '_', '-'; not starting with '_')"
+                    ),
+                ));
+            }
+            let dir = match &decl.partition {
+                Some((k, v)) => format!("{table}/{k}={v}"),
+                None => table.clone(),
+            };
+            let schema = self.schemas.get(&decl.schema).cloned().ok_or_else(|| {
+                self.at(
+                    s.line,
+                    format!("{field}.outputs.{}", decl.name),
+                    format!(
+                        "kind {} writes schema {:?}, which schemas/ lacks",
+                        s.kind, decl.schema
+                    ),
+                )
+            })?;
+            outputs.push(ResolvedOutput {
+                decl: decl.clone(),
+                table,
+                dir,
+                schema,
+            });
+        }
+        Ok(outputs)
+    }
+
+    /// Two stages may not write the same table folder.
+    fn check_distinct_outputs(&self, stages: &[PlannedStage]) -> Result<(), SpecError> {
+        let mut owners: BTreeMap<&str, &str> = BTreeMap::new();
+        for st in stages {
+            for o in &st.outputs {
+                if let Some(first) = owners.insert(o.dir.as_str(), st.id.as_str()) {
+                    return Err(self.at(
+                        st.line,
+                        format!("stage \"{}\".outputs", st.id),
+                        format!(
+                            "table {} is also written by stage {first:?}; rename one with outputs = {{ {} = \"...\" }}",
+                            o.dir, o.decl.name
+                        ),
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Connects every input slot to a table folder of its upstream stage, checking the
+    /// schema the slot asks for.
+    fn connect_inputs(spec: &PipelineSpec, stages: &mut [PlannedStage]) -> Result<(), SpecError> {
+        let outputs_of: BTreeMap<String, Vec<ResolvedOutput>> = stages
+            .iter()
+            .map(|s| (s.id.clone(), s.outputs.clone()))
+            .collect();
+        for (st, s) in stages.iter_mut().zip(&spec.stages) {
+            let slots = st.stage.inputs();
+            for (slot, input) in &s.inputs {
+                let field = format!("stage \"{}\".inputs.{slot}", s.id);
+                let chosen = pick_output(spec, &outputs_of[&input.stage], slot, input, &field)?;
+                if let Some(want) = slots
+                    .iter()
+                    .find(|sl| sl.name == slot)
+                    .and_then(|sl| sl.schema)
+                    && chosen.schema.name != want
+                    && chosen.schema.extends.as_deref() != Some(want)
+                {
+                    return Err(spec_error(
+                        spec,
+                        input.line,
+                        field,
+                        format!(
+                            "input {slot:?} needs a table of schema {want}, stage {:?} writes {}",
+                            input.stage, chosen.schema.name
+                        ),
+                    ));
+                }
+                st.inputs.insert(
+                    slot.clone(),
+                    ResolvedInput {
+                        stage: input.stage.clone(),
+                        dir: chosen.dir.clone(),
+                    },
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The upstream output an input takes: the one it names, the only one, or the one named
+/// like the slot.
+fn pick_output<'u>(
+    spec: &PipelineSpec,
+    ups: &'u [ResolvedOutput],
+    slot: &str,
+    input: &InputSpec,
+    field: &str,
+) -> Result<&'u ResolvedOutput, SpecError> {
+    let names = || {
+        ups.iter()
+            .map(|u| u.decl.name.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    match &input.output {
+        Some(o) => ups.iter().find(|u| &u.decl.name == o).ok_or_else(|| {
+            spec_error(
+                spec,
+                input.line,
+                field.to_string(),
+                format!(
+                    "missing input: stage {:?} has no output {o:?} (outputs: {})",
+                    input.stage,
+                    names()
+                ),
+            )
+        }),
+        None if ups.len() == 1 => Ok(&ups[0]),
+        None => ups.iter().find(|u| u.decl.name == slot).ok_or_else(|| {
+            spec_error(
+                spec,
+                input.line,
+                field.to_string(),
+                format!(
+                    "stage {:?} writes {} tables; say which with \"{}.<output>\" (outputs: {})",
+                    input.stage,
+                    ups.len(),
+                    input.stage,
+                    names()
+                ),
+            )
+        }),
+    }
 }

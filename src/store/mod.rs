@@ -36,7 +36,8 @@ pub use fsutil::{sync_dir, write_atomic};
 pub use hash::{HashingWriter, hash_file, hash_hex};
 pub use query::{OutputFormat, QueryResult, query_dataset, write_result};
 pub use schema::{
-    ColumnSchema, ColumnType, Elem, SchemaSet, TableSchema, item_field, vector_item_field,
+    BatchMismatch, ColumnSchema, ColumnType, Elem, SchemaSet, TableSchema, item_field,
+    vector_item_field,
 };
 pub use snapshot::{FileEntry, InputRef, Snapshot, StageRecord, TableEntry};
 pub use table::{
@@ -70,14 +71,14 @@ pub enum StoreError {
         known: String,
     },
     /// A batch does not match the schema of the table it is written to.
-    #[error("table {table} (schema {schema}): {message}")]
+    #[error("table {table} (schema {schema}): {mismatch}")]
     SchemaMismatch {
         /// The table being written.
         table: String,
         /// The schema it should follow.
         schema: String,
         /// What differs.
-        message: String,
+        mismatch: BatchMismatch,
     },
     /// An I/O error on a path.
     #[error("{}: {source}", path.display())]

@@ -287,37 +287,34 @@ impl TableSchema {
 
     /// Checks that a batch has exactly this schema's columns, in order, with matching types
     /// and no nulls where none are allowed.
-    pub fn check_batch(&self, batch: &RecordBatch) -> Result<(), String> {
+    pub fn check_batch(&self, batch: &RecordBatch) -> Result<(), BatchMismatch> {
         let schema = batch.schema();
         let fields = schema.fields();
         if fields.len() != self.columns.len() {
-            let got: Vec<&str> = fields.iter().map(|f| f.name().as_str()).collect();
-            let want: Vec<&str> = self.columns.iter().map(|c| c.name.as_str()).collect();
-            return Err(format!(
-                "columns {got:?} do not match the schema's {want:?}"
-            ));
+            return Err(BatchMismatch::Columns {
+                got: fields.iter().map(|f| f.name().to_string()).collect(),
+                want: self.columns.iter().map(|c| c.name.clone()).collect(),
+            });
         }
         for (i, (f, c)) in fields.iter().zip(&self.columns).enumerate() {
             if f.name() != &c.name {
-                return Err(format!(
-                    "column {i} is named {:?}, the schema says {:?}",
-                    f.name(),
-                    c.name
-                ));
+                return Err(BatchMismatch::Name {
+                    index: i,
+                    got: f.name().to_string(),
+                    want: c.name.clone(),
+                });
             }
             if !c.ty.matches(f.data_type()) {
-                return Err(format!(
-                    "column {:?} has type {}, the schema says {}",
-                    c.name,
-                    f.data_type(),
-                    c.ty
-                ));
+                return Err(BatchMismatch::Type {
+                    column: c.name.clone(),
+                    got: f.data_type().to_string(),
+                    want: c.ty.to_string(),
+                });
             }
             if !c.nullable && batch.column(i).null_count() > 0 {
-                return Err(format!(
-                    "column {:?} has nulls, the schema forbids them",
-                    c.name
-                ));
+                return Err(BatchMismatch::Nulls {
+                    column: c.name.clone(),
+                });
             }
         }
         Ok(())
@@ -469,4 +466,44 @@ mod tests {
         );
         assert_eq!(g.columns.len(), 14);
     }
+}
+
+/// How a batch differs from the schema it is written under.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[non_exhaustive]
+pub enum BatchMismatch {
+    /// Other columns than the schema's.
+    #[error("columns {got:?} do not match the schema's {want:?}")]
+    Columns {
+        /// The batch's columns.
+        got: Vec<String>,
+        /// The schema's.
+        want: Vec<String>,
+    },
+    /// A column in the schema's place has another name.
+    #[error("column {index} is named {got:?}, the schema says {want:?}")]
+    Name {
+        /// Position of the column.
+        index: usize,
+        /// The batch's name.
+        got: String,
+        /// The schema's.
+        want: String,
+    },
+    /// A column has another type.
+    #[error("column {column:?} has type {got}, the schema says {want}")]
+    Type {
+        /// The column.
+        column: String,
+        /// The batch's type.
+        got: String,
+        /// The schema's.
+        want: String,
+    },
+    /// A column the schema declares non-nullable has nulls.
+    #[error("column {column:?} has nulls, the schema forbids them")]
+    Nulls {
+        /// The column.
+        column: String,
+    },
 }

@@ -100,9 +100,10 @@ pub struct StageRecord {
     pub committed_in: u64,
     /// The run that computed it.
     pub run_id: Option<String>,
-    /// CPU time of its shards (wall time of each shard, summed), ms.
-    #[serde(default)]
-    pub cpu_ms: u64,
+    /// Wall time of its shards, summed (ms): neither CPU time nor the stage's elapsed time
+    /// when shards ran in parallel. Snapshots written before the rename call it `cpu_ms`.
+    #[serde(default, alias = "cpu_ms")]
+    pub shard_wall_ms: u64,
 }
 
 /// An input table as a stage saw it.

@@ -100,10 +100,10 @@ impl TableWriter {
     pub fn write(&mut self, batch: &RecordBatch) -> Result<()> {
         self.schema
             .check_batch(batch)
-            .map_err(|message| StoreError::SchemaMismatch {
+            .map_err(|mismatch| StoreError::SchemaMismatch {
                 table: self.table.clone(),
                 schema: self.schema.name.clone(),
-                message,
+                mismatch,
             })?;
         if self.writer.is_none() {
             let schema = batch.schema();
