@@ -13,7 +13,7 @@ use arrow::array::{
 use arrow::record_batch::RecordBatch;
 
 use crate::metrics::joint_diversity_deg;
-use crate::store::{Dataset, StoreError, TableEntry, read_parquet_files};
+use crate::store::{Dataset, Snapshot, StoreError, TableEntry, read_parquet_files};
 
 /// Arguments of `multigrasp report`.
 #[derive(Debug, clap::Args)]
@@ -50,10 +50,10 @@ fn read_table(ds: &Dataset, t: &TableEntry) -> anyhow::Result<Vec<RecordBatch>> 
 pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
     let ds = Dataset::open(&a.dataset)?;
     let snap = ds.latest()?;
-    let metric_tables: Vec<(&String, &TableEntry)> = snap
+    let metric_tables: Vec<&TableEntry> = snap
         .tables
-        .iter()
-        .filter(|(_, t)| t.schema == "metrics")
+        .values()
+        .filter(|t| t.schema == "metrics")
         .collect();
     if metric_tables.is_empty() {
         return Err(StoreError::UnknownTable {
@@ -63,7 +63,7 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
         }
         .into());
     }
-    ds.check_files_quick(metric_tables.iter().map(|(_, t)| *t))?;
+    ds.check_files_quick(metric_tables.iter().copied())?;
     let mut out = std::io::stdout().lock();
     writeln!(
         out,
@@ -77,10 +77,41 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
         "{:<12} {:<17} {:>8} {:>8} {:>8} {:>8} {:>8} {:>10} {:>8}",
         "source", "split", "grasps", "used", "Q1", "PN mm", "Div deg", "time s/g", "success"
     )?;
-    // Rollout outcomes by grasp id, from every rollouts table.
+    let rollouts = rollout_outcomes(&ds, &snap)?;
+    for entry in metric_tables {
+        let Some(stage) = snap.stages.get(&entry.stage) else {
+            continue;
+        };
+        // The grasps behind the metrics: their joint values and the time that made them.
+        let grasps = stage
+            .inputs
+            .get("grasps")
+            .and_then(|i| snap.tables.get(&i.table));
+        let (q_by_id, time_per_grasp) = match grasps {
+            Some(g) => (grasp_joints(&ds, g)?, time_per_grasp(&snap, g)),
+            None => (BTreeMap::new(), None),
+        };
+        let groups = metric_groups(&ds, entry, a.all, &rollouts, &q_by_id)?;
+        let n_dof = q_by_id.values().next().map_or(0, Vec::len);
+        for ((source, split), g) in &groups {
+            write_row(&mut out, source, split, g, n_dof, time_per_grasp)?;
+        }
+    }
+    writeln!(
+        out,
+        "(Q1 and PN: means over the grasps used; Div: mean per-joint standard deviation; success: successful rollout attempts of the grasps used, - without rollouts)"
+    )?;
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Rollout attempts and successes by grasp id, from every rollouts table.
+fn rollout_outcomes(
+    ds: &Dataset,
+    snap: &Snapshot,
+) -> anyhow::Result<BTreeMap<u64, (usize, usize)>> {
     let mut rollouts: BTreeMap<u64, (usize, usize)> = BTreeMap::new();
     for t in snap.tables.values().filter(|t| t.schema == "rollouts") {
-        for b in read_table(&ds, t)? {
+        for b in read_table(ds, t)? {
             let ids = b
                 .column_by_name("grasp_id")
                 .and_then(|c| c.as_any().downcast_ref::<UInt64Array>().cloned());
@@ -96,135 +127,138 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
             }
         }
     }
-    for (dir, entry) in metric_tables {
-        let Some(stage) = snap.stages.get(&entry.stage) else {
+    Ok(rollouts)
+}
+
+/// The joint values of a grasps table by grasp id.
+fn grasp_joints(ds: &Dataset, g: &TableEntry) -> anyhow::Result<BTreeMap<u64, Vec<f32>>> {
+    let mut q_by_id: BTreeMap<u64, Vec<f32>> = BTreeMap::new();
+    for b in read_table(ds, g)? {
+        let ids = b
+            .column_by_name("grasp_id")
+            .and_then(|c| c.as_any().downcast_ref::<UInt64Array>().cloned());
+        let q = b
+            .column_by_name("q")
+            .and_then(|c| c.as_any().downcast_ref::<FixedSizeListArray>().cloned());
+        if let (Some(ids), Some(q)) = (ids, q) {
+            let n = q.value_length() as usize;
+            let vals = q.values().as_any().downcast_ref::<Float32Array>().cloned();
+            if let Some(vals) = vals {
+                for i in 0..b.num_rows() {
+                    q_by_id.insert(ids.value(i), vals.values()[i * n..(i + 1) * n].to_vec());
+                }
+            }
+        }
+    }
+    Ok(q_by_id)
+}
+
+/// Seconds per grasp of the stage that synthesized (or generated) a grasps table, upstream
+/// of any filter: the summed wall time of its shards over the table's rows.
+fn time_per_grasp(snap: &Snapshot, g: &TableEntry) -> Option<f64> {
+    let mut t = snap.stages.get(&g.stage);
+    if let Some(rec) = t
+        && rec.kind == "filter"
+        && let Some(up) = rec
+            .inputs
+            .get("grasps")
+            .and_then(|i| snap.tables.get(&i.table))
+    {
+        t = snap.stages.get(&up.stage);
+    }
+    let rec = t?;
+    (g.rows > 0).then(|| rec.shard_wall_ms as f64 / 1000.0 / g.rows as f64)
+}
+
+/// The rows of a metrics table grouped by (source, split), with the rollouts and joint
+/// values of the grasps used (accepted ones unless `all`).
+fn metric_groups(
+    ds: &Dataset,
+    entry: &TableEntry,
+    all: bool,
+    rollouts: &BTreeMap<u64, (usize, usize)>,
+    q_by_id: &BTreeMap<u64, Vec<f32>>,
+) -> anyhow::Result<BTreeMap<(String, String), Group>> {
+    let mut groups: BTreeMap<(String, String), Group> = BTreeMap::new();
+    for b in read_table(ds, entry)? {
+        let s = |name: &str| {
+            b.column_by_name(name)
+                .and_then(|c| c.as_any().downcast_ref::<StringArray>().cloned())
+        };
+        let (Some(source), Some(split)) = (s("source"), s("split")) else {
             continue;
         };
-        // The grasps behind the metrics: their joint values and the time that made them.
-        let grasps_dir = stage.inputs.get("grasps").map(|i| i.table.clone());
-        let mut q_by_id: BTreeMap<u64, Vec<f32>> = BTreeMap::new();
-        let mut time_per_grasp = None;
-        if let Some(gd) = &grasps_dir
-            && let Some(g) = snap.tables.get(gd)
-        {
-            for b in read_table(&ds, g)? {
-                let ids = b
-                    .column_by_name("grasp_id")
-                    .and_then(|c| c.as_any().downcast_ref::<UInt64Array>().cloned());
-                let q = b
-                    .column_by_name("q")
-                    .and_then(|c| c.as_any().downcast_ref::<FixedSizeListArray>().cloned());
-                if let (Some(ids), Some(q)) = (ids, q) {
-                    let n = q.value_length() as usize;
-                    let vals = q.values().as_any().downcast_ref::<Float32Array>().cloned();
-                    if let Some(vals) = vals {
-                        for i in 0..b.num_rows() {
-                            q_by_id
-                                .insert(ids.value(i), vals.values()[i * n..(i + 1) * n].to_vec());
-                        }
-                    }
-                }
-            }
-            // Time: the stage that synthesized (or generated) the grasps, upstream of any filter.
-            let mut t = snap.stages.get(&g.stage);
-            if let Some(rec) = t
-                && rec.kind == "filter"
-                && let Some(up) = rec
-                    .inputs
-                    .get("grasps")
-                    .and_then(|i| snap.tables.get(&i.table))
-            {
-                t = snap.stages.get(&up.stage);
-            }
-            if let Some(rec) = t
-                && g.rows > 0
-            {
-                time_per_grasp = Some(rec.cpu_ms as f64 / 1000.0 / g.rows as f64);
-            }
-        }
-        let mut groups: BTreeMap<(String, String), Group> = BTreeMap::new();
-        for b in read_table(&ds, entry)? {
-            let s = |name: &str| {
-                b.column_by_name(name)
-                    .and_then(|c| c.as_any().downcast_ref::<StringArray>().cloned())
-            };
-            let (Some(source), Some(split)) = (s("source"), s("split")) else {
+        let ids = b
+            .column_by_name("grasp_id")
+            .and_then(|c| c.as_any().downcast_ref::<UInt64Array>().cloned());
+        let acc = b
+            .column_by_name("accepted")
+            .and_then(|c| c.as_any().downcast_ref::<BooleanArray>().cloned());
+        let f = |name: &str| {
+            b.column_by_name(name)
+                .and_then(|c| c.as_any().downcast_ref::<Float32Array>().cloned())
+        };
+        let (Some(ids), Some(acc), Some(q1), Some(pen)) = (ids, acc, f("q1"), f("pen_mm")) else {
+            continue;
+        };
+        for i in 0..b.num_rows() {
+            let g = groups
+                .entry((source.value(i).to_string(), split.value(i).to_string()))
+                .or_default();
+            g.grasps += 1;
+            if !all && !acc.value(i) {
                 continue;
-            };
-            let ids = b
-                .column_by_name("grasp_id")
-                .and_then(|c| c.as_any().downcast_ref::<UInt64Array>().cloned());
-            let acc = b
-                .column_by_name("accepted")
-                .and_then(|c| c.as_any().downcast_ref::<BooleanArray>().cloned());
-            let f = |name: &str| {
-                b.column_by_name(name)
-                    .and_then(|c| c.as_any().downcast_ref::<Float32Array>().cloned())
-            };
-            let (Some(ids), Some(acc), Some(q1), Some(pen)) = (ids, acc, f("q1"), f("pen_mm"))
-            else {
-                continue;
-            };
-            for i in 0..b.num_rows() {
-                let g = groups
-                    .entry((source.value(i).to_string(), split.value(i).to_string()))
-                    .or_default();
-                g.grasps += 1;
-                if !a.all && !acc.value(i) {
-                    continue;
-                }
-                g.used += 1;
-                if let Some((n, k)) = rollouts.get(&ids.value(i)) {
-                    g.attempts += n;
-                    g.successes += k;
-                }
-                g.q1 += f64::from(q1.value(i));
-                g.pen += f64::from(pen.value(i));
-                if let Some(q) = q_by_id.get(&ids.value(i)) {
-                    g.q.extend_from_slice(q);
-                }
+            }
+            g.used += 1;
+            if let Some((n, k)) = rollouts.get(&ids.value(i)) {
+                g.attempts += n;
+                g.successes += k;
+            }
+            g.q1 += f64::from(q1.value(i));
+            g.pen += f64::from(pen.value(i));
+            if let Some(q) = q_by_id.get(&ids.value(i)) {
+                g.q.extend_from_slice(q);
             }
         }
-        let n_dof = q_by_id.values().next().map_or(0, Vec::len);
-        for ((source, split), g) in &groups {
-            let mean = |v: f64| {
-                if g.used > 0 {
-                    format!("{:.4}", v / g.used as f64)
-                } else {
-                    "-".into()
-                }
-            };
-            writeln!(
-                out,
-                "{:<12} {:<17} {:>8} {:>8} {:>8} {:>8} {:>8} {:>10} {:>8}",
-                source,
-                split,
-                g.grasps,
-                g.used,
-                mean(g.q1),
-                if g.used > 0 {
-                    format!("{:.2}", g.pen / g.used as f64)
-                } else {
-                    "-".into()
-                },
-                if g.used > 1 {
-                    format!("{:.2}", joint_diversity_deg(&g.q, n_dof))
-                } else {
-                    "-".into()
-                },
-                time_per_grasp.map_or("-".into(), |t| format!("{t:.3}")),
-                if g.attempts > 0 {
-                    format!("{:.1}%", 100.0 * g.successes as f64 / g.attempts as f64)
-                } else {
-                    "-".into()
-                }
-            )?;
-        }
-        let _ = dir;
     }
+    Ok(groups)
+}
+
+/// One line of the table: a group's counts and means.
+fn write_row(
+    out: &mut impl Write,
+    source: &str,
+    split: &str,
+    g: &Group,
+    n_dof: usize,
+    time_per_grasp: Option<f64>,
+) -> std::io::Result<()> {
+    let mean = |v: f64, digits: usize| {
+        if g.used > 0 {
+            format!("{:.*}", digits, v / g.used as f64)
+        } else {
+            "-".into()
+        }
+    };
     writeln!(
         out,
-        "(Q1 and PN: means over the grasps used; Div: mean per-joint standard deviation; success: successful rollout attempts of the grasps used, - without rollouts)"
-    )?;
-    Ok(ExitCode::SUCCESS)
+        "{:<12} {:<17} {:>8} {:>8} {:>8} {:>8} {:>8} {:>10} {:>8}",
+        source,
+        split,
+        g.grasps,
+        g.used,
+        mean(g.q1, 4),
+        mean(g.pen, 2),
+        if g.used > 1 {
+            format!("{:.2}", joint_diversity_deg(&g.q, n_dof))
+        } else {
+            "-".into()
+        },
+        time_per_grasp.map_or("-".into(), |t| format!("{t:.3}")),
+        if g.attempts > 0 {
+            format!("{:.1}%", 100.0 * g.successes as f64 / g.attempts as f64)
+        } else {
+            "-".into()
+        }
+    )
 }

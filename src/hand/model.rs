@@ -244,7 +244,8 @@ impl HandModel {
         s
     }
 
-    /// Applies options to a validated tree.
+    /// Applies options to a validated tree: re-root it, lock joints, give every moving
+    /// joint its drive (a dof, a lock, or a mimic of a dof), then keypoints and the palm.
     pub(crate) fn build(
         raw: RawTree,
         keypoints: Vec<KeypointDef>,
@@ -252,200 +253,23 @@ impl HandModel {
         wrist_joints: Vec<String>,
         opts: &HandOptions,
     ) -> Result<HandModel, HandError> {
-        let file = raw.file.clone();
-        let tree_err = |message: String| HandError::Tree {
-            file: file.clone(),
-            message,
-        };
-        let root = match &opts.root {
-            None => raw.root,
-            Some(name) => raw
-                .links
-                .iter()
-                .position(|l| &l.name == name)
-                .ok_or_else(|| {
-                    tree_err(format!("root link {name:?} is not a link of this hand"))
-                })?,
-        };
-        // Children lists in file order of the joints.
-        let mut kids: Vec<Vec<usize>> = vec![Vec::new(); raw.links.len()];
-        for (ji, j) in raw.joints.iter().enumerate() {
-            kids[j.parent].push(ji);
-        }
-        // Depth-first order from the new root.
-        let mut order: Vec<usize> = Vec::new(); // old link indices
-        let mut via: Vec<Option<usize>> = Vec::new(); // old joint index into each
-        let mut stack: Vec<(usize, Option<usize>)> = vec![(root, None)];
-        while let Some((l, j)) = stack.pop() {
-            order.push(l);
-            via.push(j);
-            for &ji in kids[l].iter().rev() {
-                stack.push((raw.joints[ji].child, Some(ji)));
-            }
-        }
-        let new_index: BTreeMap<usize, usize> =
-            order.iter().enumerate().map(|(n, &o)| (o, n)).collect();
-
-        let mut locked = opts.locked.clone();
-        if opts.lock_wrist {
-            for w in &wrist_joints {
-                locked.entry(w.clone()).or_insert(0.0);
-            }
-        }
-        for name in locked.keys() {
-            if !raw.joints.iter().any(|j| &j.name == name) {
-                return Err(tree_err(format!(
-                    "locked joint {name:?} is not a joint of this hand"
-                )));
-            }
-        }
-
-        let mut links = Vec::with_capacity(order.len());
-        let mut joints: Vec<Joint> = Vec::with_capacity(order.len());
-        for (n, (&old, &j)) in order.iter().zip(&via).enumerate() {
-            let mut link = raw.links[old].clone();
-            match j {
-                None => {
-                    link.parent = None;
-                    link.joint = None;
-                }
-                Some(ji) => {
-                    let mut joint = raw.joints[ji].clone();
-                    joint.parent = new_index[&joint.parent];
-                    joint.child = n;
-                    link.parent = Some(joint.parent);
-                    link.joint = Some(joints.len());
-                    joints.push(joint);
-                }
-            }
-            links.push(link);
-        }
-
-        // Degrees of freedom, then mimic drives (which need their master's dof).
-        let mut dofs = Vec::new();
-        for (ji, j) in joints.iter_mut().enumerate() {
-            j.drive = if j.kind == JointKind::Fixed {
-                Drive::Fixed
-            } else if let Some(&v) = locked.get(&j.name) {
-                Drive::Locked(v)
-            } else if j.mimic.is_some() && opts.mimic == MimicMode::Coupled {
-                Drive::Fixed // resolved below
-            } else {
-                dofs.push(Dof {
-                    joint: ji,
-                    name: j.name.clone(),
-                    lower: j.lower,
-                    upper: j.upper,
-                });
-                Drive::Dof(dofs.len() - 1)
-            };
-        }
+        let root = raw.root_for(opts)?;
+        let locked = raw.locked_joints(opts, &wrist_joints)?;
+        let (links, mut joints) = raw.rerooted(root);
+        let dofs = assign_drives(&mut joints, &locked, opts.mimic);
         if opts.mimic == MimicMode::Coupled {
-            for ji in 0..joints.len() {
-                if joints[ji].kind == JointKind::Fixed
-                    || locked.contains_key(&joints[ji].name)
-                    || joints[ji].mimic.is_none()
-                {
-                    continue;
-                }
-                // Follow the mimic chain to a joint with a dof (or a lock).
-                let (mut mult, mut off) = (1.0, 0.0);
-                let mut cur = ji;
-                let mut steps = 0;
-                let drive = loop {
-                    let Some((master, m, o)) = joints[cur].mimic.clone() else {
-                        break joints[cur].drive;
-                    };
-                    // value(cur) = m * value(master) + o
-                    off += mult * o;
-                    mult *= m;
-                    let Some(mi) = joints.iter().position(|j| j.name == master) else {
-                        return Err(HandError::Joint {
-                            file: file.clone(),
-                            joint: joints[ji].name.clone(),
-                            message: format!(
-                                "mimics joint {master:?}, which is not part of the hand rooted at {:?}",
-                                links[0].name
-                            ),
-                        });
-                    };
-                    cur = mi;
-                    steps += 1;
-                    if steps > joints.len() {
-                        return Err(HandError::Joint {
-                            file: file.clone(),
-                            joint: joints[ji].name.clone(),
-                            message: "mimic joints form a cycle".into(),
-                        });
-                    }
-                    if joints[cur].mimic.is_none() || locked.contains_key(&joints[cur].name) {
-                        break joints[cur].drive;
-                    }
-                };
-                joints[ji].drive = match drive {
-                    Drive::Dof(dof) => Drive::Mimic {
-                        dof,
-                        multiplier: mult,
-                        offset: off,
-                    },
-                    Drive::Locked(v) => Drive::Locked(mult * v + off),
-                    _ => Drive::Locked(off),
-                };
-            }
+            couple_mimics(&raw.file, &mut joints, &links, &locked)?;
         }
-
-        let mut children = vec![Vec::new(); links.len()];
-        for (i, l) in links.iter().enumerate() {
-            if let Some(p) = l.parent {
-                children[p].push(i);
-            }
-        }
-        let mut chain: Vec<Vec<usize>> = vec![Vec::new(); links.len()];
-        for i in 1..links.len() {
-            let p = links[i].parent.expect("non-root");
-            let mut c = chain[p].clone();
-            let j = links[i].joint.expect("non-root");
-            if !matches!(joints[j].drive, Drive::Fixed | Drive::Locked(_)) {
-                c.push(j);
-            }
-            chain[i] = c;
-        }
-
-        // Keypoints: the sidecar's, on links that survived re-rooting; otherwise derived.
+        let (children, chain) = children_and_chains(&links, &joints);
         let keypoints = if keypoints.is_empty() {
             derived_keypoints(&links, &joints, &children)
         } else {
-            for k in &keypoints {
-                if !raw.links.iter().any(|l| l.name == k.link) {
-                    return Err(HandError::Spec {
-                        file: file.with_extension("toml"),
-                        field: format!("keypoints.{}", k.name),
-                        message: format!("link {:?} is not a link of the URDF", k.link),
-                    });
-                }
-            }
-            keypoints
-                .into_iter()
-                .filter(|k| links.iter().any(|l| l.name == k.link))
-                .collect()
+            raw.surviving_keypoints(keypoints, &links)?
         };
-
-        let palm_link =
-            match &palm.0 {
-                Some(name) => {
-                    Some(links.iter().position(|l| &l.name == name).ok_or_else(|| {
-                        HandError::Spec {
-                            file: file.with_extension("toml"),
-                            field: "palm_link".into(),
-                            message: format!(
-                                "{name:?} is not a link of the hand rooted at {:?}",
-                                links[0].name
-                            ),
-                        }
-                    })?)
-                }
-                None => None,
-            };
+        let palm_link = match &palm.0 {
+            Some(name) => Some(palm_link_index(&raw.file, &links, name)?),
+            None => None,
+        };
         let mut model = HandModel {
             name: raw.name,
             file: raw.file,
@@ -526,6 +350,238 @@ impl HandModel {
             cur = j.parent;
         }
     }
+}
+
+impl RawTree {
+    fn tree_err(&self, message: String) -> HandError {
+        HandError::Tree {
+            file: self.file.clone(),
+            message,
+        }
+    }
+
+    /// The link the options root the hand at (default: the URDF root).
+    fn root_for(&self, opts: &HandOptions) -> Result<usize, HandError> {
+        match &opts.root {
+            None => Ok(self.root),
+            Some(name) => self
+                .links
+                .iter()
+                .position(|l| &l.name == name)
+                .ok_or_else(|| {
+                    self.tree_err(format!("root link {name:?} is not a link of this hand"))
+                }),
+        }
+    }
+
+    /// The joints held at a value: the options' locks and, with `lock_wrist`, the wrist
+    /// joints at 0; each must be a joint of the hand.
+    fn locked_joints(
+        &self,
+        opts: &HandOptions,
+        wrist_joints: &[String],
+    ) -> Result<BTreeMap<String, f64>, HandError> {
+        let mut locked = opts.locked.clone();
+        if opts.lock_wrist {
+            for w in wrist_joints {
+                locked.entry(w.clone()).or_insert(0.0);
+            }
+        }
+        for name in locked.keys() {
+            if !self.joints.iter().any(|j| &j.name == name) {
+                return Err(
+                    self.tree_err(format!("locked joint {name:?} is not a joint of this hand"))
+                );
+            }
+        }
+        Ok(locked)
+    }
+
+    /// Links and joints in depth-first order from `root` (children in the file order of
+    /// their joints), re-indexed; links above the root are dropped.
+    fn rerooted(&self, root: usize) -> (Vec<Link>, Vec<Joint>) {
+        let mut kids: Vec<Vec<usize>> = vec![Vec::new(); self.links.len()];
+        for (ji, j) in self.joints.iter().enumerate() {
+            kids[j.parent].push(ji);
+        }
+        let mut order: Vec<usize> = Vec::new(); // old link indices
+        let mut via: Vec<Option<usize>> = Vec::new(); // old joint index into each
+        let mut stack: Vec<(usize, Option<usize>)> = vec![(root, None)];
+        while let Some((l, j)) = stack.pop() {
+            order.push(l);
+            via.push(j);
+            for &ji in kids[l].iter().rev() {
+                stack.push((self.joints[ji].child, Some(ji)));
+            }
+        }
+        let new_index: BTreeMap<usize, usize> =
+            order.iter().enumerate().map(|(n, &o)| (o, n)).collect();
+        let mut links = Vec::with_capacity(order.len());
+        let mut joints: Vec<Joint> = Vec::with_capacity(order.len());
+        for (n, (&old, &j)) in order.iter().zip(&via).enumerate() {
+            let mut link = self.links[old].clone();
+            match j {
+                None => {
+                    link.parent = None;
+                    link.joint = None;
+                }
+                Some(ji) => {
+                    let mut joint = self.joints[ji].clone();
+                    joint.parent = new_index[&joint.parent];
+                    joint.child = n;
+                    link.parent = Some(joint.parent);
+                    link.joint = Some(joints.len());
+                    joints.push(joint);
+                }
+            }
+            links.push(link);
+        }
+        (links, joints)
+    }
+
+    /// The sidecar's keypoints on links that survived re-rooting; each must name a link of
+    /// the URDF.
+    fn surviving_keypoints(
+        &self,
+        keypoints: Vec<KeypointDef>,
+        links: &[Link],
+    ) -> Result<Vec<KeypointDef>, HandError> {
+        for k in &keypoints {
+            if !self.links.iter().any(|l| l.name == k.link) {
+                return Err(HandError::Spec {
+                    file: self.file.with_extension("toml"),
+                    field: format!("keypoints.{}", k.name),
+                    message: format!("link {:?} is not a link of the URDF", k.link),
+                });
+            }
+        }
+        Ok(keypoints
+            .into_iter()
+            .filter(|k| links.iter().any(|l| l.name == k.link))
+            .collect())
+    }
+}
+
+/// Gives each joint its drive: fixed, locked, its own dof, or (coupled mimics) fixed until
+/// [`couple_mimics`] resolves it. Returns the dofs in joint order.
+fn assign_drives(
+    joints: &mut [Joint],
+    locked: &BTreeMap<String, f64>,
+    mimic: MimicMode,
+) -> Vec<Dof> {
+    let mut dofs = Vec::new();
+    for (ji, j) in joints.iter_mut().enumerate() {
+        j.drive = if j.kind == JointKind::Fixed {
+            Drive::Fixed
+        } else if let Some(&v) = locked.get(&j.name) {
+            Drive::Locked(v)
+        } else if j.mimic.is_some() && mimic == MimicMode::Coupled {
+            Drive::Fixed // resolved by couple_mimics
+        } else {
+            dofs.push(Dof {
+                joint: ji,
+                name: j.name.clone(),
+                lower: j.lower,
+                upper: j.upper,
+            });
+            Drive::Dof(dofs.len() - 1)
+        };
+    }
+    dofs
+}
+
+/// Drives each mimic joint from the dof (or lock) at the end of its mimic chain, composing
+/// the multipliers and offsets along the way.
+fn couple_mimics(
+    file: &std::path::Path,
+    joints: &mut [Joint],
+    links: &[Link],
+    locked: &BTreeMap<String, f64>,
+) -> Result<(), HandError> {
+    for ji in 0..joints.len() {
+        if joints[ji].kind == JointKind::Fixed
+            || locked.contains_key(&joints[ji].name)
+            || joints[ji].mimic.is_none()
+        {
+            continue;
+        }
+        let joint_err = |message: String| HandError::Joint {
+            file: file.to_path_buf(),
+            joint: joints[ji].name.clone(),
+            message,
+        };
+        // value(cur) = m * value(master) + o, composed along the chain.
+        let (mut mult, mut off) = (1.0, 0.0);
+        let mut cur = ji;
+        let mut steps = 0;
+        let drive = loop {
+            let Some((master, m, o)) = joints[cur].mimic.clone() else {
+                break joints[cur].drive;
+            };
+            off += mult * o;
+            mult *= m;
+            let Some(mi) = joints.iter().position(|j| j.name == master) else {
+                return Err(joint_err(format!(
+                    "mimics joint {master:?}, which is not part of the hand rooted at {:?}",
+                    links[0].name
+                )));
+            };
+            cur = mi;
+            steps += 1;
+            if steps > joints.len() {
+                return Err(joint_err("mimic joints form a cycle".into()));
+            }
+            if joints[cur].mimic.is_none() || locked.contains_key(&joints[cur].name) {
+                break joints[cur].drive;
+            }
+        };
+        joints[ji].drive = match drive {
+            Drive::Dof(dof) => Drive::Mimic {
+                dof,
+                multiplier: mult,
+                offset: off,
+            },
+            Drive::Locked(v) => Drive::Locked(mult * v + off),
+            _ => Drive::Locked(off),
+        };
+    }
+    Ok(())
+}
+
+/// Children of each link, and each link's chain of moving joints from the root.
+fn children_and_chains(links: &[Link], joints: &[Joint]) -> (Vec<Vec<usize>>, Vec<Vec<usize>>) {
+    let mut children = vec![Vec::new(); links.len()];
+    for (i, l) in links.iter().enumerate() {
+        if let Some(p) = l.parent {
+            children[p].push(i);
+        }
+    }
+    let mut chain: Vec<Vec<usize>> = vec![Vec::new(); links.len()];
+    for i in 1..links.len() {
+        let p = links[i].parent.expect("non-root");
+        let mut c = chain[p].clone();
+        let j = links[i].joint.expect("non-root");
+        if !matches!(joints[j].drive, Drive::Fixed | Drive::Locked(_)) {
+            c.push(j);
+        }
+        chain[i] = c;
+    }
+    (children, chain)
+}
+
+/// The index of the sidecar's palm link among the re-rooted links.
+fn palm_link_index(file: &std::path::Path, links: &[Link], name: &str) -> Result<usize, HandError> {
+    links
+        .iter()
+        .position(|l| l.name == name)
+        .ok_or_else(|| HandError::Spec {
+            file: file.with_extension("toml"),
+            field: "palm_link".into(),
+            message: format!(
+                "{name:?} is not a link of the hand rooted at {:?}",
+                links[0].name
+            ),
+        })
 }
 
 /// Keypoints of a hand without a sidecar: the root origin, the origin of every link that a

@@ -11,12 +11,20 @@
 //! surface are stepped over; each pose is weighted by the share of drops that end in it
 //! (poses under 1% are dropped). A pose whose support face contains the projected centre is
 //! snapped to that face's normal, so flat faces rest exactly flat.
+//!
+//! The hull is [`crate::math::triangulated_hull`]. Building it as the D = 3 case of the
+//! project's D-dimensional hull instead (`convex_hull_unjoggled`) was measured on
+//! `pipelines/quick.toml`: rotations, weights and margins of every pose agree to the last
+//! stored bit, but the refined heights of 24 of 192 poses (bulb, knob, duck, pear) move by up
+//! to 1.1e-7 m, which changes the placements and every table after them. The triangle hull
+//! stays until a change that changes those tables anyway.
 
 use std::collections::HashMap;
 
 use nalgebra::{Unit, UnitQuaternion, Vector2, Vector3};
 
 use super::shapes::Sdf;
+use crate::math::{TriangleHull, planar_hull, triangulated_hull};
 
 /// One way an object rests on a table.
 #[derive(Debug, Clone, PartialEq)]
@@ -39,7 +47,7 @@ pub fn rest_poses(
     centre: &Vector3<f64>,
     sdf: Option<&Sdf>,
 ) -> Vec<RestPose> {
-    let Some(hull) = convex_hull(hull_points) else {
+    let Some(hull) = triangulated_hull(hull_points) else {
         return Vec::new();
     };
     let faces = merge_faces(&hull, 1.0f64.to_radians());
@@ -197,7 +205,7 @@ fn descend(h: &dyn Fn(&Vector3<f64>) -> f64, mut u: Vector3<f64>) -> Vector3<f64
 }
 
 /// How far the centre projects inside a face (negative: outside).
-fn face_margin(hull: &Hull, f: &Face, centre: &Vector3<f64>) -> f64 {
+fn face_margin(hull: &TriangleHull, f: &Face, centre: &Vector3<f64>) -> f64 {
     let (u, v) = plane_basis(&f.normal);
     let pts: Vec<Vector2<f64>> = f
         .vertices
@@ -207,7 +215,7 @@ fn face_margin(hull: &Hull, f: &Face, centre: &Vector3<f64>) -> f64 {
             Vector2::new(p.dot(&u), p.dot(&v))
         })
         .collect();
-    let poly = convex_hull_2d(&pts);
+    let poly = planar_hull(&pts);
     if poly.len() < 3 {
         return -1.0;
     }
@@ -242,48 +250,6 @@ fn inside_margin(poly: &[Vector2<f64>], c: &Vector2<f64>) -> f64 {
     m
 }
 
-/// Andrew's monotone chain; counter-clockwise, no collinear points.
-fn convex_hull_2d(points: &[Vector2<f64>]) -> Vec<Vector2<f64>> {
-    let mut p: Vec<Vector2<f64>> = points.to_vec();
-    p.sort_by(|a, b| a.x.total_cmp(&b.x).then(a.y.total_cmp(&b.y)));
-    p.dedup_by(|a, b| (*a - *b).norm() < 1e-12);
-    if p.len() < 3 {
-        return p;
-    }
-    let cross = |o: &Vector2<f64>, a: &Vector2<f64>, b: &Vector2<f64>| {
-        (a.x - o.x) * (b.y - o.y) - (a.y - o.y) * (b.x - o.x)
-    };
-    let mut lower: Vec<Vector2<f64>> = Vec::new();
-    for q in &p {
-        while lower.len() >= 2 && cross(&lower[lower.len() - 2], &lower[lower.len() - 1], q) <= 0.0
-        {
-            lower.pop();
-        }
-        lower.push(*q);
-    }
-    let mut upper: Vec<Vector2<f64>> = Vec::new();
-    for q in p.iter().rev() {
-        while upper.len() >= 2 && cross(&upper[upper.len() - 2], &upper[upper.len() - 1], q) <= 0.0
-        {
-            upper.pop();
-        }
-        upper.push(*q);
-    }
-    lower.pop();
-    upper.pop();
-    lower.extend(upper);
-    lower
-}
-
-/// A triangulated convex hull: points and outward triangles.
-#[derive(Debug, Clone)]
-pub struct Hull {
-    /// The input points.
-    pub points: Vec<Vector3<f64>>,
-    /// Triangles (indices into `points`), counter-clockwise from outside.
-    pub triangles: Vec<[usize; 3]>,
-}
-
 struct Face {
     vertices: Vec<usize>,
     normal: Vector3<f64>,
@@ -291,132 +257,9 @@ struct Face {
     area: f64,
 }
 
-/// Incremental convex hull. `None` when the points are (nearly) coplanar.
-pub fn convex_hull(points: &[Vector3<f64>]) -> Option<Hull> {
-    let n = points.len();
-    if n < 4 {
-        return None;
-    }
-    let (lo, hi) = points.iter().fold(
-        (
-            Vector3::repeat(f64::INFINITY),
-            Vector3::repeat(f64::NEG_INFINITY),
-        ),
-        |(lo, hi), p| (lo.inf(p), hi.sup(p)),
-    );
-    let scale = (hi - lo).norm();
-    let eps = 1e-10 * scale;
-    // Initial tetrahedron: two far points, the farthest from their line, the farthest
-    // from their plane.
-    let i0 = (0..n).min_by(|&a, &b| points[a].x.total_cmp(&points[b].x))?;
-    let i1 = (0..n).max_by(|&a, &b| {
-        (points[a] - points[i0])
-            .norm_squared()
-            .total_cmp(&(points[b] - points[i0]).norm_squared())
-    })?;
-    let line = (points[i1] - points[i0]).normalize();
-    let i2 = (0..n).max_by(|&a, &b| {
-        let da = (points[a] - points[i0]).cross(&line).norm_squared();
-        let db = (points[b] - points[i0]).cross(&line).norm_squared();
-        da.total_cmp(&db)
-    })?;
-    let plane_n = (points[i1] - points[i0]).cross(&(points[i2] - points[i0]));
-    if plane_n.norm() < eps * scale {
-        return None;
-    }
-    let i3 = (0..n).max_by(|&a, &b| {
-        let da = (points[a] - points[i0]).dot(&plane_n).abs();
-        let db = (points[b] - points[i0]).dot(&plane_n).abs();
-        da.total_cmp(&db)
-    })?;
-    if (points[i3] - points[i0]).dot(&plane_n).abs() < eps * plane_n.norm() {
-        return None;
-    }
-    let mut tris: Vec<[usize; 3]> = Vec::new();
-    let mut alive: Vec<bool> = Vec::new();
-    let inside = (points[i0] + points[i1] + points[i2] + points[i3]) / 4.0;
-    let add = |t: [usize; 3], tris: &mut Vec<[usize; 3]>, alive: &mut Vec<bool>| {
-        let nrm = (points[t[1]] - points[t[0]]).cross(&(points[t[2]] - points[t[0]]));
-        let t = if nrm.dot(&(points[t[0]] - inside)) < 0.0 {
-            [t[0], t[2], t[1]]
-        } else {
-            t
-        };
-        tris.push(t);
-        alive.push(true);
-    };
-    for t in [[i0, i1, i2], [i0, i1, i3], [i0, i2, i3], [i1, i2, i3]] {
-        add(t, &mut tris, &mut alive);
-    }
-    let normal = |t: &[usize; 3]| -> Vector3<f64> {
-        (points[t[1]] - points[t[0]]).cross(&(points[t[2]] - points[t[0]]))
-    };
-    for p in 0..n {
-        if [i0, i1, i2, i3].contains(&p) {
-            continue;
-        }
-        let x = points[p];
-        let visible: Vec<usize> = (0..tris.len())
-            .filter(|&f| {
-                if !alive[f] {
-                    return false;
-                }
-                let nr = normal(&tris[f]);
-                let l = nr.norm();
-                l > 0.0 && nr.dot(&(x - points[tris[f][0]])) > eps * l
-            })
-            .collect();
-        if visible.is_empty() {
-            continue;
-        }
-        // Horizon: directed edges of visible faces whose reverse is not visible.
-        let mut edges: HashMap<(usize, usize), ()> = HashMap::new();
-        for &f in &visible {
-            let t = tris[f];
-            for k in 0..3 {
-                edges.insert((t[k], t[(k + 1) % 3]), ());
-            }
-        }
-        for &f in &visible {
-            alive[f] = false;
-        }
-        let horizon: Vec<(usize, usize)> = edges
-            .keys()
-            .filter(|(a, b)| !edges.contains_key(&(*b, *a)))
-            .copied()
-            .collect();
-        let mut horizon = horizon;
-        horizon.sort_unstable();
-        for (a, b) in horizon {
-            tris.push([a, b, p]);
-            alive.push(true);
-        }
-        // Drop dead triangles once they outnumber the live ones.
-        let live = alive.iter().filter(|a| **a).count();
-        if tris.len() > 2 * live + 64 {
-            let kept: Vec<[usize; 3]> = tris
-                .iter()
-                .zip(&alive)
-                .filter_map(|(t, a)| a.then_some(*t))
-                .collect();
-            tris = kept;
-            alive = vec![true; tris.len()];
-        }
-    }
-    let triangles = tris
-        .into_iter()
-        .zip(alive)
-        .filter_map(|(t, a)| a.then_some(t))
-        .collect();
-    Some(Hull {
-        points: points.to_vec(),
-        triangles,
-    })
-}
-
 /// Groups hull triangles into planar faces (normals within `tol` of the face's largest
 /// triangle, connected through shared edges).
-fn merge_faces(hull: &Hull, tol: f64) -> Vec<Face> {
+fn merge_faces(hull: &TriangleHull, tol: f64) -> Vec<Face> {
     let tri_n: Vec<(Vector3<f64>, f64)> = hull
         .triangles
         .iter()

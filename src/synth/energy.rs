@@ -17,11 +17,9 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use super::force_closure::force_closure_error;
-use super::setup::{HandSetup, Scene};
 use crate::hand::Workspace;
-
-/// Most objects per grasp.
-pub const MAX_OBJECTS: usize = crate::object::MAX_OBJECTS;
+use crate::object::MAX_OBJECTS;
+use crate::scene::{HandSetup, PlacedBody, Scene};
 
 /// Weights of the energy terms.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -76,29 +74,55 @@ pub struct Terms {
     /// Force-closure error per object.
     pub fc: [f64; MAX_OBJECTS],
     /// Sum of |d| over the contacts (m).
-    pub dis: f64,
+    pub dis_m: f64,
     /// Penetration depth summed over hand points inside objects (m).
-    pub pen_hand: f64,
+    pub pen_hand_m: f64,
     /// Penetration depth summed over object points inside the hand (m).
-    pub pen_object: f64,
+    pub pen_object_m: f64,
     /// Depth of hand points below the table, summed (m).
-    pub table: f64,
+    pub table_m: f64,
     /// Self-penetration (m).
-    pub spen: f64,
+    pub spen_m: f64,
     /// Joint-limit violation (rad).
-    pub joints: f64,
+    pub joints_rad: f64,
     /// Deepest penetration, both directions (m).
-    pub max_pen: f64,
+    pub max_pen_m: f64,
     /// Deepest point below the table (m).
-    pub max_table: f64,
+    pub max_table_m: f64,
     /// Mean |d| over contacts (m).
-    pub contact_mean: f64,
+    pub contact_mean_m: f64,
 }
 
 impl Terms {
     /// The largest per-object force-closure error.
     pub fn fc_max(&self, n_objects: usize) -> f64 {
         self.fc[..n_objects].iter().copied().fold(0.0, f64::max)
+    }
+}
+
+/// Most contact candidates per object (`contacts_per_object` is checked against it).
+const MAX_CONTACTS: usize = 8;
+
+/// The contact candidates of one object at one state.
+struct ContactPoints {
+    /// World positions.
+    x: [Vector3<f64>; MAX_CONTACTS],
+    /// SDF gradients there.
+    g: [Vector3<f64>; MAX_CONTACTS],
+    /// Unit normals (the gradients normalised).
+    n: [Vector3<f64>; MAX_CONTACTS],
+    /// Signed distances (m).
+    d: [f64; MAX_CONTACTS],
+}
+
+impl Default for ContactPoints {
+    fn default() -> Self {
+        ContactPoints {
+            x: [Vector3::zeros(); MAX_CONTACTS],
+            g: [Vector3::zeros(); MAX_CONTACTS],
+            n: [Vector3::zeros(); MAX_CONTACTS],
+            d: [0.0; MAX_CONTACTS],
+        }
     }
 }
 
@@ -143,34 +167,49 @@ impl<'a> Evaluator<'a> {
     pub fn contact_energy(&self, j: usize, cs: &[u16]) -> f64 {
         let b = &self.scene.bodies[j];
         let w = self.opts.weights;
-        let mut xs = [Vector3::zeros(); 8];
-        let mut ns = [Vector3::zeros(); 8];
+        let c = self.contact_points(b, cs);
         let mut dis = 0.0;
-        for (k, &c) in cs.iter().enumerate() {
-            let x = self.contact_position(c as usize);
-            let (d, g) = b.sdf_world(&x);
-            xs[k] = x;
-            ns[k] = g / g.norm().max(1e-12);
-            dis += d.abs();
+        for k in 0..cs.len() {
+            dis += c.d[k].abs();
         }
-        let mut gx = [Vector3::zeros(); 8];
-        let mut gn = [Vector3::zeros(); 8];
-        let r = if self.opts.fc_normalize_torque {
-            b.radius
-        } else {
-            1.0
-        };
+        let mut gx = [Vector3::zeros(); MAX_CONTACTS];
+        let mut gn = [Vector3::zeros(); MAX_CONTACTS];
         let fc = force_closure_error(
-            &xs[..cs.len()],
-            &ns[..cs.len()],
+            &c.x[..cs.len()],
+            &c.n[..cs.len()],
             &b.centre,
-            r,
+            self.torque_arm_scale(b),
             self.opts.fc_margin,
             0.0,
             &mut gx[..cs.len()],
             &mut gn[..cs.len()],
         );
         w.fc * fc + w.dis * dis
+    }
+
+    /// Positions, SDF gradients, unit normals and signed distances of object `b`'s contact
+    /// candidates `cs` at the last evaluated state.
+    fn contact_points(&self, b: &PlacedBody, cs: &[u16]) -> ContactPoints {
+        let mut c = ContactPoints::default();
+        for (k, &i) in cs.iter().enumerate() {
+            let x = self.contact_position(i as usize);
+            let (d, g) = b.sdf_world(&x);
+            c.x[k] = x;
+            c.g[k] = g;
+            c.n[k] = g / g.norm().max(1e-12);
+            c.d[k] = d;
+        }
+        c
+    }
+
+    /// What torque arms are divided by in the force-closure error: the object's radius
+    /// (dimensionless torques) or 1 (metres).
+    fn torque_arm_scale(&self, b: &PlacedBody) -> f64 {
+        if self.opts.fc_normalize_torque {
+            b.radius
+        } else {
+            1.0
+        }
     }
 
     /// World keypoints of the last evaluated state.
@@ -186,21 +225,38 @@ impl<'a> Evaluator<'a> {
         contacts: &[u16],
         mut grad: Option<&mut [f64]>,
     ) -> Terms {
+        let want_grad = grad.is_some();
+        self.hand.model.forward(state, &mut self.ws);
+        let mut t = Terms::default();
+        self.hand_points_inside(&mut t, want_grad);
+        self.object_points_inside_hand(&mut t, want_grad);
+        self.contact_terms(contacts, &mut t, want_grad);
+        self.self_penetration(&mut t, want_grad);
+        self.joint_limits(&state[9..], &mut t, grad.as_deref_mut());
+        if let Some(g) = grad {
+            self.ws.gradient(&self.hand.model, g);
+        }
+        let w = self.opts.weights;
+        t.total = w.fc * t.fc.iter().sum::<f64>()
+            + w.dis * t.dis_m
+            + w.pen * (t.pen_hand_m + t.pen_object_m)
+            + w.table * t.table_m
+            + w.spen * t.spen_m
+            + w.joints * t.joints_rad;
+        t
+    }
+
+    /// Hand penetration points inside objects and below the table (`pen_hand`, `table`).
+    fn hand_points_inside(&mut self, t: &mut Terms, want_grad: bool) {
         let w = self.opts.weights;
         let hand = self.hand;
-        let model = &hand.model;
-        let want_grad = grad.is_some();
-        model.forward(state, &mut self.ws);
-        let mut t = Terms::default();
-
-        // Hand penetration points: inside objects, below the table.
         self.ws.transform(&hand.pen_points, &mut self.x_pen);
         let mut any_pen_grad = false;
         for (x, g) in self.x_pen.iter().zip(self.g_pen.iter_mut()) {
             *g = [0.0; 3];
             if x[2] < 0.0 {
-                t.table -= x[2];
-                t.max_table = t.max_table.max(-x[2]);
+                t.table_m -= x[2];
+                t.max_table_m = t.max_table_m.max(-x[2]);
                 g[2] -= w.table;
                 any_pen_grad = true;
             }
@@ -213,8 +269,8 @@ impl<'a> Evaluator<'a> {
                 }
                 let (d, gd) = b.sdf_world(&Vector3::from(*x));
                 if d < 0.0 {
-                    t.pen_hand -= d;
-                    t.max_pen = t.max_pen.max(-d);
+                    t.pen_hand_m -= d;
+                    t.max_pen_m = t.max_pen_m.max(-d);
                     g[0] -= w.pen * gd.x;
                     g[1] -= w.pen * gd.y;
                     g[2] -= w.pen * gd.z;
@@ -226,8 +282,14 @@ impl<'a> Evaluator<'a> {
             self.ws
                 .accumulate(&hand.pen_points, &self.x_pen, &self.g_pen);
         }
+    }
 
-        // Object points inside the hand, tested against the links near each object.
+    /// Object surface samples inside the hand, tested against the links whose bounding
+    /// spheres reach each object (`pen_object`).
+    fn object_points_inside_hand(&mut self, t: &mut Terms, want_grad: bool) {
+        let w = self.opts.weights;
+        let hand = self.hand;
+        let model = &hand.model;
         for b in &self.scene.bodies {
             self.near_links.clear();
             for (l, (c, r)) in hand.link_bounds.iter().enumerate() {
@@ -260,8 +322,8 @@ impl<'a> Evaluator<'a> {
                     }
                 }
                 if let Some((d, g, l)) = best {
-                    t.pen_object -= d;
-                    t.max_pen = t.max_pen.max(-d);
+                    t.pen_object_m -= d;
+                    t.max_pen_m = t.max_pen_m.max(-d);
                     if want_grad {
                         let gw = g * w.pen;
                         self.ws.add_point_gradient(l, s, &[gw.x, gw.y, gw.z]);
@@ -269,41 +331,32 @@ impl<'a> Evaluator<'a> {
                 }
             }
         }
+    }
 
-        // Contacts: distance to the surface and force closure, per object.
-        let n_obj = self.scene.bodies.len();
+    /// Contact distance and force closure per object (`dis`, `fc`, `contact_mean`); the
+    /// gradient of the contact normals is an SDF Hessian-vector product.
+    fn contact_terms(&mut self, contacts: &[u16], t: &mut Terms, want_grad: bool) {
+        let w = self.opts.weights;
+        let scene = self.scene;
+        let n_obj = scene.bodies.len();
         let per = contacts.len() / n_obj.max(1);
-        let mut xs = [Vector3::zeros(); 8];
-        let mut ns = [Vector3::zeros(); 8];
-        let mut gs = [Vector3::zeros(); 8];
-        let mut gx = [Vector3::zeros(); 8];
-        let mut gn = [Vector3::zeros(); 8];
-        let mut dsign = [0.0; 8];
         let mut count = 0usize;
-        for (j, b) in self.scene.bodies.iter().enumerate() {
+        for (j, b) in scene.bodies.iter().enumerate() {
             let cs = &contacts[j * per..(j + 1) * per];
-            for (k, &c) in cs.iter().enumerate() {
-                let x = self.contact_position(c as usize);
-                let (d, g) = b.sdf_world(&x);
-                xs[k] = x;
-                gs[k] = g;
-                let gn_len = g.norm().max(1e-12);
-                ns[k] = g / gn_len;
-                dsign[k] = if d >= 0.0 { 1.0 } else { -1.0 };
-                t.dis += d.abs();
+            let c = self.contact_points(b, cs);
+            let mut gx = [Vector3::zeros(); MAX_CONTACTS];
+            let mut gn = [Vector3::zeros(); MAX_CONTACTS];
+            for k in 0..cs.len() {
+                let dsign = if c.d[k] >= 0.0 { 1.0 } else { -1.0 };
+                t.dis_m += c.d[k].abs();
                 count += 1;
-                gx[k] = g * (w.dis * dsign[k]);
-                gn[k] = Vector3::zeros();
+                gx[k] = c.g[k] * (w.dis * dsign);
             }
             t.fc[j] = force_closure_error(
-                &xs[..per],
-                &ns[..per],
+                &c.x[..per],
+                &c.n[..per],
                 &b.centre,
-                if self.opts.fc_normalize_torque {
-                    b.radius
-                } else {
-                    1.0
-                },
+                self.torque_arm_scale(b),
                 self.opts.fc_margin,
                 w.fc,
                 &mut gx[..per],
@@ -313,17 +366,17 @@ impl<'a> Evaluator<'a> {
                 let eps = b.model.sdf.hvp_eps();
                 for k in 0..per {
                     // dE/dx through the normal: H (I - n n^T) gn / |g|.
-                    let n = ns[k];
-                    let v = (gn[k] - n * n.dot(&gn[k])) / gs[k].norm().max(1e-12);
+                    let n = c.n[k];
+                    let v = (gn[k] - n * n.dot(&gn[k])) / c.g[k].norm().max(1e-12);
                     let vn = v.norm();
                     if vn > 0.0 {
                         let u = v / vn;
-                        let gp = b.sdf_world(&(xs[k] + u * eps)).1;
-                        let gm = b.sdf_world(&(xs[k] - u * eps)).1;
+                        let gp = b.sdf_world(&(c.x[k] + u * eps)).1;
+                        let gm = b.sdf_world(&(c.x[k] - u * eps)).1;
                         gx[k] += (gp - gm) * (vn / (2.0 * eps));
                     }
-                    let l = hand.contacts.link[cs[k] as usize];
-                    let xk = xs[k];
+                    let l = self.hand.contacts.link[cs[k] as usize];
+                    let xk = c.x[k];
                     self.ws.add_point_gradient(
                         l,
                         &[xk.x, xk.y, xk.z],
@@ -332,9 +385,17 @@ impl<'a> Evaluator<'a> {
                 }
             }
         }
-        t.contact_mean = if count > 0 { t.dis / count as f64 } else { 0.0 };
+        t.contact_mean_m = if count > 0 {
+            t.dis_m / count as f64
+        } else {
+            0.0
+        };
+    }
 
-        // Self-penetration between keypoints of different fingers.
+    /// Keypoints of different fingers closer than `spen_distance` (`spen`).
+    fn self_penetration(&mut self, t: &mut Terms, want_grad: bool) {
+        let w = self.opts.weights;
+        let hand = self.hand;
         self.ws.transform(&hand.keypoints, &mut self.x_kp);
         self.g_kp.iter_mut().for_each(|g| *g = [0.0; 3]);
         let delta = self.opts.spen_distance;
@@ -343,7 +404,7 @@ impl<'a> Evaluator<'a> {
             let d = Vector3::from(self.x_kp[a]) - Vector3::from(self.x_kp[b]);
             let dist = d.norm();
             if dist < delta && dist > 1e-12 {
-                t.spen += delta - dist;
+                t.spen_m += delta - dist;
                 let g = d / dist * w.spen;
                 for k in 0..3 {
                     self.g_kp[a][k] -= g[k];
@@ -355,32 +416,24 @@ impl<'a> Evaluator<'a> {
         if want_grad && any_spen {
             self.ws.accumulate(&hand.keypoints, &self.x_kp, &self.g_kp);
         }
+    }
 
-        // Joint limits.
-        let q = &state[9..];
-        for (k, d) in model.dofs.iter().enumerate() {
+    /// Joint values `q` outside their limits (`joints`); its gradient goes straight into
+    /// `grad`'s joint entries.
+    fn joint_limits(&self, q: &[f64], t: &mut Terms, mut grad: Option<&mut [f64]>) {
+        let w = self.opts.weights;
+        for (k, d) in self.hand.model.dofs.iter().enumerate() {
             if q[k] > d.upper {
-                t.joints += q[k] - d.upper;
+                t.joints_rad += q[k] - d.upper;
                 if let Some(g) = grad.as_deref_mut() {
                     g[9 + k] += w.joints;
                 }
             } else if q[k] < d.lower {
-                t.joints += d.lower - q[k];
+                t.joints_rad += d.lower - q[k];
                 if let Some(g) = grad.as_deref_mut() {
                     g[9 + k] -= w.joints;
                 }
             }
         }
-
-        if let Some(g) = grad {
-            self.ws.gradient(model, g);
-        }
-        t.total = w.fc * t.fc.iter().sum::<f64>()
-            + w.dis * t.dis
-            + w.pen * (t.pen_hand + t.pen_object)
-            + w.table * t.table
-            + w.spen * t.spen
-            + w.joints * t.joints;
-        t
     }
 }

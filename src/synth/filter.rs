@@ -59,11 +59,11 @@ impl Measures {
     pub fn of(terms: &Terms, objects: usize) -> Measures {
         Measures {
             fc_max: terms.fc_max(objects),
-            contact_mm: terms.contact_mean * 1000.0,
-            pen_mm: terms.max_pen * 1000.0,
-            table_mm: terms.max_table * 1000.0,
-            spen_mm: terms.spen * 1000.0,
-            joints: terms.joints,
+            contact_mm: terms.contact_mean_m * 1000.0,
+            pen_mm: terms.max_pen_m * 1000.0,
+            table_mm: terms.max_table_m * 1000.0,
+            spen_mm: terms.spen_m * 1000.0,
+            joints: terms.joints_rad,
         }
     }
 }
