@@ -19,7 +19,11 @@ pub struct CountingAlloc;
 unsafe impl GlobalAlloc for CountingAlloc {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-        INSTALLED.store(true, Ordering::Relaxed);
+        // Written once: a store on every allocation would bounce this cache line between
+        // the cores of every parallel run.
+        if !INSTALLED.load(Ordering::Relaxed) {
+            INSTALLED.store(true, Ordering::Relaxed);
+        }
         unsafe { System.alloc(layout) }
     }
 

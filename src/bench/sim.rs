@@ -1,8 +1,8 @@
 //! `multigrasp bench sim`: MuJoCo rollouts of synthesized dual-object pre-grasps.
 //!
 //! - pre-grasps: 32 proposals (the eight pairs of `bench synth`, four each) through the
-//!   default synthesis schedule; those the default filter accepts are rolled out (all of them
-//!   when none is);
+//!   default synthesis schedule; those the default filter accepts are rolled out (when none
+//!   is, the benchmark stops with an error rather than time rejected grasps);
 //! - speed per core: simulation steps per second of the hand with two objects at the default
 //!   200 Hz, one thread, timing only the stepping (one rollout per pre-grasp, scripted
 //!   controller);
@@ -51,9 +51,15 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         })
         .collect();
     let accepted = proposals.iter().filter(|p| p.2).count();
+    if accepted == 0 {
+        anyhow::bail!(
+            "none of the 32 synthesized proposals passed the default filter: there are no \
+             accepted pre-grasps to roll out (the benchmark refuses to time rejected ones)"
+        );
+    }
     let pre: Vec<(usize, Vec<f64>)> = proposals
         .into_iter()
-        .filter(|p| p.2 || accepted == 0)
+        .filter(|p| p.2)
         .map(|p| (p.0, p.1))
         .collect();
     if opts.verbose {

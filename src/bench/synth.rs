@@ -1,11 +1,16 @@
 //! `multigrasp bench synth`: synthesis on both cores with the default schedule.
 //!
+//! - full-schedule rate (the headline): hand-steps per second of the yield run below, all
+//!   7,500 steps of every proposal, as the `synthesize` stage pays them;
 //! - throughput: 1,024 dual-object proposals (eight pairs of the default objects, 128 each)
-//!   through 40 optimisation steps: hand-steps per second;
+//!   through their first 40 optimisation steps (the hand still 20-30 cm away, where
+//!   bounding-sphere exits skip most penetration work): hand-steps per second;
 //! - yield: a full run (7,500 steps, 6,000 of them MALA) on `--size` proposals (default
 //!   256: the eight pairs, 32 each), judged by the default filter: the fraction accepted,
 //!   the median penetration of the accepted, accepted grasps per CPU-hour;
-//! - memory: the peak resident size after 8,192 proposals have been optimised 20 steps.
+//! - memory: the peak resident size while 8,192 proposals are optimised 20 steps (the
+//!   high-water mark reset before that phase), and that peak above the process's size
+//!   before it.
 
 use std::path::Path;
 use std::sync::Arc;
@@ -56,6 +61,16 @@ pub(super) fn scenes(
 fn peak_rss_mb() -> Option<f64> {
     let text = std::fs::read_to_string("/proc/self/status").ok()?;
     let line = text.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+/// Resets the process's peak resident size to its current size; returns that size (MB), or
+/// `None` where the kernel does not offer the reset.
+fn reset_peak_rss() -> Option<f64> {
+    std::fs::write("/proc/self/clear_refs", "5").ok()?;
+    let text = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = text.lines().find(|l| l.starts_with("VmRSS:"))?;
     let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kb / 1024.0)
 }
@@ -133,6 +148,17 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         })
         .collect();
     let secs = t.elapsed().as_secs_f64();
+    // The headline rate: hand-steps per second over the whole default schedule, from start
+    // poses 20-30 cm away to contact, as the synthesize stage pays it.
+    figures.insert(
+        0,
+        Figure::new(
+            "synth",
+            "full_schedule_hand_steps_per_s",
+            (n * params.steps) as f64 / secs,
+            "1/s",
+        ),
+    );
     let accepted: Vec<&(Option<String>, f64, f64)> =
         results.iter().filter(|r| r.0.is_none()).collect();
     let yield_ = accepted.len() as f64 / n as f64;
@@ -174,7 +200,10 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         ));
     }
 
-    // Peak memory with 8,192 proposals.
+    // Peak memory with 8,192 proposals: the high-water mark is reset first (Linux's
+    // clear_refs 5), so it measures this phase, not the earlier ones; the baseline is what
+    // the process holds before it (objects, scenes, the hand).
+    let baseline = reset_peak_rss();
     let mem = SynthParams {
         steps: 20,
         mala_steps: 20,
@@ -190,6 +219,14 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
     std::hint::black_box(&kept);
     if let Some(mb) = peak_rss_mb() {
         figures.push(Figure::new("synth", "peak_memory_8192_mb", mb, "MB"));
+        if let Some(before) = baseline {
+            figures.push(Figure::new(
+                "synth",
+                "peak_memory_8192_above_baseline_mb",
+                mb - before,
+                "MB",
+            ));
+        }
     }
     figures.push(Figure::new("synth", "threads", threads as f64, "threads"));
     Ok(figures)

@@ -36,6 +36,13 @@ struct Group {
     successes: usize,
 }
 
+/// Column `name` of a batch as array type `T`, when it has one of that type (the report
+/// skips tables without the columns it reads).
+fn column_of<T: Clone + 'static>(b: &RecordBatch, name: &str) -> Option<T> {
+    b.column_by_name(name)
+        .and_then(|c| c.as_any().downcast_ref::<T>().cloned())
+}
+
 /// Every batch of a committed table, after a quick check of its files.
 fn read_table(ds: &Dataset, t: &TableEntry) -> anyhow::Result<Vec<RecordBatch>> {
     ds.check_files_quick([t])?;
@@ -112,12 +119,8 @@ fn rollout_outcomes(
     let mut rollouts: BTreeMap<u64, (usize, usize)> = BTreeMap::new();
     for t in snap.tables.values().filter(|t| t.schema == "rollouts") {
         for b in read_table(ds, t)? {
-            let ids = b
-                .column_by_name("grasp_id")
-                .and_then(|c| c.as_any().downcast_ref::<UInt64Array>().cloned());
-            let ok = b
-                .column_by_name("success")
-                .and_then(|c| c.as_any().downcast_ref::<BooleanArray>().cloned());
+            let ids = column_of::<UInt64Array>(&b, "grasp_id");
+            let ok = column_of::<BooleanArray>(&b, "success");
             if let (Some(ids), Some(ok)) = (ids, ok) {
                 for i in 0..b.num_rows() {
                     let e = rollouts.entry(ids.value(i)).or_default();
@@ -134,12 +137,8 @@ fn rollout_outcomes(
 fn grasp_joints(ds: &Dataset, g: &TableEntry) -> anyhow::Result<BTreeMap<u64, Vec<f32>>> {
     let mut q_by_id: BTreeMap<u64, Vec<f32>> = BTreeMap::new();
     for b in read_table(ds, g)? {
-        let ids = b
-            .column_by_name("grasp_id")
-            .and_then(|c| c.as_any().downcast_ref::<UInt64Array>().cloned());
-        let q = b
-            .column_by_name("q")
-            .and_then(|c| c.as_any().downcast_ref::<FixedSizeListArray>().cloned());
+        let ids = column_of::<UInt64Array>(&b, "grasp_id");
+        let q = column_of::<FixedSizeListArray>(&b, "q");
         if let (Some(ids), Some(q)) = (ids, q) {
             let n = q.value_length() as usize;
             let vals = q.values().as_any().downcast_ref::<Float32Array>().cloned();
@@ -181,23 +180,13 @@ fn metric_groups(
 ) -> anyhow::Result<BTreeMap<(String, String), Group>> {
     let mut groups: BTreeMap<(String, String), Group> = BTreeMap::new();
     for b in read_table(ds, entry)? {
-        let s = |name: &str| {
-            b.column_by_name(name)
-                .and_then(|c| c.as_any().downcast_ref::<StringArray>().cloned())
-        };
+        let s = |name: &str| column_of::<StringArray>(&b, name);
         let (Some(source), Some(split)) = (s("source"), s("split")) else {
             continue;
         };
-        let ids = b
-            .column_by_name("grasp_id")
-            .and_then(|c| c.as_any().downcast_ref::<UInt64Array>().cloned());
-        let acc = b
-            .column_by_name("accepted")
-            .and_then(|c| c.as_any().downcast_ref::<BooleanArray>().cloned());
-        let f = |name: &str| {
-            b.column_by_name(name)
-                .and_then(|c| c.as_any().downcast_ref::<Float32Array>().cloned())
-        };
+        let ids = column_of::<UInt64Array>(&b, "grasp_id");
+        let acc = column_of::<BooleanArray>(&b, "accepted");
+        let f = |name: &str| column_of::<Float32Array>(&b, name);
         let (Some(ids), Some(acc), Some(q1), Some(pen)) = (ids, acc, f("q1"), f("pen_mm")) else {
             continue;
         };

@@ -158,6 +158,26 @@ impl TriMesh {
         if faces.is_empty() || positions.is_empty() {
             return Err(bad("the mesh is empty (no triangles)".into()));
         }
+        if let Some((i, f)) = faces
+            .iter()
+            .enumerate()
+            .find(|(_, f)| f.iter().any(|&v| v as usize >= positions.len()))
+        {
+            return Err(bad(format!(
+                "face {i} refers to vertex {} of {} (indices {f:?})",
+                f.iter().copied().max().unwrap_or(0),
+                positions.len()
+            )));
+        }
+        if let Some(i) = positions
+            .iter()
+            .position(|p| !p.iter().all(|v| v.is_finite()))
+        {
+            return Err(bad(format!(
+                "vertex {i} has a coordinate that is not a finite number ({:?})",
+                [positions[i].x, positions[i].y, positions[i].z]
+            )));
+        }
         // Weld vertices that coincide up to 1e-9 of the mesh size.
         let (lo, hi) = positions.iter().fold(
             (

@@ -114,7 +114,7 @@ pub enum StageError {
         /// The column.
         column: String,
         /// The Arrow type expected.
-        expected: &'static str,
+        expected: String,
     },
     /// A row refers to an id that the table it names does not contain.
     #[error("{referrer} refers to {what} {id}, which the {table} table lacks")]
@@ -190,11 +190,11 @@ impl StageError {
     }
 
     /// A [`StageError::Column`] for `column` of `table`, expected to be of type `expected`.
-    pub fn column(table: &str, column: &str, expected: &'static str) -> StageError {
+    pub fn column(table: &str, column: &str, expected: &str) -> StageError {
         StageError::Column {
             table: table.to_string(),
             column: column.to_string(),
-            expected,
+            expected: expected.to_string(),
         }
     }
 }
@@ -203,14 +203,30 @@ impl StageError {
 pub fn column<'a, T: 'static>(b: &'a RecordBatch, name: &str) -> Result<&'a T, StageError> {
     b.column_by_name(name)
         .and_then(|c| c.as_any().downcast_ref::<T>())
-        .ok_or_else(|| StageError::column("input", name, short_type_name::<T>()))
+        .ok_or_else(|| StageError::Column {
+            table: "input".into(),
+            column: name.to_string(),
+            expected: short_type_name::<T>(),
+        })
 }
 
-/// `Float32Array` for `arrow::array::Float32Array`, for messages.
-fn short_type_name<T>() -> &'static str {
+/// A type's name without module paths (`PrimitiveArray<Float32Type>`), for messages.
+fn short_type_name<T>() -> String {
     let full = std::any::type_name::<T>();
-    let base = full.split('<').next().unwrap_or(full);
-    base.rsplit("::").next().unwrap_or(base)
+    let mut out = String::new();
+    let mut token = String::new();
+    for c in full.chars().chain(std::iter::once(' ')) {
+        if c.is_alphanumeric() || c == '_' || c == ':' {
+            token.push(c);
+        } else {
+            out.push_str(token.rsplit("::").next().unwrap_or(""));
+            token.clear();
+            if c != ' ' || !out.is_empty() {
+                out.push(c);
+            }
+        }
+    }
+    out.trim().to_string()
 }
 
 /// A stage kind.
@@ -576,5 +592,28 @@ impl<'a> ShardContext<'a> {
             done.push((t.dir.clone(), w.finish()?));
         }
         Ok(done)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn type_names_in_messages_lose_their_paths() {
+        assert_eq!(
+            short_type_name::<arrow::array::Float32Array>(),
+            "PrimitiveArray<Float32Type>"
+        );
+        assert_eq!(
+            short_type_name::<arrow::array::FixedSizeListArray>(),
+            "FixedSizeListArray"
+        );
+        let b = RecordBatch::new_empty(Arc::new(arrow::datatypes::Schema::empty()));
+        let e = column::<arrow::array::StringArray>(&b, "split").unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "input has no column split of type GenericByteArray<GenericStringType<i32>>"
+        );
     }
 }

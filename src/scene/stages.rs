@@ -3,7 +3,7 @@
 
 use std::collections::BTreeMap;
 
-use arrow::array::{Array, FixedSizeListArray, Float32Array};
+use arrow::array::{Array, FixedSizeListArray, Float32Array, StringArray};
 use arrow::record_batch::RecordBatch;
 use nalgebra::{UnitQuaternion, Vector3};
 
@@ -22,6 +22,16 @@ impl From<HandError> for StageError {
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[non_exhaustive]
 pub enum GraspsError {
+    /// The table names another hand than the one it is read with.
+    #[error(
+        "the grasps are for hand {table_hand:?}, the stage uses hand {hand:?} (set params.hand to the hand the grasps were made with)"
+    )]
+    OtherHand {
+        /// The hand in use.
+        hand: String,
+        /// The hand the table names (its `hand` column).
+        table_hand: String,
+    },
     /// The table's joint vectors have another length than the hand's degrees of freedom.
     #[error(
         "grasps have {table_dofs} joint values, the hand {hand:?} has {hand_dofs} dofs (set params.hand)"
@@ -73,8 +83,22 @@ fn floats(b: &RecordBatch, name: &str) -> Result<(Vec<f32>, usize), StageError> 
 }
 
 /// The hand states [p, rot6d, q] of a batch of a grasps table, one per row; the joint values
-/// must match `hand`'s degrees of freedom.
+/// must match `hand`'s degrees of freedom, and the table's `hand` column (when it has one)
+/// must name `hand`. The table's `wrist_pos` and `wrist_rot` columns
+/// hold the pose of the hand's root link (the palm for synthesis), whatever its name.
 pub fn decode_grasp_states(b: &RecordBatch, hand: &HandModel) -> Result<Vec<Vec<f64>>, StageError> {
+    if let Some(names) = b
+        .column_by_name("hand")
+        .and_then(|c| c.as_any().downcast_ref::<StringArray>())
+        && let Some(other) = (0..names.len())
+            .map(|i| names.value(i))
+            .find(|n| *n != hand.name)
+    {
+        return Err(StageError::area(GraspsError::OtherHand {
+            hand: hand.name.clone(),
+            table_hand: other.to_string(),
+        }));
+    }
     let (pos, _) = floats(b, "wrist_pos")?;
     let (rot, _) = floats(b, "wrist_rot")?;
     let (q, n_dof) = floats(b, "q")?;

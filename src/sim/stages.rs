@@ -228,20 +228,65 @@ impl Stage for RolloutStage {
         if !(p.sim.timestep.is_finite() && p.sim.timestep > 0.0 && p.sim.timestep <= 0.05) {
             return Err(ParamError::new("sim.timestep", "must be in (0, 0.05] s"));
         }
-        for (name, v) in [
-            ("perturb_mm", p.perturb_mm),
-            ("perturb_rad", p.perturb_rad),
+        // Zero or negative values here give 0-step phases, 0/0 lifts or a hand that cannot
+        // move: refused before any work.
+        let positive = [
             ("sim.finger_kp", p.sim.finger_kp),
             ("sim.base_kp", p.sim.base_kp),
-            ("plan.reach_back_m", p.plan.reach_back_m),
+            ("sim.base_rot_kp", p.sim.base_rot_kp),
+            ("sim.friction", p.sim.friction),
+            ("plan.contact_mm", p.plan.contact_mm),
+            ("protocol.reach_s", p.protocol.reach_s),
+            ("protocol.squeeze_s", p.protocol.squeeze_s),
+            ("protocol.lift_s", p.protocol.lift_s),
             ("protocol.lift_m", p.protocol.lift_m),
-        ] {
+            ("protocol.success_m", p.protocol.success_m),
+        ];
+        for (name, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(ParamError::new(name, format!("must be positive, got {v}")));
+            }
+        }
+        let nonneg = [
+            ("perturb_mm", p.perturb_mm),
+            ("perturb_rad", p.perturb_rad),
+            ("sim.finger_damping", p.sim.finger_damping),
+            ("plan.reach_back_m", p.plan.reach_back_m),
+            ("plan.smoothness", p.plan.smoothness),
+            ("plan.squeeze_rad", p.plan.squeeze_rad),
+            ("protocol.hold_s", p.protocol.hold_s),
+        ];
+        for (name, v) in nonneg {
             if !(v.is_finite() && v >= 0.0) {
                 return Err(ParamError::new(
                     name,
                     format!("must be zero or positive, got {v}"),
                 ));
             }
+        }
+        if p.plan.waypoints < 2 {
+            return Err(ParamError::new(
+                "plan.waypoints",
+                format!(
+                    "must be at least 2 (start and pre-grasp), got {}",
+                    p.plan.waypoints
+                ),
+            ));
+        }
+        if p.protocol.record_every == 0 {
+            return Err(ParamError::new(
+                "protocol.record_every",
+                "must be at least 1",
+            ));
+        }
+        if p.protocol.success_m > p.protocol.lift_m {
+            return Err(ParamError::new(
+                "protocol.success_m",
+                format!(
+                    "{} m is above the lift itself (protocol.lift_m = {} m): no attempt could succeed",
+                    p.protocol.success_m, p.protocol.lift_m
+                ),
+            ));
         }
         synthesis_hand(&p.hand)
             .map(|_| ())

@@ -163,6 +163,57 @@ fn stage_param_out_of_range() {
     );
 }
 
+/// A rollout stage after objects, placements and synthesis, with `params` for it.
+fn rollout_chain(params: &str) -> String {
+    format!(
+        "[[stage]]\nid = \"objects\"\nkind = \"objects\"\n\n\
+         [[stage]]\nid = \"placements\"\nkind = \"placements\"\ninputs = {{ objects = \"objects\" }}\n\n\
+         [[stage]]\nid = \"synth\"\nkind = \"synthesize\"\n\
+         inputs = {{ placements = \"placements\", objects = \"objects\" }}\n\n\
+         [[stage]]\nid = \"roll\"\nkind = \"rollout\"\n\
+         inputs = {{ grasps = \"synth\", placements = \"placements\", objects = \"objects\" }}\n\
+         params = {params}\n"
+    )
+}
+
+#[test]
+fn rollout_zero_or_negative_durations_refused_at_plan_time() {
+    for (name, params, field, message) in [
+        (
+            "zero_lift",
+            "{ protocol = { lift_s = 0.0 } }",
+            "stage \"roll\".params.protocol.lift_s",
+            "must be positive, got 0",
+        ),
+        (
+            "negative_hold",
+            "{ protocol = { hold_s = -0.5 } }",
+            "stage \"roll\".params.protocol.hold_s",
+            "must be zero or positive, got -0.5",
+        ),
+        (
+            "zero_friction",
+            "{ sim = { friction = 0.0 } }",
+            "stage \"roll\".params.sim.friction",
+            "must be positive",
+        ),
+        (
+            "one_waypoint",
+            "{ plan = { waypoints = 1 } }",
+            "stage \"roll\".params.plan.waypoints",
+            "at least 2",
+        ),
+        (
+            "success_above_lift",
+            "{ protocol = { success_m = 0.3 } }",
+            "stage \"roll\".params.protocol.success_m",
+            "no attempt could succeed",
+        ),
+    ] {
+        refused(name, &rollout_chain(params), &[":24:", field, message]);
+    }
+}
+
 #[test]
 fn dataset_path_is_a_file() {
     let s = Scratch::new("dsfile");

@@ -308,9 +308,29 @@ fn meshes_with_holes_or_flipped_faces_are_reported() {
     );
     // Squashed flat, the two halves of the sphere weld into edges shared four times.
     let flat: Vec<Vector3<f64>> = v.iter().map(|q| Vector3::new(q.x, q.y, 0.0)).collect();
-    let e = TriMesh::new(p, flat, f).unwrap_err().to_string();
+    let e = TriMesh::new(p, flat, f.clone()).unwrap_err().to_string();
     assert!(
         e.contains("not a manifold") || e.contains("degenerate"),
+        "{e}"
+    );
+    // A face that points past the vertex list is refused, not indexed (it panicked before).
+    let mut past = f.clone();
+    past[7] = [0, 1, v.len() as u32 + 5];
+    let e = TriMesh::new(p, v.clone(), past).unwrap_err().to_string();
+    assert!(
+        e.contains("test.obj")
+            && e.contains(&format!(
+                "face 7 refers to vertex {} of {}",
+                v.len() + 5,
+                v.len()
+            )),
+        "{e}"
+    );
+    let mut nan = v.clone();
+    nan[3].y = f64::NAN;
+    let e = TriMesh::new(p, nan, f).unwrap_err().to_string();
+    assert!(
+        e.contains("vertex 3 has a coordinate that is not a finite number"),
         "{e}"
     );
 }

@@ -358,3 +358,74 @@ fn any_urdf_hand_and_mesh_objects_work_without_code_change() {
         stdout(&out)
     );
 }
+
+#[test]
+fn a_sliced_grasps_batch_decodes_its_own_rows() {
+    // arrow-rs slices a FixedSizeList's child with it, so `.values()` of a sliced column
+    // starts at the slice: the decoder must give rows 1..3, not rows 0..2.
+    use arrow::array::ArrayRef;
+    use arrow::datatypes::{Field, Schema};
+    use arrow::record_batch::RecordBatch;
+    use std::sync::Arc;
+    let hand = multigrasp::hand::HandModel::shadow_for_synthesis();
+    let n_dof = hand.dofs.len();
+    let rows = 4;
+    let col = |len: usize, base: f32| -> ArrayRef {
+        let v: Vec<f32> = (0..rows * len).map(|i| base + i as f32).collect();
+        Arc::new(multigrasp::store::vector_column(v, len))
+    };
+    let cols = vec![col(3, 0.0), col(6, 100.0), col(n_dof, 1000.0)];
+    let fields: Vec<Field> = ["wrist_pos", "wrist_rot", "q"]
+        .iter()
+        .zip(&cols)
+        .map(|(n, c)| Field::new(*n, c.data_type().clone(), false))
+        .collect();
+    let batch = RecordBatch::try_new(Arc::new(Schema::new(fields)), cols).unwrap();
+    let all = multigrasp::scene::decode_grasp_states(&batch, &hand).unwrap();
+    let sliced = multigrasp::scene::decode_grasp_states(&batch.slice(1, 2), &hand).unwrap();
+    assert_eq!(sliced, all[1..3].to_vec());
+    assert_eq!(sliced[0][0], 3.0); // wrist_pos of row 1
+    assert_eq!(sliced[1][3], 112.0); // wrist_rot[0] of row 2
+    assert_eq!(sliced[1][9], 1000.0 + (2 * n_dof) as f64); // q[0] of row 2
+}
+
+#[test]
+fn grasps_of_another_hand_are_refused_naming_both() {
+    use arrow::array::{ArrayRef, StringArray};
+    use arrow::datatypes::{Field, Schema};
+    use arrow::record_batch::RecordBatch;
+    use std::sync::Arc;
+    let hand = multigrasp::hand::HandModel::shadow_for_synthesis();
+    let n_dof = hand.dofs.len();
+    let batch_for = |name: &str| {
+        let cols: Vec<ArrayRef> = vec![
+            Arc::new(StringArray::from(vec![name; 2])),
+            Arc::new(multigrasp::store::vector_column(vec![0.0; 6], 3)),
+            Arc::new(multigrasp::store::vector_column(vec![0.0; 12], 6)),
+            Arc::new(multigrasp::store::vector_column(
+                vec![0.0; 2 * n_dof],
+                n_dof,
+            )),
+        ];
+        let fields: Vec<Field> = ["hand", "wrist_pos", "wrist_rot", "q"]
+            .iter()
+            .zip(&cols)
+            .map(|(n, c)| Field::new(*n, c.data_type().clone(), false))
+            .collect();
+        RecordBatch::try_new(Arc::new(Schema::new(fields)), cols).unwrap()
+    };
+    // Same dof count, other hand: refused with both names.
+    let e = multigrasp::scene::decode_grasp_states(&batch_for("allegro_22"), &hand)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("\"allegro_22\"") && e.contains(&format!("{:?}", hand.name)),
+        "{e}"
+    );
+    assert_eq!(
+        multigrasp::scene::decode_grasp_states(&batch_for(&hand.name), &hand)
+            .unwrap()
+            .len(),
+        2
+    );
+}
