@@ -21,7 +21,7 @@ use rayon::prelude::*;
 use super::{BenchOptions, Figure, median};
 use crate::object::{CompileOptions, ObjectModel, default_objects, place};
 use crate::scene::{HandSetup, Scene};
-use crate::synth::{Measures, SynthParams, Thresholds, synthesize_one};
+use crate::synth::{Criterion, Measures, SynthParams, Thresholds, synthesize_one};
 
 /// Eight pairs that cover all eight default objects twice.
 const PAIRS: [(&str, &str); 8] = [
@@ -130,7 +130,7 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         .collect();
     let t = Instant::now();
     let done = std::sync::atomic::AtomicUsize::new(0);
-    let results: Vec<(Option<String>, f64, f64)> = jobs
+    let results: Vec<(Option<Criterion>, f64, f64)> = jobs
         .par_iter()
         .with_max_len(1)
         .map(|&(s, seed)| {
@@ -159,7 +159,7 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
             "1/s",
         ),
     );
-    let accepted: Vec<&(Option<String>, f64, f64)> =
+    let accepted: Vec<&(Option<Criterion>, f64, f64)> =
         results.iter().filter(|r| r.0.is_none()).collect();
     let yield_ = accepted.len() as f64 / n as f64;
     let mut pens: Vec<f64> = accepted.iter().map(|r| r.1).collect();
@@ -183,12 +183,10 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         "grasps/CPU-h",
     ));
     figures.push(Figure::new("synth", "yield_run_s", secs, "s"));
-    let mut fails: std::collections::BTreeMap<String, usize> = Default::default();
+    let mut fails: std::collections::BTreeMap<&str, usize> = Default::default();
     for r in &results {
-        if let Some(why) = &r.0 {
-            *fails
-                .entry(why.split(' ').next().unwrap_or("").to_string())
-                .or_default() += 1;
+        if let Some(why) = r.0 {
+            *fails.entry(why.name()).or_default() += 1;
         }
     }
     for (why, count) in fails {

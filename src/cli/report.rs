@@ -29,7 +29,11 @@ pub struct ReportArgs {
 struct Group {
     grasps: usize,
     used: usize,
+    /// Rows without a filter verdict (`accepted` null): used, and marked in the report.
+    unjudged: usize,
     q1: f64,
+    /// Rows with a Q1 value (null where the wrench hull failed).
+    q1_known: usize,
     pen: f64,
     q: Vec<f32>,
     attempts: usize,
@@ -85,6 +89,7 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
         "source", "split", "grasps", "used", "Q1", "PN mm", "Div deg", "time s/g", "success"
     )?;
     let rollouts = rollout_outcomes(&ds, &snap)?;
+    let mut unjudged = false;
     for entry in metric_tables {
         let Some(stage) = snap.stages.get(&entry.stage) else {
             continue;
@@ -101,12 +106,19 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
         let groups = metric_groups(&ds, entry, a.all, &rollouts, &q_by_id)?;
         let n_dof = q_by_id.values().next().map_or(0, Vec::len);
         for ((source, split), g) in &groups {
+            unjudged |= g.unjudged > 0;
             write_row(&mut out, source, split, g, n_dof, time_per_grasp)?;
         }
     }
+    if unjudged {
+        writeln!(
+            out,
+            "(* grasps no filter judged (accepted is null): every one of them is used)"
+        )?;
+    }
     writeln!(
         out,
-        "(Q1 and PN: means over the grasps used; Div: mean per-joint standard deviation; success: successful rollout attempts of the grasps used, - without rollouts)"
+        "(Q1 and PN: means over the grasps used, Q1 over those whose wrench hull did not fail; Div: mean per-joint standard deviation; success: successful rollout attempts of the grasps used, - without rollouts)"
     )?;
     Ok(ExitCode::SUCCESS)
 }
@@ -195,7 +207,9 @@ fn metric_groups(
                 .entry((source.value(i).to_string(), split.value(i).to_string()))
                 .or_default();
             g.grasps += 1;
-            if !all && !acc.value(i) {
+            if acc.is_null(i) {
+                g.unjudged += 1;
+            } else if !all && !acc.value(i) {
                 continue;
             }
             g.used += 1;
@@ -203,7 +217,10 @@ fn metric_groups(
                 g.attempts += n;
                 g.successes += k;
             }
-            g.q1 += f64::from(q1.value(i));
+            if q1.is_valid(i) {
+                g.q1 += f64::from(q1.value(i));
+                g.q1_known += 1;
+            }
             g.pen += f64::from(pen.value(i));
             if let Some(q) = q_by_id.get(&ids.value(i)) {
                 g.q.extend_from_slice(q);
@@ -229,6 +246,11 @@ fn write_row(
             "-".into()
         }
     };
+    let source = if g.unjudged > 0 {
+        format!("{source}*")
+    } else {
+        source.to_string()
+    };
     writeln!(
         out,
         "{:<12} {:<17} {:>8} {:>8} {:>8} {:>8} {:>8} {:>10} {:>8}",
@@ -236,7 +258,11 @@ fn write_row(
         split,
         g.grasps,
         g.used,
-        mean(g.q1, 4),
+        if g.q1_known > 0 {
+            format!("{:.4}", g.q1 / g.q1_known as f64)
+        } else {
+            "-".into()
+        },
         mean(g.pen, 2),
         if g.used > 1 {
             format!("{:.2}", joint_diversity_deg(&g.q, n_dof))

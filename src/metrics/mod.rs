@@ -13,5 +13,5 @@ mod stages;
 
 pub use contacts::{GraspGeometry, grasp_geometry};
 pub use diversity::joint_diversity_deg;
-pub use q1::{Contact, contact_wrenches, q1};
+pub use q1::{Contact, contact_wrenches, q1, try_q1};
 pub use stages::{MetricsParams, MetricsStage, grasp_q1, register};

@@ -9,7 +9,7 @@
 
 use nalgebra::Vector3;
 
-use crate::math::inscribed_radius;
+use crate::math::{HullFailure, try_inscribed_radius};
 
 /// A contact on an object: surface position and outward normal (world frame).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -49,10 +49,23 @@ pub fn contact_wrenches(
     out
 }
 
-/// Q1 of a set of contacts on one object.
+/// Q1 of a set of contacts on one object (a numerical failure of the hull reads as 0; see
+/// [`try_q1`]).
 pub fn q1(contacts: &[Contact], centre: &Vector3<f64>, radius: f64, mu: f64, edges: usize) -> f64 {
+    try_q1(contacts, centre, radius, mu, edges).unwrap_or(0.0)
+}
+
+/// Q1 of a set of contacts on one object, or the hull's numerical failure (the value is
+/// then unknown, not 0).
+pub fn try_q1(
+    contacts: &[Contact],
+    centre: &Vector3<f64>,
+    radius: f64,
+    mu: f64,
+    edges: usize,
+) -> Result<f64, HullFailure> {
     if contacts.is_empty() {
-        return 0.0;
+        return Ok(0.0);
     }
-    inscribed_radius(&contact_wrenches(contacts, centre, radius, mu, edges))
+    try_inscribed_radius(&contact_wrenches(contacts, centre, radius, mu, edges))
 }

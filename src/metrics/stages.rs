@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::contacts::grasp_geometry;
-use super::q1::q1;
+use super::q1::{q1, try_q1};
 use crate::hand::HandError;
 use crate::object::{MAX_OBJECTS, StoredObject, load_object_defs, load_placements};
 use crate::pipeline::{
@@ -80,7 +80,10 @@ impl MetricsParams {
 
 /// One computed row.
 struct MetricRow {
-    q1: f64,
+    /// `None` when the hull of an object's wrenches failed numerically.
+    q1: Option<f64>,
+    /// Which object's hull failed (empty when none did).
+    q1_failure: String,
     q1_objects: [f64; MAX_OBJECTS],
     pen_mm: f64,
     contacts: [i32; MAX_OBJECTS],
@@ -90,7 +93,8 @@ struct MetricRow {
 impl Stage for MetricsStage {
     type Params = MetricsParams;
     const KIND: &'static str = "metrics";
-    const CODE_VERSION: u32 = 1;
+    // 2: accepted is null (unknown) for grasps without a filter verdict, not true.
+    const CODE_VERSION: u32 = 2;
     const ABOUT: &'static str =
         "grasp metrics: Q1 (Ferrari-Canny), penetration depth, contacts per object";
 
@@ -199,8 +203,16 @@ impl Stage for MetricsStage {
                     let mut q1_objects = [0.0; MAX_OBJECTS];
                     let mut contacts = [0i32; MAX_OBJECTS];
                     let mut held = 0;
+                    let mut failed = Vec::new();
                     for (j, b) in scene.bodies.iter().enumerate() {
-                        q1_objects[j] = q1(&g.contacts[j], &b.centre, b.radius, p.mu, p.cone_edges);
+                        q1_objects[j] =
+                            match try_q1(&g.contacts[j], &b.centre, b.radius, p.mu, p.cone_edges) {
+                                Ok(v) => v,
+                                Err(e) => {
+                                    failed.push(format!("object {j}: {e}"));
+                                    f64::NAN
+                                }
+                            };
                         contacts[j] = g.contacts[j].len() as i32;
                         if g.contacts[j].len() >= p.min_contacts {
                             held += 1;
@@ -208,11 +220,14 @@ impl Stage for MetricsStage {
                     }
                     let k = scene.bodies.len();
                     MetricRow {
-                        q1: q1_objects[..k]
-                            .iter()
-                            .copied()
-                            .fold(f64::INFINITY, f64::min)
-                            .max(0.0),
+                        q1: failed.is_empty().then(|| {
+                            q1_objects[..k]
+                                .iter()
+                                .copied()
+                                .fold(f64::INFINITY, f64::min)
+                                .max(0.0)
+                        }),
+                        q1_failure: failed.join("; "),
                         q1_objects,
                         pen_mm: g.pen * 1000.0,
                         contacts,
@@ -220,12 +235,13 @@ impl Stage for MetricsStage {
                     }
                 })
                 .collect();
-            let accepted: Vec<bool> = match b
+            // The filter's verdict when the input has one; unknown (null) otherwise.
+            let accepted: Vec<Option<bool>> = match b
                 .column_by_name("accepted")
                 .and_then(|c| c.as_any().downcast_ref::<BooleanArray>())
             {
-                Some(a) => (0..n).map(|i| a.value(i)).collect(),
-                None => vec![true; n],
+                Some(a) => (0..n).map(|i| a.is_valid(i).then(|| a.value(i))).collect(),
+                None => vec![None; n],
             };
             let pass = |name: &str| -> Result<ArrayRef, StageError> {
                 b.column_by_name(name)
@@ -241,7 +257,9 @@ impl Stage for MetricsStage {
                 Arc::new(StringArray::from(vec![source.as_str(); n])),
                 Arc::new(BooleanArray::from(accepted)),
                 Arc::new(Float32Array::from(
-                    rows.iter().map(|r| r.q1 as f32).collect::<Vec<_>>(),
+                    rows.iter()
+                        .map(|r| r.q1.map(|v| v as f32))
+                        .collect::<Vec<_>>(),
                 )),
                 Arc::new(vector_column(
                     rows.iter()
@@ -258,6 +276,11 @@ impl Stage for MetricsStage {
                 )),
                 Arc::new(Float32Array::from(
                     rows.iter().map(|r| r.ratio as f32).collect::<Vec<_>>(),
+                )),
+                Arc::new(StringArray::from(
+                    rows.iter()
+                        .map(|r| r.q1_failure.as_str())
+                        .collect::<Vec<_>>(),
                 )),
             ];
             let batch = RecordBatch::try_new(Arc::new(schema.clone()), columns)

@@ -1,7 +1,8 @@
 //! Rollouts: a controller drives the base and finger actuators from the reach start to the
-//! end of the lift; success means every object ends more than `success_m` above where it
-//! started. Instability (non-finite or exploding state) ends a rollout as a failure with its
-//! reason, never as a crash.
+//! end of the lift; success means every object's centre of mass ends more than `success_m`
+//! above where it started. A failure is one of four categories (`not_lifted`, `dropped`,
+//! `unstable`, `scene`) with its numbers in words beside it; instability (non-finite or
+//! exploding state) is such a failure, never a crash.
 
 use mujoco_rs::prelude::*;
 use mujoco_rs::wrappers::mj_data::MjtWarning;
@@ -127,8 +128,14 @@ pub struct Outcome {
     pub success: bool,
     /// Height gain per object (m).
     pub lifts: Vec<f64>,
-    /// Why it failed (empty on success).
+    /// Why it failed, as a category (empty on success): `not_lifted` (an object never rose
+    /// above the success height), `dropped` (it did, and ended below), `unstable` (the
+    /// simulation diverged), `scene` (the scene did not compile).
     pub failure: String,
+    /// The failure in words, with its numbers (empty on success).
+    pub detail: String,
+    /// Highest height gain per object during the rollout (m).
+    pub max_lifts: Vec<f64>,
     /// Steps simulated.
     pub steps: usize,
     /// Recorded samples.
@@ -161,7 +168,7 @@ pub fn simulate(
     let start_z: Vec<f64> = world
         .object_body
         .iter()
-        .map(|&b| data.xpos()[b][2])
+        .map(|&b| data.xipos()[b][2])
         .collect();
     let dt = world.model.opt().timestep;
     let steps = (protocol.duration() / dt).round() as usize;
@@ -174,6 +181,8 @@ pub fn simulate(
     let mut objects = vec![[0.0; 3]; world.object_body.len()];
     let mut trajectory = Vec::with_capacity(steps / protocol.record_every.max(1) + 2);
     let mut failure = String::new();
+    let mut detail = String::new();
+    let mut max_z = start_z.clone();
     let mut done = 0;
     for step in 0..steps {
         let qpos = data.qpos();
@@ -184,12 +193,14 @@ pub fn simulate(
         for (v, a) in q.iter_mut().zip(&world.dof_qpos) {
             *v = qpos[*a];
         }
-        for (o, &b) in objects.iter_mut().zip(&world.object_body) {
+        for ((o, &b), m) in objects.iter_mut().zip(&world.object_body).zip(&mut max_z) {
             *o = data.xpos()[b];
+            *m = m.max(data.xipos()[b][2]);
         }
         if !qpos.iter().all(|v| v.is_finite() && v.abs() < 1e3) {
-            failure = format!(
-                "unstable: the state left the finite range at t = {:.3} s",
+            failure = "unstable".into();
+            detail = format!(
+                "the state left the finite range at t = {:.3} s",
                 step as f64 * dt
             );
             break;
@@ -229,8 +240,9 @@ pub fn simulate(
         .iter()
         .find(|k| w[**k as usize].number > 0);
         if let Some(k) = bad {
-            failure = format!(
-                "unstable: MuJoCo reset a diverging state ({k:?}) at t = {:.3} s",
+            failure = "unstable".into();
+            detail = format!(
+                "MuJoCo reset a diverging state ({k:?}) at t = {:.3} s",
                 done as f64 * dt
             );
             break;
@@ -241,32 +253,46 @@ pub fn simulate(
         .iter()
         .zip(&start_z)
         .map(|(&b, z0)| {
-            let z = data.xpos()[b][2];
+            let z = data.xipos()[b][2];
             if z.is_finite() { z - z0 } else { f64::NAN }
         })
         .collect();
     if failure.is_empty() && !data.qpos().iter().all(|v| v.is_finite()) {
-        failure = "unstable: non-finite state at the end".into();
+        failure = "unstable".into();
+        detail = "non-finite state at the end".into();
     }
+    let max_lifts: Vec<f64> = max_z.iter().zip(&start_z).map(|(m, z0)| m - z0).collect();
     let success = failure.is_empty() && lifts.iter().all(|l| *l > protocol.success_m);
     if failure.is_empty() && !success {
-        let dropped: Vec<String> = lifts
-            .iter()
-            .enumerate()
-            .filter(|(_, l)| **l <= protocol.success_m)
-            // Rounded to millimetres, without a "-0".
-            .map(|(j, l)| format!("object {j} rose {:.0} mm", (l * 1000.0).round() + 0.0))
+        let short: Vec<usize> = (0..lifts.len())
+            .filter(|&j| lifts[j].is_nan() || lifts[j] <= protocol.success_m)
             .collect();
-        failure = format!(
-            "not lifted (needs {:.0} mm): {}",
+        // Dropped: every object that ended low had been above the success height.
+        let dropped = short.iter().all(|&j| max_lifts[j] > protocol.success_m);
+        failure = if dropped { "dropped" } else { "not_lifted" }.into();
+        let words: Vec<String> = short
+            .iter()
+            // Rounded to millimetres, without a "-0".
+            .map(|&j| {
+                format!(
+                    "object {j} rose {:.0} mm (at most {:.0} mm)",
+                    (lifts[j] * 1000.0).round() + 0.0,
+                    (max_lifts[j] * 1000.0).round() + 0.0
+                )
+            })
+            .collect();
+        detail = format!(
+            "needs {:.0} mm: {}",
             protocol.success_m * 1000.0,
-            dropped.join(", ")
+            words.join(", ")
         );
     }
     Outcome {
         success,
         lifts,
         failure,
+        detail,
+        max_lifts,
         steps: done,
         trajectory,
     }

@@ -141,7 +141,9 @@ pub fn rollout_grasp(
                         Outcome {
                             success: false,
                             lifts: vec![f64::NAN; objects.len()],
-                            failure: format!("scene: {e}"),
+                            failure: "scene".into(),
+                            detail: e.to_string(),
+                            max_lifts: vec![f64::NAN; objects.len()],
                             steps: 0,
                             trajectory: Vec::new(),
                         },
@@ -181,7 +183,8 @@ pub fn rollout_grasp(
 impl Stage for RolloutStage {
     type Params = RolloutParams;
     const KIND: &'static str = "rollout";
-    const CODE_VERSION: u32 = 1;
+    // 2: categorical failures with failure_detail and max_lift; heights of the centre of mass.
+    const CODE_VERSION: u32 = 2;
     const ABOUT: &'static str =
         "physics rollouts in MuJoCo: reach, squeeze, lift; success per attempt";
 
@@ -388,12 +391,16 @@ fn batches(
     n_dof: usize,
 ) -> Result<Batches, StageError> {
     let pl = |r: &AttemptRow| &placements[&grasps[r.grasp].1];
-    let mut lifts = Vec::with_capacity(rows.len() * MAX_OBJECTS);
-    for r in rows {
-        for j in 0..MAX_OBJECTS {
-            lifts.push(r.outcome.lifts.get(j).map_or(0.0, |v| *v as f32));
-        }
-    }
+    let slots = |v: &[f64]| -> Vec<f32> {
+        (0..MAX_OBJECTS)
+            .map(|j| v.get(j).map_or(0.0, |x| *x as f32))
+            .collect()
+    };
+    let lifts: Vec<f32> = rows.iter().flat_map(|r| slots(&r.outcome.lifts)).collect();
+    let max_lifts: Vec<f32> = rows
+        .iter()
+        .flat_map(|r| slots(&r.outcome.max_lifts))
+        .collect();
     let rcols: Vec<ArrayRef> = vec![
         Arc::new(UInt64Array::from(
             rows.iter()
@@ -434,6 +441,12 @@ fn batches(
                 .map(|r| r.outcome.failure.as_str())
                 .collect::<Vec<_>>(),
         )),
+        Arc::new(StringArray::from(
+            rows.iter()
+                .map(|r| r.outcome.detail.as_str())
+                .collect::<Vec<_>>(),
+        )),
+        Arc::new(vector_column(max_lifts, MAX_OBJECTS)),
         Arc::new(Int32Array::from(
             rows.iter()
                 .map(|r| r.outcome.steps as i32)

@@ -68,23 +68,64 @@ impl Measures {
     }
 }
 
-impl Thresholds {
-    /// `None` when accepted, else the first criterion that fails, in words.
-    pub fn judge(&self, m: &Measures) -> Option<String> {
-        let checks = [
-            ("fc", m.fc_max, self.fc_max),
-            ("contact_mm", m.contact_mm, self.contact_mm),
-            ("pen_mm", m.pen_mm, self.pen_mm),
-            ("table_mm", m.table_mm, self.table_mm),
-            ("spen_mm", m.spen_mm, self.spen_mm),
-            ("joints", m.joints, self.joints),
-        ];
-        for (name, v, max) in checks {
-            if v.is_nan() || v > max {
-                return Some(format!("{name} {v:.3} > {max}"));
-            }
+/// The acceptance criteria, in the order the filter checks them. A rejected grasp's
+/// `reject_reason` is the name of the first one it fails; the measured values stand in
+/// their own columns (`e_fc`, `contact_mm`, `pen_mm`, `table_mm`, `e_spen`, `e_joints`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Criterion {
+    /// Largest per-object force-closure error.
+    Fc,
+    /// Mean contact distance.
+    Contact,
+    /// Deepest penetration, both directions.
+    Pen,
+    /// Depth below the table.
+    Table,
+    /// Self-penetration.
+    Spen,
+    /// Joint-limit violation.
+    Joints,
+}
+
+impl Criterion {
+    /// Every criterion, in checking order.
+    pub const ALL: [Criterion; 6] = [
+        Criterion::Fc,
+        Criterion::Contact,
+        Criterion::Pen,
+        Criterion::Table,
+        Criterion::Spen,
+        Criterion::Joints,
+    ];
+
+    /// The name written to `reject_reason`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Criterion::Fc => "fc",
+            Criterion::Contact => "contact",
+            Criterion::Pen => "pen",
+            Criterion::Table => "table",
+            Criterion::Spen => "spen",
+            Criterion::Joints => "joints",
         }
-        None
+    }
+}
+
+impl Thresholds {
+    /// `None` when accepted, else the first criterion that fails (a NaN measure fails).
+    pub fn judge(&self, m: &Measures) -> Option<Criterion> {
+        let checks = [
+            (Criterion::Fc, m.fc_max, self.fc_max),
+            (Criterion::Contact, m.contact_mm, self.contact_mm),
+            (Criterion::Pen, m.pen_mm, self.pen_mm),
+            (Criterion::Table, m.table_mm, self.table_mm),
+            (Criterion::Spen, m.spen_mm, self.spen_mm),
+            (Criterion::Joints, m.joints, self.joints),
+        ];
+        checks
+            .into_iter()
+            .find(|(_, v, max)| v.is_nan() || v > max)
+            .map(|(c, _, _)| c)
     }
 
     /// Checks the thresholds themselves.

@@ -17,7 +17,7 @@ mod mala;
 mod stages;
 
 pub use energy::{EnergyOptions, Evaluator, Terms, Weights};
-pub use filter::{Measures, Thresholds};
+pub use filter::{Criterion, Measures, Thresholds};
 pub use force_closure::force_closure_error;
 pub use init::{InitOptions, initial_proposal};
 pub use mala::{Proposal, Schedule, optimize};

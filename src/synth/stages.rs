@@ -523,7 +523,8 @@ pub struct FilterStage;
 impl Stage for FilterStage {
     type Params = Thresholds;
     const KIND: &'static str = "filter";
-    const CODE_VERSION: u32 = 1;
+    // 2: reject_reason is the criterion's name alone (was "fc 0.734 > 0.25").
+    const CODE_VERSION: u32 = 2;
     const ABOUT: &'static str =
         "marks grasps accepted or rejected by thresholds on their energy terms";
 
@@ -581,7 +582,7 @@ impl Stage for FilterStage {
                 };
                 let r = p.judge(&m);
                 accepted.push(r.is_none());
-                reasons.push(r.unwrap_or_default());
+                reasons.push(r.map_or("", |c| c.name()));
             }
             let mut cols: Vec<ArrayRef> = b.columns().to_vec();
             cols.push(Arc::new(BooleanArray::from(accepted)));

@@ -12,6 +12,7 @@ use multigrasp::pipeline::{
     InputSlot, OutputDecl, ParamError, RunOptions, ShardContext, Stage, StageError,
 };
 use multigrasp::scene::{HandSetup, PlacedBody, Scene};
+use multigrasp::store::{Dataset, query_dataset};
 use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::common::*;
@@ -302,13 +303,13 @@ fn pn_of_a_hand_pressed_into_a_box_is_the_depth() {
 }
 
 /// The real metrics stage under a bumped version number.
-struct MetricsV2;
+struct MetricsBumped;
 
-impl Stage for MetricsV2 {
+impl Stage for MetricsBumped {
     type Params = multigrasp::metrics::MetricsParams;
     const KIND: &'static str = "metrics";
-    const CODE_VERSION: u32 = 2;
-    const ABOUT: &'static str = "metrics, version 2 (test)";
+    const CODE_VERSION: u32 = multigrasp::metrics::MetricsStage::CODE_VERSION + 1;
+    const ABOUT: &'static str = "metrics, one version on (test)";
     fn inputs(&self) -> Vec<InputSlot> {
         multigrasp::metrics::MetricsStage.inputs()
     }
@@ -348,17 +349,19 @@ fn a_metric_change_recomputes_the_metrics_table_only() {
         sum.ran,
         ["objects", "placements", "synth", "filter", "metrics"]
     );
-    let d = multigrasp::store::Dataset::open(&ds).unwrap();
+    let d = Dataset::open(&ds).unwrap();
     let grasps_version = d.latest().unwrap().tables["grasps"].version.clone();
     // Version bump of the metrics kind: metrics alone, and the event log says so.
     let mut reg = multigrasp::stages::builtin();
-    reg.register(MetricsV2);
+    reg.register(MetricsBumped);
     let p2 = load(&file, &reg);
     let (sum, ev) = run_in_process(&p2, &RunOptions::default());
     assert_eq!(started(&ev), ["metrics"]);
     assert_eq!(skipped(&ev), ["objects", "placements", "synth", "filter"]);
     let log = std::fs::read_to_string(&sum.log).unwrap();
-    assert!(log.contains("\"reasons\":[\"code: v1 -> v2\"]"), "{log}");
+    let v = multigrasp::metrics::MetricsStage::CODE_VERSION;
+    let reason = format!("\"reasons\":[\"code: v{v} -> v{}\"]", v + 1);
+    assert!(log.contains(&reason), "{log}");
     // A metric parameter: metrics alone again.
     let file = write_pipeline(&s.path, "m", &metrics_pipeline(&ds, 0.8));
     let (_, ev) = run_in_process(&load(&file, &reg), &RunOptions::default());
@@ -390,4 +393,49 @@ fn a_metric_change_recomputes_the_metrics_table_only() {
         cols[7].parse::<f64>().unwrap() > 0.0,
         "time per grasp: {row}"
     );
+}
+
+#[test]
+fn grasps_no_filter_judged_have_an_unknown_verdict_and_the_report_says_so() {
+    let s = Scratch::new("metricsunjudged");
+    let ds = s.join("ds");
+    let text = metrics_pipeline(&ds, 0.5)
+        .replace(
+            "proposals = 6, steps = 1500, mala_steps = 1200",
+            "proposals = 3, steps = 30, mala_steps = 20",
+        )
+        .replace(
+            "grasps = \"filter\", placements",
+            "grasps = \"synth\", placements",
+        );
+    let file = write_pipeline(&s.path, "m", &text);
+    run_in_process(
+        &load(&file, &multigrasp::stages::builtin()),
+        &RunOptions::default(),
+    );
+    let d = Dataset::open(&ds).unwrap();
+    let q = query_dataset(
+        &d,
+        "SELECT count(*) AS n FROM metrics WHERE accepted IS NULL",
+    )
+    .unwrap();
+    let unknown = q
+        .frame
+        .column("n")
+        .unwrap()
+        .get(0)
+        .unwrap()
+        .extract::<u64>()
+        .unwrap();
+    assert_eq!(unknown, 3, "no verdict is not 'accepted'");
+    let out = cli(&s.path, &["report", ds.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let text = stdout(&out);
+    let row = text
+        .lines()
+        .find(|l| l.starts_with("grasps*"))
+        .unwrap_or_else(|| panic!("{text}"));
+    let cols: Vec<&str> = row.split_whitespace().collect();
+    assert_eq!((cols[2], cols[3]), ("3", "3"), "{row}");
+    assert!(text.contains("no filter judged"), "{text}");
 }

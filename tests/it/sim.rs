@@ -173,7 +173,8 @@ fn a_thousand_random_rollouts_stay_finite_and_an_unstable_one_is_a_recorded_fail
         &mut Hold(target, [0.3, -0.3, -0.2]),
     );
     assert!(!out.success);
-    assert!(out.failure.starts_with("unstable"), "{}", out.failure);
+    assert_eq!(out.failure, "unstable", "{}", out.detail);
+    assert!(out.detail.contains("at t = "), "{}", out.detail);
 }
 
 /// The best of a few synthesized grasps for a scene, by energy, among the accepted.
@@ -230,7 +231,12 @@ fn a_good_power_grasp_lifts_and_a_hand_10_cm_away_never_does() {
     // An object left on the table never counts as lifted.
     for o in &outcomes {
         assert!(o.1.lifts[0].abs() < 0.02, "{:?}", o.1.lifts);
-        assert!(o.1.failure.starts_with("not lifted"), "{}", o.1.failure);
+        assert_eq!(o.1.failure, "not_lifted", "{}", o.1.detail);
+        assert!(
+            o.1.detail.starts_with("needs 100 mm: object 0 rose"),
+            "{}",
+            o.1.detail
+        );
     }
 }
 
@@ -278,6 +284,24 @@ fn the_rollout_stage_writes_the_same_table_for_the_same_seed() {
                 .unwrap(),
             0,
             "a failure always has a reason"
+        );
+        let q = query_dataset(
+            &d,
+            "SELECT count(*) AS n FROM rollouts WHERE failure NOT IN \
+             ('', 'not_lifted', 'dropped', 'unstable', 'scene') \
+             OR (failure <> '' AND failure_detail = '')",
+        )
+        .unwrap();
+        assert_eq!(
+            q.frame
+                .column("n")
+                .unwrap()
+                .get(0)
+                .unwrap()
+                .extract::<u64>()
+                .unwrap(),
+            0,
+            "failures are categories, each with its detail"
         );
         hashes.push(["rollouts", "trajectories"].map(|t| {
             snap.tables[t]

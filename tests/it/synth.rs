@@ -429,3 +429,70 @@ fn grasps_of_another_hand_are_refused_naming_both() {
         2
     );
 }
+
+#[test]
+fn reject_reasons_are_categories_and_a_threshold_change_reruns_only_the_filter() {
+    let s = Scratch::new("filterreasons");
+    let ds = s.join("ds");
+    let text = pipeline(&ds, "proposals = 6, steps = 40, mala_steps = 30");
+    let file = write_pipeline(&s.path, "p", &text);
+    let reg = multigrasp::stages::builtin();
+    run_in_process(&load(&file, &reg), &RunOptions::default());
+    let d = Dataset::open(&ds).unwrap();
+    let q = query_dataset(
+        &d,
+        "SELECT reject_reason AS r, count(*) AS n FROM filtered GROUP BY reject_reason \
+         ORDER BY reject_reason",
+    )
+    .unwrap();
+    let col = q.frame.column("r").unwrap();
+    let reasons: Vec<String> = (0..q.frame.height())
+        .map(|i| match col.get(i).unwrap() {
+            polars::prelude::AnyValue::String(s) => s.to_string(),
+            polars::prelude::AnyValue::StringOwned(s) => s.to_string(),
+            other => panic!("reject_reason {other:?}"),
+        })
+        .collect();
+    let known: Vec<&str> = multigrasp::synth::Criterion::ALL
+        .iter()
+        .map(|c| c.name())
+        .collect();
+    assert!(
+        reasons
+            .iter()
+            .all(|r| r.is_empty() || known.contains(&r.as_str())),
+        "{reasons:?}"
+    );
+    // 40 steps from 20-30 cm away: most proposals fail, each under one category.
+    assert!(reasons.iter().any(|r| !r.is_empty()), "{reasons:?}");
+    assert!(
+        reasons.len() <= 1 + known.len(),
+        "one group per category: {reasons:?}"
+    );
+    let every_row_labelled = query_dataset(
+        &d,
+        "SELECT count(*) AS n FROM filtered WHERE reject_reason <> '' OR accepted",
+    )
+    .unwrap()
+    .frame
+    .column("n")
+    .unwrap()
+    .get(0)
+    .unwrap()
+    .extract::<u64>()
+    .unwrap();
+    assert_eq!(every_row_labelled, 12);
+    // A looser threshold: the filter alone reruns, synthesis is reused.
+    let grasps_version = d.latest().unwrap().tables["grasps"].version.clone();
+    let looser = text.replace(
+        "inputs = { grasps = \"synth\" }\n",
+        "inputs = { grasps = \"synth\" }\nparams = { fc_max = 10.0, contact_mm = 500.0 }\n",
+    );
+    assert_ne!(looser, text);
+    let file = write_pipeline(&s.path, "p", &looser);
+    let (_, ev) = run_in_process(&load(&file, &reg), &RunOptions::default());
+    assert_eq!(started(&ev), ["filter"]);
+    assert_eq!(skipped(&ev), ["objects", "placements", "synth"]);
+    let snap = d.latest().unwrap();
+    assert_eq!(snap.tables["grasps"].version, grasps_version);
+}

@@ -412,16 +412,28 @@ fn plane<const D: usize>(
     Some((n, b))
 }
 
+/// The hull construction failed numerically: a horizon that did not close, or a facet
+/// through nearly dependent points. The set's value is unknown (not 0).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("the convex hull failed numerically (a horizon did not close)")]
+pub struct HullFailure;
+
+/// [`try_inscribed_radius`], with a numerical failure read as 0.
+pub fn inscribed_radius<const D: usize>(points: &[[f64; D]]) -> f64 {
+    try_inscribed_radius(points).unwrap_or(0.0)
+}
+
 /// The distance from the origin to the boundary of the hull of `points`, 0 when the origin
-/// is not strictly inside (or the points do not span D dimensions).
+/// is not strictly inside (or the points do not span D dimensions); an error when the
+/// construction fails numerically.
 ///
 /// Only the part of the hull near the origin is built (as in the expanding-polytope
 /// algorithm): take the facet nearest the origin; if no point lies beyond it, it is a facet
 /// of the full hull and its distance is the answer; otherwise add the farthest point beyond
 /// it and repeat.
-pub fn inscribed_radius<const D: usize>(points: &[[f64; D]]) -> f64 {
+pub fn try_inscribed_radius<const D: usize>(points: &[[f64; D]]) -> Result<f64, HullFailure> {
     let Some(mut b) = Builder::new(points, JOGGLE, EPS_JOGGLED) else {
-        return 0.0;
+        return Ok(0.0);
     };
     let mut heap: std::collections::BinaryHeap<std::cmp::Reverse<(OrdF64, u32)>> =
         (0..b.hull.facets.len())
@@ -445,7 +457,7 @@ pub fn inscribed_radius<const D: usize>(points: &[[f64; D]]) -> f64 {
         }
         if best.0 == usize::MAX {
             let r = b.hull.facets[f as usize].offset;
-            return if r > 0.0 { r } else { 0.0 };
+            return Ok(if r > 0.0 { r } else { 0.0 });
         }
         match b.add(best.0, f) {
             Some(new) => {
@@ -456,10 +468,10 @@ pub fn inscribed_radius<const D: usize>(points: &[[f64; D]]) -> f64 {
                     )));
                 }
             }
-            None => return 0.0,
+            None => return Err(HullFailure),
         }
     }
-    0.0
+    Ok(0.0)
 }
 
 /// f64 ordered by `total_cmp`, for the heap.

@@ -15,7 +15,9 @@ mod dim;
 mod planar;
 mod triangles;
 
-pub use dim::{Hull, convex_hull, convex_hull_unjoggled, inscribed_radius};
+pub use dim::{
+    Hull, HullFailure, convex_hull, convex_hull_unjoggled, inscribed_radius, try_inscribed_radius,
+};
 pub use planar::planar_hull;
 pub use triangles::{TriangleHull, triangulated_hull};
 
