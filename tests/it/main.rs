@@ -12,6 +12,7 @@ mod incremental;
 mod layers;
 mod metrics;
 mod objects;
+mod readme;
 mod sim;
 mod store;
 mod synth;
