@@ -88,7 +88,6 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
         "{:<12} {:<17} {:>8} {:>8} {:>8} {:>8} {:>8} {:>10} {:>8}",
         "source", "split", "grasps", "used", "Q1", "PN mm", "Div deg", "time s/g", "success"
     )?;
-    let rollouts = rollout_outcomes(&ds, &snap)?;
     let mut unjudged = false;
     for entry in metric_tables {
         let Some(stage) = snap.stages.get(&entry.stage) else {
@@ -103,6 +102,13 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
             Some(g) => (grasp_joints(&ds, g)?, time_per_grasp(&snap, g)),
             None => (BTreeMap::new(), None),
         };
+        // Rollouts of the same grasps only: those whose input descends from the same
+        // producing table (a sweep of two synthesize stages keeps its rows apart).
+        let origin = stage
+            .inputs
+            .get("grasps")
+            .map(|i| grasps_origin(&snap, &i.table));
+        let rollouts = rollout_outcomes(&ds, &snap, origin.as_deref())?;
         let groups = metric_groups(&ds, entry, a.all, &rollouts, &q_by_id)?;
         let n_dof = q_by_id.values().next().map_or(0, Vec::len);
         for ((source, split), g) in &groups {
@@ -123,13 +129,49 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Rollout attempts and successes by grasp id, from every rollouts table.
+/// The table a grasps table's rows were made in: itself, or what a filter read.
+fn grasps_origin(snap: &Snapshot, table: &str) -> String {
+    let mut dir = table.to_string();
+    for _ in 0..snap.tables.len() {
+        let up = snap
+            .tables
+            .get(&dir)
+            .and_then(|t| snap.stages.get(&t.stage))
+            .filter(|rec| rec.kind == "filter")
+            .and_then(|rec| rec.inputs.get("grasps"));
+        match up {
+            Some(i) => dir = i.table.clone(),
+            None => break,
+        }
+    }
+    dir
+}
+
+/// Rollout attempts and successes by grasp id, from the rollouts tables whose grasps come
+/// from `origin` (see [`grasps_origin`]; every rollouts table when `None`).
 fn rollout_outcomes(
     ds: &Dataset,
     snap: &Snapshot,
+    origin: Option<&str>,
 ) -> anyhow::Result<BTreeMap<u64, (usize, usize)>> {
     let mut rollouts: BTreeMap<u64, (usize, usize)> = BTreeMap::new();
-    for t in snap.tables.values().filter(|t| t.schema == "rollouts") {
+    let same_grasps = |t: &&TableEntry| {
+        let input = snap
+            .stages
+            .get(&t.stage)
+            .and_then(|rec| rec.inputs.get("grasps"));
+        match (origin, input) {
+            (None, _) => true,
+            (Some(o), Some(i)) => grasps_origin(snap, &i.table) == o,
+            (Some(_), None) => false,
+        }
+    };
+    for t in snap
+        .tables
+        .values()
+        .filter(|t| t.schema == "rollouts")
+        .filter(same_grasps)
+    {
         for b in read_table(ds, t)? {
             let ids = column_of::<UInt64Array>(&b, "grasp_id");
             let ok = column_of::<BooleanArray>(&b, "success");

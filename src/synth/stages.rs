@@ -322,7 +322,8 @@ pub fn synthesize_one(
 impl Stage for SynthesizeStage {
     type Params = SynthParams;
     const KIND: &'static str = "synthesize";
-    const CODE_VERSION: u32 = 1;
+    // 2: grasp ids include the stage id (unique across stages of one dataset).
+    const CODE_VERSION: u32 = 2;
     const ABOUT: &'static str =
         "multi-object grasp synthesis: augmented DFC energy, annealed Langevin + Metropolis";
 
@@ -373,11 +374,13 @@ impl Stage for SynthesizeStage {
         let seeds: Vec<(u64, u64)> = jobs
             .iter()
             .map(|&(i, k)| {
-                let id = content_id(
-                    "grasp",
-                    &format!("{}/{}/{k}", ctx.pipeline_seed, placements[i].id),
-                );
-                (id, ctx.item_seed(id))
+                // The random stream of proposal k of a placement (already distinct per
+                // stage through the stage seed); the id adds the stage id, so two
+                // synthesize stages in one dataset (a sweep) never share an id.
+                let item = format!("{}/{}/{k}", ctx.pipeline_seed, placements[i].id);
+                let seed = ctx.item_seed(content_id("grasp", &item));
+                let id = content_id("grasp", &format!("{}/{item}", ctx.stage_id));
+                (id, seed)
             })
             .collect();
         let rows: Vec<GraspRow> = jobs

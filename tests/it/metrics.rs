@@ -439,3 +439,60 @@ fn grasps_no_filter_judged_have_an_unknown_verdict_and_the_report_says_so() {
     assert_eq!((cols[2], cols[3]), ("3", "3"), "{row}");
     assert!(text.contains("no filter judged"), "{text}");
 }
+
+#[test]
+fn a_sweep_of_two_synthesize_stages_keeps_ids_and_report_rows_apart() {
+    let s = Scratch::new("sweep");
+    let ds = s.join("ds");
+    let text = format!(
+        "{}[[stage]]\nid = \"objects\"\nkind = \"objects\"\nparams = {{ names = [\"cube\", \"cylinder\"] }}\n\n\
+         [[stage]]\nid = \"placements\"\nkind = \"placements\"\ninputs = {{ objects = \"objects\" }}\n\
+         params = {{ combos = [[\"cube\", \"cylinder\"]], per_combo = 1 }}\n\n\
+         [[stage]]\nid = \"synth_a\"\nkind = \"synthesize\"\ninputs = {{ placements = \"placements\", objects = \"objects\" }}\n\
+         params = {{ proposals = 3, steps = 20, mala_steps = 10 }}\n\n\
+         [[stage]]\nid = \"synth_b\"\nkind = \"synthesize\"\ninputs = {{ placements = \"placements\", objects = \"objects\" }}\n\
+         params = {{ proposals = 3, steps = 30, mala_steps = 10 }}\noutputs = {{ grasps = \"grasps_b\" }}\n\n\
+         [[stage]]\nid = \"metrics_a\"\nkind = \"metrics\"\ninputs = {{ grasps = \"synth_a\", placements = \"placements\", objects = \"objects\" }}\n\n\
+         [[stage]]\nid = \"metrics_b\"\nkind = \"metrics\"\ninputs = {{ grasps = \"synth_b\", placements = \"placements\", objects = \"objects\" }}\n\
+         outputs = {{ metrics = \"metrics_b\" }}\n\n\
+         [[stage]]\nid = \"roll_a\"\nkind = \"rollout\"\ninputs = {{ grasps = \"synth_a\", placements = \"placements\", objects = \"objects\" }}\n\
+         params = {{ attempts = 1, max_grasps = 2 }}\n",
+        header("sweep", &ds, 4)
+    );
+    let file = write_pipeline(&s.path, "sweep", &text);
+    run_in_process(
+        &load(&file, &multigrasp::stages::builtin()),
+        &RunOptions::default(),
+    );
+    let d = Dataset::open(&ds).unwrap();
+    let shared = query_dataset(
+        &d,
+        "SELECT count(*) AS n FROM grasps a JOIN grasps_b b ON a.grasp_id = b.grasp_id",
+    )
+    .unwrap();
+    let n = shared
+        .frame
+        .column("n")
+        .unwrap()
+        .get(0)
+        .unwrap()
+        .extract::<u64>()
+        .unwrap();
+    assert_eq!(n, 0, "two stages of one dataset share grasp ids");
+    // The report: one row per source, and the rollouts of synth_a count for it alone.
+    let out = cli(&s.path, &["report", ds.to_str().unwrap(), "--all"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let text = stdout(&out);
+    let row = |source: &str| -> Vec<String> {
+        text.lines()
+            .find(|l| l.split_whitespace().next() == Some(source))
+            .unwrap_or_else(|| panic!("no {source} row in\n{text}"))
+            .split_whitespace()
+            .map(str::to_string)
+            .collect()
+    };
+    let (a, b) = (row("grasps*"), row("grasps_b*"));
+    assert_eq!((a[2].as_str(), b[2].as_str()), ("3", "3"), "{text}");
+    assert!(a[8].ends_with('%'), "synth_a has rollouts: {text}");
+    assert_eq!(b[8], "-", "synth_b has none of its own: {text}");
+}
