@@ -174,3 +174,16 @@ pub fn pair_scene(a: &str, b: &str, seed: u64) -> Scene {
     let placed = place(&refs, &combo, 0.0375, 0.002, seed, 5000).unwrap();
     Scene::from_placed(&models, &placed, 256)
 }
+
+/// The single number a `SELECT count(*) AS n ...` query over a dataset returns.
+pub fn query_count(d: &multigrasp::store::Dataset, sql: &str) -> u64 {
+    multigrasp::store::query_dataset(d, sql)
+        .unwrap_or_else(|e| panic!("{sql}: {e}"))
+        .frame
+        .column("n")
+        .unwrap()
+        .get(0)
+        .unwrap()
+        .extract::<u64>()
+        .unwrap()
+}

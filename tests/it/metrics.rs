@@ -12,7 +12,7 @@ use multigrasp::pipeline::{
     InputSlot, OutputDecl, ParamError, RunOptions, ShardContext, Stage, StageError,
 };
 use multigrasp::scene::{HandSetup, PlacedBody, Scene};
-use multigrasp::store::{Dataset, query_dataset};
+use multigrasp::store::Dataset;
 use nalgebra::{UnitQuaternion, Vector3};
 
 use crate::common::*;
@@ -414,19 +414,10 @@ fn grasps_no_filter_judged_have_an_unknown_verdict_and_the_report_says_so() {
         &RunOptions::default(),
     );
     let d = Dataset::open(&ds).unwrap();
-    let q = query_dataset(
+    let unknown = query_count(
         &d,
         "SELECT count(*) AS n FROM metrics WHERE accepted IS NULL",
-    )
-    .unwrap();
-    let unknown = q
-        .frame
-        .column("n")
-        .unwrap()
-        .get(0)
-        .unwrap()
-        .extract::<u64>()
-        .unwrap();
+    );
     assert_eq!(unknown, 3, "no verdict is not 'accepted'");
     let out = cli(&s.path, &["report", ds.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
@@ -465,19 +456,10 @@ fn a_sweep_of_two_synthesize_stages_keeps_ids_and_report_rows_apart() {
         &RunOptions::default(),
     );
     let d = Dataset::open(&ds).unwrap();
-    let shared = query_dataset(
+    let n = query_count(
         &d,
         "SELECT count(*) AS n FROM grasps a JOIN grasps_b b ON a.grasp_id = b.grasp_id",
-    )
-    .unwrap();
-    let n = shared
-        .frame
-        .column("n")
-        .unwrap()
-        .get(0)
-        .unwrap()
-        .extract::<u64>()
-        .unwrap();
+    );
     assert_eq!(n, 0, "two stages of one dataset share grasp ids");
     // The report: one row per source, and the rollouts of synth_a count for it alone.
     let out = cli(&s.path, &["report", ds.to_str().unwrap(), "--all"]);

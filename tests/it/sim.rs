@@ -269,37 +269,21 @@ fn the_rollout_stage_writes_the_same_table_for_the_same_seed() {
         let snap = d.latest().unwrap();
         assert_eq!(snap.tables["rollouts"].rows, 8, "4 grasps x 2 attempts");
         assert!(snap.tables["trajectories"].rows > 8);
-        let q = query_dataset(
-            &d,
-            "SELECT count(*) AS n FROM rollouts WHERE failure = '' AND NOT success",
-        )
-        .unwrap();
         assert_eq!(
-            q.frame
-                .column("n")
-                .unwrap()
-                .get(0)
-                .unwrap()
-                .extract::<u64>()
-                .unwrap(),
+            query_count(
+                &d,
+                "SELECT count(*) AS n FROM rollouts WHERE failure = '' AND NOT success"
+            ),
             0,
             "a failure always has a reason"
         );
-        let q = query_dataset(
-            &d,
-            "SELECT count(*) AS n FROM rollouts WHERE failure NOT IN \
-             ('', 'not_lifted', 'dropped', 'unstable', 'scene') \
-             OR (failure <> '' AND failure_detail = '')",
-        )
-        .unwrap();
         assert_eq!(
-            q.frame
-                .column("n")
-                .unwrap()
-                .get(0)
-                .unwrap()
-                .extract::<u64>()
-                .unwrap(),
+            query_count(
+                &d,
+                "SELECT count(*) AS n FROM rollouts WHERE failure NOT IN \
+                 ('', 'not_lifted', 'dropped', 'unstable', 'scene') \
+                 OR (failure <> '' AND failure_detail = '')"
+            ),
             0,
             "failures are categories, each with its detail"
         );

@@ -469,18 +469,10 @@ fn reject_reasons_are_categories_and_a_threshold_change_reruns_only_the_filter()
         reasons.len() <= 1 + known.len(),
         "one group per category: {reasons:?}"
     );
-    let every_row_labelled = query_dataset(
+    let every_row_labelled = query_count(
         &d,
         "SELECT count(*) AS n FROM filtered WHERE reject_reason <> '' OR accepted",
-    )
-    .unwrap()
-    .frame
-    .column("n")
-    .unwrap()
-    .get(0)
-    .unwrap()
-    .extract::<u64>()
-    .unwrap();
+    );
     assert_eq!(every_row_labelled, 12);
     // A looser threshold: the filter alone reruns, synthesis is reused.
     let grasps_version = d.latest().unwrap().tables["grasps"].version.clone();
