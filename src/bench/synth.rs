@@ -58,21 +58,25 @@ pub(super) fn scenes(
         .collect()
 }
 
-fn peak_rss_mb() -> Option<f64> {
+/// A memory figure of this process from /proc/self/status (`VmHWM`, `VmRSS`), in MB.
+fn status_mb(field: &str) -> Option<f64> {
     let text = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = text.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let line = text
+        .lines()
+        .find(|l| l.strip_prefix(field).is_some_and(|r| r.starts_with(':')))?;
     let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kb / 1024.0)
+}
+
+fn peak_rss_mb() -> Option<f64> {
+    status_mb("VmHWM")
 }
 
 /// Resets the process's peak resident size to its current size; returns that size (MB), or
 /// `None` where the kernel does not offer the reset.
 fn reset_peak_rss() -> Option<f64> {
     std::fs::write("/proc/self/clear_refs", "5").ok()?;
-    let text = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = text.lines().find(|l| l.starts_with("VmRSS:"))?;
-    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb / 1024.0)
+    status_mb("VmRSS")
 }
 
 pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {

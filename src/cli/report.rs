@@ -88,28 +88,29 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
         "{:<12} {:<17} {:>8} {:>8} {:>8} {:>8} {:>8} {:>10} {:>8}",
         "source", "split", "grasps", "used", "Q1", "PN mm", "Div deg", "time s/g", "success"
     )?;
+    let rollouts = rollout_outcomes(&ds, &snap)?;
+    let no_rollouts = BTreeMap::new();
     let mut unjudged = false;
     for entry in metric_tables {
         let Some(stage) = snap.stages.get(&entry.stage) else {
             continue;
         };
-        // The grasps behind the metrics: their joint values and the time that made them.
-        let grasps = stage
-            .inputs
-            .get("grasps")
-            .and_then(|i| snap.tables.get(&i.table));
-        let (q_by_id, time_per_grasp) = match grasps {
-            Some(g) => (grasp_joints(&ds, g)?, time_per_grasp(&snap, g)),
-            None => (BTreeMap::new(), None),
+        // The grasps behind the metrics: their joint values, the time that made them, and
+        // the rollouts of the same grasps only (those whose input descends from the same
+        // producing table: a sweep of two synthesize stages keeps its rows apart).
+        let grasps = stage.inputs.get("grasps").and_then(|i| {
+            let origin = grasps_origin(&snap, &i.table);
+            snap.tables.get(&i.table).map(|g| (g, origin))
+        });
+        let (q_by_id, time_per_grasp, rollouts) = match &grasps {
+            Some((g, origin)) => (
+                grasp_joints(&ds, g)?,
+                time_per_grasp(&snap, origin, g.rows),
+                rollouts.get(origin).unwrap_or(&no_rollouts),
+            ),
+            None => (BTreeMap::new(), None, &no_rollouts),
         };
-        // Rollouts of the same grasps only: those whose input descends from the same
-        // producing table (a sweep of two synthesize stages keeps its rows apart).
-        let origin = stage
-            .inputs
-            .get("grasps")
-            .map(|i| grasps_origin(&snap, &i.table));
-        let rollouts = rollout_outcomes(&ds, &snap, origin.as_deref())?;
-        let groups = metric_groups(&ds, entry, a.all, &rollouts, &q_by_id)?;
+        let groups = metric_groups(&ds, entry, a.all, rollouts, &q_by_id)?;
         let n_dof = q_by_id.values().next().map_or(0, Vec::len);
         for ((source, split), g) in &groups {
             unjudged |= g.unjudged > 0;
@@ -147,31 +148,24 @@ fn grasps_origin(snap: &Snapshot, table: &str) -> String {
     dir
 }
 
-/// Rollout attempts and successes by grasp id, from the rollouts tables whose grasps come
-/// from `origin` (see [`grasps_origin`]; every rollouts table when `None`).
-fn rollout_outcomes(
-    ds: &Dataset,
-    snap: &Snapshot,
-    origin: Option<&str>,
-) -> anyhow::Result<BTreeMap<u64, (usize, usize)>> {
-    let mut rollouts: BTreeMap<u64, (usize, usize)> = BTreeMap::new();
-    let same_grasps = |t: &&TableEntry| {
-        let input = snap
+/// Rollout attempts and successes by grasp id.
+type Outcomes = BTreeMap<u64, (usize, usize)>;
+
+/// The outcomes of every rollouts table (each read once), grouped by the origin of the
+/// grasps it rolled out (see [`grasps_origin`]).
+fn rollout_outcomes(ds: &Dataset, snap: &Snapshot) -> anyhow::Result<BTreeMap<String, Outcomes>> {
+    let mut by_origin: BTreeMap<String, Outcomes> = BTreeMap::new();
+    for t in snap.tables.values().filter(|t| t.schema == "rollouts") {
+        let Some(input) = snap
             .stages
             .get(&t.stage)
-            .and_then(|rec| rec.inputs.get("grasps"));
-        match (origin, input) {
-            (None, _) => true,
-            (Some(o), Some(i)) => grasps_origin(snap, &i.table) == o,
-            (Some(_), None) => false,
-        }
-    };
-    for t in snap
-        .tables
-        .values()
-        .filter(|t| t.schema == "rollouts")
-        .filter(same_grasps)
-    {
+            .and_then(|rec| rec.inputs.get("grasps"))
+        else {
+            continue;
+        };
+        let rollouts = by_origin
+            .entry(grasps_origin(snap, &input.table))
+            .or_default();
         for b in read_table(ds, t)? {
             let ids = column_of::<UInt64Array>(&b, "grasp_id");
             let ok = column_of::<BooleanArray>(&b, "success");
@@ -184,7 +178,7 @@ fn rollout_outcomes(
             }
         }
     }
-    Ok(rollouts)
+    Ok(by_origin)
 }
 
 /// The joint values of a grasps table by grasp id.
@@ -206,21 +200,15 @@ fn grasp_joints(ds: &Dataset, g: &TableEntry) -> anyhow::Result<BTreeMap<u64, Ve
     Ok(q_by_id)
 }
 
-/// Seconds per grasp of the stage that synthesized (or generated) a grasps table, upstream
-/// of any filter: the summed wall time of its shards over the table's rows.
-fn time_per_grasp(snap: &Snapshot, g: &TableEntry) -> Option<f64> {
-    let mut t = snap.stages.get(&g.stage);
-    if let Some(rec) = t
-        && rec.kind == "filter"
-        && let Some(up) = rec
-            .inputs
-            .get("grasps")
-            .and_then(|i| snap.tables.get(&i.table))
-    {
-        t = snap.stages.get(&up.stage);
-    }
-    let rec = t?;
-    (g.rows > 0).then(|| rec.shard_wall_ms as f64 / 1000.0 / g.rows as f64)
+/// Seconds per grasp of the stage that made the rows of a grasps table of `rows` rows, read
+/// from its `origin` (see [`grasps_origin`]): the summed wall time of its shards over the
+/// rows.
+fn time_per_grasp(snap: &Snapshot, origin: &str, rows: u64) -> Option<f64> {
+    let rec = snap
+        .tables
+        .get(origin)
+        .and_then(|t| snap.stages.get(&t.stage))?;
+    (rows > 0).then(|| rec.shard_wall_ms as f64 / 1000.0 / rows as f64)
 }
 
 /// The rows of a metrics table grouped by (source, split), with the rollouts and joint
@@ -229,7 +217,7 @@ fn metric_groups(
     ds: &Dataset,
     entry: &TableEntry,
     all: bool,
-    rollouts: &BTreeMap<u64, (usize, usize)>,
+    rollouts: &Outcomes,
     q_by_id: &BTreeMap<u64, Vec<f32>>,
 ) -> anyhow::Result<BTreeMap<(String, String), Group>> {
     let mut groups: BTreeMap<(String, String), Group> = BTreeMap::new();

@@ -11,15 +11,17 @@ use arrow::record_batch::RecordBatch;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::contacts::grasp_geometry;
-use super::q1::{q1, try_q1};
+use super::contacts::{GraspGeometry, grasp_geometry};
+use super::q1::try_q1;
 use crate::hand::HandError;
+use crate::math::HullFailure;
 use crate::object::{MAX_OBJECTS, StoredObject, load_object_defs, load_placements};
 use crate::pipeline::{
     InputSlot, OutputDecl, ParamError, Registry, ShardContext, Stage, StageError, column,
 };
 use crate::scene::{
-    HandSetup, Scene, decode_grasp_states, hand_files, placement_scene, synthesis_hand,
+    DEFAULT_CONTACTS_PER_LINK, HandSetup, Scene, decode_grasp_states, hand_files, placement_scene,
+    synthesis_hand,
 };
 use crate::store::{SchemaSet, int32_vector_column, vector_column};
 
@@ -27,10 +29,6 @@ use crate::store::{SchemaSet, int32_vector_column, vector_column};
 pub fn register(registry: &mut Registry) {
     registry.register(MetricsStage);
 }
-
-/// Contact candidates per link of the prepared hand (unused by the metrics, which take the
-/// penetration points; the value synthesis uses, so both share one prepared hand).
-const CONTACTS_PER_LINK: usize = 10;
 
 /// Stage kind `metrics`.
 pub struct MetricsStage;
@@ -74,7 +72,9 @@ impl Default for MetricsParams {
 
 impl MetricsParams {
     fn hand_setup(&self) -> Result<Arc<HandSetup>, HandError> {
-        HandSetup::shared(&self.hand, self.pen_points, CONTACTS_PER_LINK)
+        // The metrics use no contact candidates; the shared default lets synthesis and the
+        // metrics share one prepared hand when their point counts agree.
+        HandSetup::shared(&self.hand, self.pen_points, DEFAULT_CONTACTS_PER_LINK)
     }
 }
 
@@ -204,15 +204,12 @@ impl Stage for MetricsStage {
                     let mut contacts = [0i32; MAX_OBJECTS];
                     let mut held = 0;
                     let mut failed = Vec::new();
-                    for (j, b) in scene.bodies.iter().enumerate() {
-                        q1_objects[j] =
-                            match try_q1(&g.contacts[j], &b.centre, b.radius, p.mu, p.cone_edges) {
-                                Ok(v) => v,
-                                Err(e) => {
-                                    failed.push(format!("object {j}: {e}"));
-                                    f64::NAN
-                                }
-                            };
+                    let q1s = object_q1s(&g, scene, p.mu, p.cone_edges);
+                    for (j, q) in q1s.into_iter().enumerate() {
+                        q1_objects[j] = q.unwrap_or_else(|e| {
+                            failed.push(format!("object {j}: {e}"));
+                            f64::NAN
+                        });
                         contacts[j] = g.contacts[j].len() as i32;
                         if g.contacts[j].len() >= p.min_contacts {
                             held += 1;
@@ -220,13 +217,7 @@ impl Stage for MetricsStage {
                     }
                     let k = scene.bodies.len();
                     MetricRow {
-                        q1: failed.is_empty().then(|| {
-                            q1_objects[..k]
-                                .iter()
-                                .copied()
-                                .fold(f64::INFINITY, f64::min)
-                                .max(0.0)
-                        }),
+                        q1: failed.is_empty().then(|| grasp_min(&q1_objects[..k])),
                         q1_failure: failed.join("; "),
                         q1_objects,
                         pen_mm: g.pen * 1000.0,
@@ -303,11 +294,29 @@ pub fn grasp_q1(
     let mut ws = hand.model.workspace();
     hand.model.forward(state, &mut ws);
     let g = grasp_geometry(hand, scene, &ws, threshold);
-    let q = scene
+    let q1s: Vec<f64> = object_q1s(&g, scene, mu, edges)
+        .into_iter()
+        .map(|q| q.unwrap_or(0.0))
+        .collect();
+    (grasp_min(&q1s), g.pen)
+}
+
+/// Q1 of each object of the scene from the grasp's contacts on it.
+fn object_q1s(
+    g: &GraspGeometry,
+    scene: &Scene,
+    mu: f64,
+    edges: usize,
+) -> Vec<Result<f64, HullFailure>> {
+    scene
         .bodies
         .iter()
         .enumerate()
-        .map(|(j, b)| q1(&g.contacts[j], &b.centre, b.radius, mu, edges))
-        .fold(f64::INFINITY, f64::min);
-    (q.max(0.0), g.pen)
+        .map(|(j, b)| try_q1(&g.contacts[j], &b.centre, b.radius, mu, edges))
+        .collect()
+}
+
+/// A grasp's Q1: the smallest of its objects'.
+fn grasp_min(q1s: &[f64]) -> f64 {
+    q1s.iter().copied().fold(f64::INFINITY, f64::min).max(0.0)
 }

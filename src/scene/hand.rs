@@ -13,6 +13,14 @@ use nalgebra::Vector3;
 
 use crate::hand::{HandError, HandModel, HandOptions, PointSet};
 
+/// Hand penetration points of a prepared hand, unless a stage says otherwise (synthesis and
+/// the reaching planner use this many).
+pub const DEFAULT_PEN_POINTS: usize = 1000;
+/// Palmar contact candidates per link of a prepared hand, unless a stage says otherwise.
+pub const DEFAULT_CONTACTS_PER_LINK: usize = 10;
+/// Surface samples per placed object, unless a stage says otherwise.
+pub const DEFAULT_OBJECT_POINTS: usize = 256;
+
 /// The hand model for a reference, as synthesis and the metrics use it: rooted at the palm,
 /// mimic joints independent.
 pub fn synthesis_hand(reference: &str) -> Result<HandModel, HandError> {

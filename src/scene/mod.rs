@@ -16,7 +16,10 @@ mod stages;
 
 pub use body::PlacedBody;
 pub use contacts::{LinkNearest, NearestPoints, nearest_per_link};
-pub use hand::{HandSetup, hand_files, synthesis_hand};
+pub use hand::{
+    DEFAULT_CONTACTS_PER_LINK, DEFAULT_OBJECT_POINTS, DEFAULT_PEN_POINTS, HandSetup, hand_files,
+    synthesis_hand,
+};
 pub use stages::{GraspsError, decode_grasp_states, placement_scene};
 
 use std::sync::Arc;

@@ -24,7 +24,8 @@ use crate::pipeline::{
     InputSlot, OutputDecl, ParamError, Registry, ShardContext, Stage, StageError, column,
 };
 use crate::scene::{
-    HandSetup, Scene, decode_grasp_states, hand_files, placement_scene, synthesis_hand,
+    DEFAULT_CONTACTS_PER_LINK, DEFAULT_OBJECT_POINTS, DEFAULT_PEN_POINTS, HandSetup, Scene,
+    decode_grasp_states, hand_files, placement_scene, synthesis_hand,
 };
 use crate::store::{SchemaSet, vector_column};
 
@@ -32,12 +33,6 @@ use crate::store::{SchemaSet, vector_column};
 pub fn register(registry: &mut Registry) {
     registry.register(RolloutStage);
 }
-
-/// The prepared hand the reaching planner uses (penetration points, contact candidates per
-/// link) and the object surface samples of its scenes: synthesis's defaults.
-const PLAN_PEN_POINTS: usize = 1000;
-const PLAN_CONTACTS_PER_LINK: usize = 10;
-const PLAN_OBJECT_POINTS: usize = 256;
 
 /// Stage kind `rollout`.
 pub struct RolloutStage;
@@ -88,7 +83,7 @@ impl Default for RolloutParams {
 impl RolloutParams {
     /// The prepared synthesis-model hand the reaching planner works with.
     pub fn planning_hand(&self) -> Result<Arc<HandSetup>, HandError> {
-        HandSetup::shared(&self.hand, PLAN_PEN_POINTS, PLAN_CONTACTS_PER_LINK)
+        HandSetup::shared(&self.hand, DEFAULT_PEN_POINTS, DEFAULT_CONTACTS_PER_LINK)
     }
 
     /// The execution model: the synthesis root, J1 coupled to J2.
@@ -342,7 +337,7 @@ impl Stage for RolloutStage {
                 id: *pid,
                 table: "placements",
             })?;
-            let scene = placement_scene(*pid, &pl.bodies, &objects, PLAN_OBJECT_POINTS)?;
+            let scene = placement_scene(*pid, &pl.bodies, &objects, DEFAULT_OBJECT_POINTS)?;
             scenes.insert(*pid, scene);
         }
         let seeds: Vec<Vec<u64>> = grasps

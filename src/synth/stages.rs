@@ -23,7 +23,10 @@ use crate::object::{MAX_OBJECTS, PlacementRow, StoredObject, decode_placements, 
 use crate::pipeline::{
     InputSlot, OutputDecl, ParamError, Registry, ShardContext, Stage, StageError,
 };
-use crate::scene::{HandSetup, Scene, hand_files, placement_scene, synthesis_hand};
+use crate::scene::{
+    DEFAULT_CONTACTS_PER_LINK, DEFAULT_OBJECT_POINTS, DEFAULT_PEN_POINTS, HandSetup, Scene,
+    hand_files, placement_scene, synthesis_hand,
+};
 use crate::store::{SchemaSet, int32_vector_column, vector_column};
 
 /// Adds this area's stage kinds.
@@ -85,9 +88,9 @@ impl Default for SynthParams {
             steps: 7500,
             mala_steps: 6000,
             contacts_per_object: 4,
-            pen_points: 1000,
-            object_points: 256,
-            contacts_per_link: 10,
+            pen_points: DEFAULT_PEN_POINTS,
+            object_points: DEFAULT_OBJECT_POINTS,
+            contacts_per_link: DEFAULT_CONTACTS_PER_LINK,
             weights: Weights::default(),
             fc_margin: 0.0,
             spen_distance: 0.015,

@@ -175,15 +175,19 @@ pub fn pair_scene(a: &str, b: &str, seed: u64) -> Scene {
     Scene::from_placed(&models, &placed, 256)
 }
 
-/// The single number a `SELECT count(*) AS n ...` query over a dataset returns.
-pub fn query_count(d: &multigrasp::store::Dataset, sql: &str) -> u64 {
-    multigrasp::store::query_dataset(d, sql)
-        .unwrap_or_else(|e| panic!("{sql}: {e}"))
-        .frame
-        .column("n")
-        .unwrap()
+/// The unsigned integer in the first row of `column` of a query result.
+pub fn cell_u64(frame: &polars::prelude::DataFrame, column: &str) -> u64 {
+    frame
+        .column(column)
+        .unwrap_or_else(|e| panic!("{column}: {e}"))
         .get(0)
         .unwrap()
         .extract::<u64>()
         .unwrap()
+}
+
+/// The single number a `SELECT count(*) AS n ...` query over a dataset returns.
+pub fn query_count(d: &multigrasp::store::Dataset, sql: &str) -> u64 {
+    let q = multigrasp::store::query_dataset(d, sql).unwrap_or_else(|e| panic!("{sql}: {e}"));
+    cell_u64(&q.frame, "n")
 }

@@ -171,22 +171,8 @@ fn a_killed_run_resumes_to_exactly_the_clean_result() {
         "SELECT count(*) AS n, count(DISTINCT grasp_id) AS u FROM slow_grasps",
     )
     .unwrap();
-    let n = q
-        .frame
-        .column("n")
-        .unwrap()
-        .get(0)
-        .unwrap()
-        .extract::<u64>()
-        .unwrap();
-    let u = q
-        .frame
-        .column("u")
-        .unwrap()
-        .get(0)
-        .unwrap()
-        .extract::<u64>()
-        .unwrap();
+    let n = cell_u64(&q.frame, "n");
+    let u = cell_u64(&q.frame, "u");
     assert_eq!((n, u), (32000, 32000), "no duplicates");
     assert_eq!(
         table_csv(&ds, "slow_grasps"),

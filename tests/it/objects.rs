@@ -542,18 +542,10 @@ fn placements_rest_on_the_table_without_overlap_and_splits_are_right() {
     assert_eq!(by_split["train"].len(), 36);
     assert_eq!(by_split["test_placement"], by_split["train"]);
     let rows = |split: &str| {
-        query_dataset(
+        query_count(
             &d,
             &format!("SELECT count(*) AS n FROM placements WHERE split = '{split}'"),
         )
-        .unwrap()
-        .frame
-        .column("n")
-        .unwrap()
-        .get(0)
-        .unwrap()
-        .extract::<u64>()
-        .unwrap()
     };
     assert_eq!(rows("train"), 36 * (total as u64 - 1));
     assert_eq!(rows("test_placement"), 36);
@@ -728,15 +720,7 @@ fn a_mesh_object_goes_through_the_stages_and_its_file_is_tracked() {
         pts.frame.column("points").unwrap().dtype(),
         &polars::prelude::DataType::Array(Box::new(polars::prelude::DataType::Float32), 768)
     );
-    let rows = query_dataset(&d, "SELECT count(*) AS n FROM placements")
-        .unwrap()
-        .frame
-        .column("n")
-        .unwrap()
-        .get(0)
-        .unwrap()
-        .extract::<u64>()
-        .unwrap();
+    let rows = query_count(&d, "SELECT count(*) AS n FROM placements");
     assert_eq!(rows, (2 + 3) * 2, "2 singles + 3 pairs, 2 each");
     // Editing the mesh makes the objects stage stale, naming the file.
     let (v2, f2) = icosphere(0.026, 3);

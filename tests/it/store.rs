@@ -103,22 +103,8 @@ fn committed_rows_read_back_through_arrow_and_polars() {
         "SELECT count(*) AS n, count(DISTINCT grasp_id) AS ids, sum(energy) AS e FROM grasps",
     )
     .unwrap();
-    let n = q
-        .frame
-        .column("n")
-        .unwrap()
-        .get(0)
-        .unwrap()
-        .extract::<u64>()
-        .unwrap();
-    let distinct = q
-        .frame
-        .column("ids")
-        .unwrap()
-        .get(0)
-        .unwrap()
-        .extract::<u64>()
-        .unwrap();
+    let n = cell_u64(&q.frame, "n");
+    let distinct = cell_u64(&q.frame, "ids");
     let e = q
         .frame
         .column("e")
@@ -418,14 +404,5 @@ fn recovery_finishes_a_commit_interrupted_after_its_snapshot() {
     assert_eq!(actions.len(), 1, "{actions:?}");
     assert!(ds.verify().unwrap().problems.is_empty());
     let q = query_dataset(&ds, "SELECT sum(rows) AS n FROM summary").unwrap();
-    assert_eq!(
-        q.frame
-            .column("n")
-            .unwrap()
-            .get(0)
-            .unwrap()
-            .extract::<u64>()
-            .unwrap(),
-        800
-    );
+    assert_eq!(cell_u64(&q.frame, "n"), 800);
 }

@@ -220,22 +220,8 @@ fn same_seed_gives_the_same_grasps_with_one_or_two_threads() {
             "SELECT count(*) AS n, count(DISTINCT grasp_id) AS u FROM filtered",
         )
         .unwrap();
-        let n = q
-            .frame
-            .column("n")
-            .unwrap()
-            .get(0)
-            .unwrap()
-            .extract::<u64>()
-            .unwrap();
-        let u = q
-            .frame
-            .column("u")
-            .unwrap()
-            .get(0)
-            .unwrap()
-            .extract::<u64>()
-            .unwrap();
+        let n = cell_u64(&q.frame, "n");
+        let u = cell_u64(&q.frame, "u");
         assert_eq!((n, u), (12, 12));
     }
     assert_eq!(files[0], files[1]);
