@@ -2,10 +2,12 @@
 //! measured on the real code paths, as medians over several runs. Build with `--release`.
 //!
 //! Files: `store` (write + commit throughput, query latency), `kinematics` (hand FK and
-//! gradient), `sdf` (object distance queries), `synth` (grasp synthesis), `metrics` (Q1), `alloc`
+//! gradient), `sdf` (object distance queries), `synth` (grasp synthesis), `defaults` (the synthesis defaults
+//! against their alternatives), `metrics` (Q1), `alloc`
 //! (allocation counting), `sim` (MuJoCo rollouts). Later areas add theirs here.
 
 pub mod alloc;
+mod defaults;
 mod kinematics;
 mod metrics;
 mod sdf;
@@ -76,6 +78,10 @@ pub const BENCHES: &[(&str, &str)] = &[
         "grasp synthesis: hand-steps/s at batch 1,024; yield of a full 7,500-step run; memory",
     ),
     (
+        "defaults",
+        "synthesis defaults vs alternatives on the same 256 proposals: yield, Q1, PN, Div",
+    ),
+    (
         "sim",
         "MuJoCo rollouts: steps/s per core (hand + 2 objects, 200 Hz); 512 grasps x 5 attempts",
     ),
@@ -89,6 +95,7 @@ pub fn run(name: &str, opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         "sdf" => sdf::bench(opts),
         "synth" => synth::bench(opts),
         "metrics" => metrics::bench(opts),
+        "defaults" => defaults::bench(opts),
         "sim" => sim::bench(opts),
         _ => anyhow::bail!(
             "unknown benchmark {name:?} (benchmarks: {})",

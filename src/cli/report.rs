@@ -31,6 +31,8 @@ struct Group {
     used: usize,
     /// Rows without a filter verdict (`accepted` null): used, and marked in the report.
     unjudged: usize,
+    /// Rows the filter accepted.
+    accepted: usize,
     q1: f64,
     /// Rows with a Q1 value (null where the wrench hull failed).
     q1_known: usize,
@@ -85,8 +87,17 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
     )?;
     writeln!(
         out,
-        "{:<12} {:<17} {:>8} {:>8} {:>8} {:>8} {:>8} {:>10} {:>8}",
-        "source", "split", "grasps", "used", "Q1", "PN mm", "Div deg", "time s/g", "success"
+        "{:<12} {:<17} {:>8} {:>8} {:>8} {:>8} {:>8} {:>10} {:>10} {:>8}",
+        "source",
+        "split",
+        "grasps",
+        "used",
+        "Q1",
+        "PN mm",
+        "Div deg",
+        "CPU s/prop",
+        "CPU s/acc",
+        "success"
     )?;
     let rollouts = rollout_outcomes(&ds, &snap)?;
     let no_rollouts = BTreeMap::new();
@@ -102,19 +113,25 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
             let origin = grasps_origin(&snap, &i.table);
             snap.tables.get(&i.table).map(|g| (g, origin))
         });
-        let (q_by_id, time_per_grasp, rollouts) = match &grasps {
+        let (q_by_id, cpu_s, rollouts) = match &grasps {
             Some((g, origin)) => (
                 grasp_joints(&ds, g)?,
-                time_per_grasp(&snap, origin, g.rows),
+                producing_cpu_s(&snap, origin),
                 rollouts.get(origin).unwrap_or(&no_rollouts),
             ),
             None => (BTreeMap::new(), None, &no_rollouts),
         };
         let groups = metric_groups(&ds, entry, a.all, rollouts, &q_by_id)?;
         let n_dof = q_by_id.values().next().map_or(0, Vec::len);
+        // CPU seconds of the producing stage per proposal (every row it made) and per
+        // grasp the filter accepted (over the whole table: a stage's time is not split).
+        let proposals: usize = groups.values().map(|g| g.grasps).sum();
+        let accepted: usize = groups.values().map(|g| g.accepted).sum();
+        let per = |n: usize| cpu_s.filter(|_| n > 0).map(|c| c / n as f64);
+        let times = (per(proposals), per(accepted));
         for ((source, split), g) in &groups {
             unjudged |= g.unjudged > 0;
-            write_row(&mut out, source, split, g, n_dof, time_per_grasp)?;
+            write_row(&mut out, source, split, g, n_dof, times)?;
         }
     }
     if unjudged {
@@ -125,7 +142,7 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
     }
     writeln!(
         out,
-        "(Q1 and PN: means over the grasps used, Q1 over those whose wrench hull did not fail; Div: mean per-joint standard deviation; success: successful rollout attempts of the grasps used, - without rollouts)"
+        "(Q1 and PN: means over the grasps used, Q1 over those whose wrench hull did not fail; Div: mean per-joint standard deviation; CPU s/prop and s/acc: process CPU time of the stage that made the grasps, per proposal and per accepted grasp, - where not recorded; success: successful rollout attempts of the grasps used, - without rollouts)"
     )?;
     Ok(ExitCode::SUCCESS)
 }
@@ -200,15 +217,14 @@ fn grasp_joints(ds: &Dataset, g: &TableEntry) -> anyhow::Result<BTreeMap<u64, Ve
     Ok(q_by_id)
 }
 
-/// Seconds per grasp of the stage that made the rows of a grasps table of `rows` rows, read
-/// from its `origin` (see [`grasps_origin`]): the summed wall time of its shards over the
-/// rows.
-fn time_per_grasp(snap: &Snapshot, origin: &str, rows: u64) -> Option<f64> {
+/// Process CPU seconds of the stage that made a grasps table's rows, read from its
+/// `origin` (see [`grasps_origin`]); `None` where the stage did not record it.
+fn producing_cpu_s(snap: &Snapshot, origin: &str) -> Option<f64> {
     let rec = snap
         .tables
         .get(origin)
         .and_then(|t| snap.stages.get(&t.stage))?;
-    (rows > 0).then(|| rec.shard_wall_ms as f64 / 1000.0 / rows as f64)
+    rec.cpu_ms.map(|ms| ms as f64 / 1000.0)
 }
 
 /// The rows of a metrics table grouped by (source, split), with the rollouts and joint
@@ -239,7 +255,9 @@ fn metric_groups(
             g.grasps += 1;
             if acc.is_null(i) {
                 g.unjudged += 1;
-            } else if !all && !acc.value(i) {
+            } else if acc.value(i) {
+                g.accepted += 1;
+            } else if !all {
                 continue;
             }
             g.used += 1;
@@ -267,7 +285,7 @@ fn write_row(
     split: &str,
     g: &Group,
     n_dof: usize,
-    time_per_grasp: Option<f64>,
+    (per_proposal, per_accepted): (Option<f64>, Option<f64>),
 ) -> std::io::Result<()> {
     let mean = |v: f64, digits: usize| {
         if g.used > 0 {
@@ -283,7 +301,7 @@ fn write_row(
     };
     writeln!(
         out,
-        "{:<12} {:<17} {:>8} {:>8} {:>8} {:>8} {:>8} {:>10} {:>8}",
+        "{:<12} {:<17} {:>8} {:>8} {:>8} {:>8} {:>8} {:>10} {:>10} {:>8}",
         source,
         split,
         g.grasps,
@@ -299,7 +317,8 @@ fn write_row(
         } else {
             "-".into()
         },
-        time_per_grasp.map_or("-".into(), |t| format!("{t:.3}")),
+        per_proposal.map_or("-".into(), |t| format!("{t:.3}")),
+        per_accepted.map_or("-".into(), |t| format!("{t:.3}")),
         if g.attempts > 0 {
             format!("{:.1}%", 100.0 * g.successes as f64 / g.attempts as f64)
         } else {

@@ -11,7 +11,7 @@ mod diversity;
 mod q1;
 mod stages;
 
-pub use contacts::{GraspGeometry, grasp_geometry};
+pub use contacts::{GraspGeometry, LinkContact, grasp_geometry};
 pub use diversity::joint_diversity_deg;
 pub use q1::{Contact, contact_wrenches, q1, try_q1};
-pub use stages::{MetricsParams, MetricsStage, grasp_q1, register};
+pub use stages::{GraspMetrics, MetricsParams, MetricsStage, grasp_metrics, register};

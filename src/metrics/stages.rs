@@ -6,7 +6,9 @@
 use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
 
-use arrow::array::{Array, ArrayRef, BooleanArray, Float32Array, StringArray, UInt64Array};
+use arrow::array::{
+    Array, ArrayRef, BooleanArray, Float32Array, Int32Array, StringArray, UInt64Array,
+};
 use arrow::record_batch::RecordBatch;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -20,8 +22,8 @@ use crate::pipeline::{
     InputSlot, OutputDecl, ParamError, Registry, ShardContext, Stage, StageError, column,
 };
 use crate::scene::{
-    DEFAULT_CONTACTS_PER_LINK, HandSetup, Scene, decode_grasp_states, hand_files, placement_scene,
-    synthesis_hand,
+    DEFAULT_CONTACTS_PER_LINK, HandSetup, Scene, Within, decode_grasp_states, hand_files,
+    placement_scene, synthesis_hand,
 };
 use crate::store::{SchemaSet, int32_vector_column, vector_column};
 
@@ -53,6 +55,9 @@ pub struct MetricsParams {
     pub min_contacts: usize,
     /// The `source` column (default: the name of the grasps table, e.g. filtered).
     pub source: Option<String>,
+    /// Also compute `q1_all`, Q1 with every hand point within the threshold as a contact
+    /// (the all-points convention; slower than the per-link Q1).
+    pub all_points_q1: bool,
 }
 
 impl Default for MetricsParams {
@@ -66,35 +71,46 @@ impl Default for MetricsParams {
             object_points: 1024,
             min_contacts: 2,
             source: None,
+            all_points_q1: true,
         }
     }
 }
 
 impl MetricsParams {
-    fn hand_setup(&self) -> Result<Arc<HandSetup>, HandError> {
+    /// The prepared hand, shared with synthesis when the point counts agree.
+    pub fn hand_setup(&self) -> Result<Arc<HandSetup>, HandError> {
         // The metrics use no contact candidates; the shared default lets synthesis and the
         // metrics share one prepared hand when their point counts agree.
         HandSetup::shared(&self.hand, self.pen_points, DEFAULT_CONTACTS_PER_LINK)
     }
 }
 
-/// One computed row.
-struct MetricRow {
-    /// `None` when the hull of an object's wrenches failed numerically.
-    q1: Option<f64>,
+/// The metrics of one grasp.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GraspMetrics {
+    /// Q1, one contact per link, smallest over objects; `None` when an object's hull failed
+    /// numerically.
+    pub q1: Option<f64>,
     /// Which object's hull failed (empty when none did).
-    q1_failure: String,
-    q1_objects: [f64; MAX_OBJECTS],
-    pen_mm: f64,
-    contacts: [i32; MAX_OBJECTS],
-    ratio: f64,
+    pub q1_failure: String,
+    /// All-points Q1 (`None` when not asked for or a hull failed).
+    pub q1_all: Option<f64>,
+    /// Q1 per object slot (NaN where the hull failed).
+    pub q1_objects: [f64; MAX_OBJECTS],
+    /// Deepest penetration, both directions (mm).
+    pub pen_mm: f64,
+    /// Links touching each object slot.
+    pub contacts: [i32; MAX_OBJECTS],
+    /// Fraction of the objects touched by at least `min_contacts` links.
+    pub ratio: f64,
 }
 
 impl Stage for MetricsStage {
     type Params = MetricsParams;
     const KIND: &'static str = "metrics";
     // 2: accepted is null (unknown) for grasps without a filter verdict, not true.
-    const CODE_VERSION: u32 = 2;
+    // 3: q1_all (all-points convention) and the grasp_contacts table.
+    const CODE_VERSION: u32 = 3;
     const ABOUT: &'static str =
         "grasp metrics: Q1 (Ferrari-Canny), penetration depth, contacts per object";
 
@@ -119,7 +135,10 @@ impl Stage for MetricsStage {
     }
 
     fn outputs(&self, _: &MetricsParams) -> Vec<OutputDecl> {
-        vec![OutputDecl::new("metrics", "metrics")]
+        vec![
+            OutputDecl::new("metrics", "metrics"),
+            OutputDecl::new("grasp_contacts", "grasp_contacts"),
+        ]
     }
 
     fn check(&self, p: &MetricsParams) -> Result<(), ParamError> {
@@ -185,47 +204,33 @@ impl Stage for MetricsStage {
             }
         }
         let threshold = p.contact_threshold_mm / 1000.0;
-        let schema = SchemaSet::builtin()
-            .get("metrics")
-            .expect("shipped schema")
-            .arrow_schema(&BTreeMap::new());
+        let within = if p.all_points_q1 {
+            Within::All
+        } else {
+            Within::NearestPerLink
+        };
+        let set = SchemaSet::builtin();
+        let schema = |name: &str| {
+            Arc::new(
+                set.get(name)
+                    .expect("shipped schema")
+                    .arrow_schema(&BTreeMap::new()),
+            )
+        };
         for b in &batches {
             let n = b.num_rows();
             let pids = column::<UInt64Array>(b, "placement_id")?;
             let states = decode_grasp_states(b, &hand.model)?;
-            let rows: Vec<MetricRow> = (0..n)
+            let (rows, geometry): (Vec<GraspMetrics>, Vec<GraspGeometry>) = (0..n)
                 .into_par_iter()
                 .map(|i| {
                     let scene = &scenes[&pids.value(i)];
                     let mut ws = hand.model.workspace();
                     hand.model.forward(&states[i], &mut ws);
-                    let g = grasp_geometry(&hand, scene, &ws, threshold);
-                    let mut q1_objects = [0.0; MAX_OBJECTS];
-                    let mut contacts = [0i32; MAX_OBJECTS];
-                    let mut held = 0;
-                    let mut failed = Vec::new();
-                    let q1s = object_q1s(&g, scene, p.mu, p.cone_edges);
-                    for (j, q) in q1s.into_iter().enumerate() {
-                        q1_objects[j] = q.unwrap_or_else(|e| {
-                            failed.push(format!("object {j}: {e}"));
-                            f64::NAN
-                        });
-                        contacts[j] = g.contacts[j].len() as i32;
-                        if g.contacts[j].len() >= p.min_contacts {
-                            held += 1;
-                        }
-                    }
-                    let k = scene.bodies.len();
-                    MetricRow {
-                        q1: failed.is_empty().then(|| grasp_min(&q1_objects[..k])),
-                        q1_failure: failed.join("; "),
-                        q1_objects,
-                        pen_mm: g.pen * 1000.0,
-                        contacts,
-                        ratio: held as f64 / k.max(1) as f64,
-                    }
+                    let g = grasp_geometry(&hand, scene, &ws, threshold, within);
+                    (metrics_of(&g, scene, p), g)
                 })
-                .collect();
+                .unzip();
             // The filter's verdict when the input has one; unknown (null) otherwise.
             let accepted: Vec<Option<bool>> = match b
                 .column_by_name("accepted")
@@ -239,6 +244,13 @@ impl Stage for MetricsStage {
                     .cloned()
                     .ok_or_else(|| StageError::column("grasps", name, "its schema's type"))
             };
+            let optional = |f: fn(&GraspMetrics) -> Option<f64>| -> ArrayRef {
+                Arc::new(Float32Array::from(
+                    rows.iter()
+                        .map(|r| f(r).map(|v| v as f32))
+                        .collect::<Vec<_>>(),
+                ))
+            };
             let columns: Vec<ArrayRef> = vec![
                 pass("grasp_id")?,
                 pass("placement_id")?,
@@ -247,11 +259,8 @@ impl Stage for MetricsStage {
                 pass("split")?,
                 Arc::new(StringArray::from(vec![source.as_str(); n])),
                 Arc::new(BooleanArray::from(accepted)),
-                Arc::new(Float32Array::from(
-                    rows.iter()
-                        .map(|r| r.q1.map(|v| v as f32))
-                        .collect::<Vec<_>>(),
-                )),
+                optional(|r| r.q1),
+                optional(|r| r.q1_all),
                 Arc::new(vector_column(
                     rows.iter()
                         .flat_map(|r| r.q1_objects.map(|v| v as f32))
@@ -274,31 +283,118 @@ impl Stage for MetricsStage {
                         .collect::<Vec<_>>(),
                 )),
             ];
-            let batch = RecordBatch::try_new(Arc::new(schema.clone()), columns)
+            let batch = RecordBatch::try_new(schema("metrics"), columns)
                 .map_err(StageError::batch("metrics"))?;
             ctx.write("metrics", &batch)?;
+            let contacts = contact_rows(b, &pids, &geometry, &scenes, &hand)?;
+            let batch = RecordBatch::try_new(schema("grasp_contacts"), contacts)
+                .map_err(StageError::batch("grasp_contacts"))?;
+            ctx.write("grasp_contacts", &batch)?;
         }
         Ok(())
     }
 }
 
-/// Q1 of a grasp from its state (for benchmarks and tools).
-pub fn grasp_q1(
+/// The metrics of one grasp from its geometry.
+fn metrics_of(g: &GraspGeometry, scene: &Scene, p: &MetricsParams) -> GraspMetrics {
+    let k = scene.bodies.len();
+    let mut q1_objects = [0.0; MAX_OBJECTS];
+    let mut contacts = [0i32; MAX_OBJECTS];
+    let mut held = 0;
+    let mut failed = Vec::new();
+    for (j, q) in object_q1s(g, scene, p.mu, p.cone_edges)
+        .into_iter()
+        .enumerate()
+    {
+        q1_objects[j] = q.unwrap_or_else(|e| {
+            failed.push(format!("object {j}: {e}"));
+            f64::NAN
+        });
+        contacts[j] = g.links[j].len() as i32;
+        if g.links[j].len() >= p.min_contacts {
+            held += 1;
+        }
+    }
+    let q1_all = if p.all_points_q1 {
+        scene
+            .bodies
+            .iter()
+            .zip(&g.all_points)
+            .map(|(b, c)| try_q1(c, &b.centre, b.radius, p.mu, p.cone_edges).ok())
+            .collect::<Option<Vec<f64>>>()
+            .map(|q| grasp_min(&q))
+    } else {
+        None
+    };
+    GraspMetrics {
+        q1: failed.is_empty().then(|| grasp_min(&q1_objects[..k])),
+        q1_failure: failed.join("; "),
+        q1_all,
+        q1_objects,
+        pen_mm: g.pen * 1000.0,
+        contacts,
+        ratio: held as f64 / k.max(1) as f64,
+    }
+}
+
+/// The `grasp_contacts` columns of one batch: one row per grasp, object and touching link.
+fn contact_rows(
+    b: &RecordBatch,
+    pids: &UInt64Array,
+    geometry: &[GraspGeometry],
+    scenes: &HashMap<u64, Scene>,
+    hand: &HandSetup,
+) -> Result<Vec<ArrayRef>, StageError> {
+    let gids = column::<UInt64Array>(b, "grasp_id")?;
+    let (mut gid, mut pid, mut object, mut link) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut pos, mut normal, mut dist, mut centre, mut radius) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for (i, g) in geometry.iter().enumerate() {
+        let scene = &scenes[&pids.value(i)];
+        for (j, (cs, body)) in g.links.iter().zip(&scene.bodies).enumerate() {
+            for c in cs {
+                gid.push(gids.value(i));
+                pid.push(pids.value(i));
+                object.push(j as i32);
+                link.push(hand.model.links[c.link].name.as_str());
+                pos.extend(c.contact.pos.iter().map(|&v| v as f32));
+                normal.extend(c.contact.normal.iter().map(|&v| v as f32));
+                dist.push((c.distance * 1000.0) as f32);
+                centre.extend(body.centre.iter().map(|&v| v as f32));
+                radius.push(body.radius as f32);
+            }
+        }
+    }
+    Ok(vec![
+        Arc::new(UInt64Array::from(gid)),
+        Arc::new(UInt64Array::from(pid)),
+        Arc::new(Int32Array::from(object)),
+        Arc::new(StringArray::from(link)),
+        Arc::new(vector_column(pos, 3)),
+        Arc::new(vector_column(normal, 3)),
+        Arc::new(Float32Array::from(dist)),
+        Arc::new(vector_column(centre, 3)),
+        Arc::new(Float32Array::from(radius)),
+    ])
+}
+
+/// The metrics of a grasp from its state, as the `metrics` stage computes them (for
+/// benchmarks and tools).
+pub fn grasp_metrics(
     hand: &HandSetup,
     scene: &Scene,
     state: &[f64],
-    mu: f64,
-    edges: usize,
-    threshold: f64,
-) -> (f64, f64) {
+    p: &MetricsParams,
+) -> GraspMetrics {
     let mut ws = hand.model.workspace();
     hand.model.forward(state, &mut ws);
-    let g = grasp_geometry(hand, scene, &ws, threshold);
-    let q1s: Vec<f64> = object_q1s(&g, scene, mu, edges)
-        .into_iter()
-        .map(|q| q.unwrap_or(0.0))
-        .collect();
-    (grasp_min(&q1s), g.pen)
+    let within = if p.all_points_q1 {
+        Within::All
+    } else {
+        Within::NearestPerLink
+    };
+    let g = grasp_geometry(hand, scene, &ws, p.contact_threshold_mm / 1000.0, within);
+    metrics_of(&g, scene, p)
 }
 
 /// Q1 of each object of the scene from the grasp's contacts on it.
@@ -312,7 +408,7 @@ fn object_q1s(
         .bodies
         .iter()
         .enumerate()
-        .map(|(j, b)| try_q1(&g.contacts[j], &b.centre, b.radius, mu, edges))
+        .map(|(j, b)| try_q1(&g.contacts(j), &b.centre, b.radius, mu, edges))
         .collect()
 }
 

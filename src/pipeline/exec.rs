@@ -124,6 +124,10 @@ struct Fragment {
     shard_key: String,
     files: Vec<FragmentFile>,
     ms: u64,
+    /// CPU time (user + system) of the process while it computed this shard, when the
+    /// shard had the process to itself (`run-shard`); `None` when shards shared a process.
+    #[serde(default)]
+    cpu_ms: Option<u64>,
     pid: u32,
     finished: String,
 }
@@ -337,7 +341,7 @@ pub fn run_shard(
         return Ok((path, true));
     }
     let cancel = AtomicBool::new(false);
-    work.run_one(shard, observer, &cancel)
+    work.run_one(shard, observer, &cancel, true)
         .map_err(|e| RunError::StageFailed {
             stage: st.id.clone(),
             shard,
@@ -540,13 +544,16 @@ impl<'a> StageRun<'a> {
     }
 
     /// Computes one shard and leaves its files and fragment in staging.
+    /// `alone`: the shard has the process to itself, so the process's CPU time is its own.
     fn run_one(
         &self,
         shard: u32,
         observer: &dyn Observer,
         cancel: &AtomicBool,
+        alone: bool,
     ) -> Result<Fragment, StageError> {
         let started = Instant::now();
+        let cpu_before = process_cpu_ms();
         let targets = self.targets(shard);
         let ctx = ShardContext::new(
             &self.stage.id,
@@ -606,6 +613,7 @@ impl<'a> StageRun<'a> {
                 })
                 .collect(),
             ms: started.elapsed().as_millis() as u64,
+            cpu_ms: alone.then(|| process_cpu_ms().saturating_sub(cpu_before)),
             pid: std::process::id(),
             finished: now_rfc3339(),
         };
@@ -641,6 +649,11 @@ impl<'a> StageRun<'a> {
         let n = self.key.shards;
         let mut fragments: Vec<Option<Fragment>> = (0..n).map(|i| self.cached(i)).collect();
         let cached = fragments.iter().filter(|f| f.is_some()).count() as u32;
+        // CPU time: the shards computed here share this process, whose CPU time over the
+        // compute phase is theirs (stages run one at a time); shards from other processes
+        // bring their own figure, when they recorded one.
+        let cached_cpu: Option<u64> = fragments.iter().flatten().map(|f| f.cpu_ms).sum();
+        let cpu_before = process_cpu_ms();
         observer.event(&Event::StageStart {
             stage: self.stage.id.clone(),
             kind: self.stage.kind.clone(),
@@ -656,7 +669,7 @@ impl<'a> StageRun<'a> {
             let results: Vec<(u32, Result<Fragment, StageError>)> = pool.install(|| {
                 todo.par_iter()
                     .with_max_len(1)
-                    .map(|&i| (i, self.run_one(i, observer, cancel)))
+                    .map(|&i| (i, self.run_one(i, observer, cancel, false)))
                     .collect()
             });
             let mut failures: Vec<(u32, StageError)> = Vec::new();
@@ -685,6 +698,7 @@ impl<'a> StageRun<'a> {
             .into_iter()
             .map(|f| f.expect("all shards done"))
             .collect();
+        let cpu_ms = cached_cpu.map(|c| c + process_cpu_ms().saturating_sub(cpu_before));
 
         let mut tables = Vec::new();
         let mut total_rows = 0;
@@ -739,6 +753,8 @@ impl<'a> StageRun<'a> {
             committed_in: 0,
             run_id: self.run_id.map(str::to_string),
             shard_wall_ms: fragments.iter().map(|f| f.ms).sum(),
+            cpu_ms,
+            elapsed_ms: Some(started.elapsed().as_millis() as u64),
         };
         let snap = self
             .dataset
@@ -753,6 +769,17 @@ impl<'a> StageRun<'a> {
         });
         Ok(snap)
     }
+}
+
+/// CPU time (user + system) this process has used so far, in milliseconds.
+fn process_cpu_ms() -> u64 {
+    // SAFETY: getrusage only writes the struct it is given.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } != 0 {
+        return 0;
+    }
+    let ms = |t: libc::timeval| t.tv_sec as u64 * 1000 + t.tv_usec as u64 / 1000;
+    ms(usage.ru_utime) + ms(usage.ru_stime)
 }
 
 /// Path helper for tests and tools: where the fragment of a shard lives.

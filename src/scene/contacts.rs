@@ -28,20 +28,35 @@ pub struct NearestPoints {
     pub per_link: Vec<Option<LinkNearest>>,
     /// Deepest penetration of any point into the object (m, zero when none).
     pub deepest: f64,
+    /// Every point within the threshold, in point order (only when asked for with
+    /// [`Within::All`]; empty otherwise).
+    pub all: Vec<LinkNearest>,
+}
+
+/// Which points within the threshold [`nearest_per_link`] returns besides each link's nearest.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Within {
+    /// Only the nearest point of each link.
+    NearestPerLink,
+    /// Also every point within the threshold (`NearestPoints::all`).
+    All,
 }
 
 /// For the points of `points` posed at `world` (one world position per point), the nearest
-/// point of each of `n_links` links within `threshold` of `body`.
+/// point of each of `n_links` links within `threshold` of `body` (and, with
+/// [`Within::All`], every point within it).
 pub fn nearest_per_link(
     points: &PointSet,
     world: &[[f64; 3]],
     body: &PlacedBody,
     threshold: f64,
     n_links: usize,
+    within: Within,
 ) -> NearestPoints {
     let mut out = NearestPoints {
         per_link: vec![None; n_links],
         deepest: 0.0,
+        all: Vec::new(),
     };
     for (i, x) in world.iter().enumerate() {
         let xw = Vector3::from(*x);
@@ -54,12 +69,16 @@ pub fn nearest_per_link(
         }
         if d < threshold {
             let l = points.link[i];
+            let near = LinkNearest {
+                distance: d,
+                index: i,
+                gradient: g,
+            };
             if out.per_link[l].is_none_or(|b| d < b.distance) {
-                out.per_link[l] = Some(LinkNearest {
-                    distance: d,
-                    index: i,
-                    gradient: g,
-                });
+                out.per_link[l] = Some(near);
+            }
+            if within == Within::All {
+                out.all.push(near);
             }
         }
     }

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use super::rollout::{Protocol, Scripted, Start};
 use crate::hand::{HandModel, PointSet, rot6d_to_matrix};
-use crate::scene::{HandSetup, Scene, nearest_per_link};
+use crate::scene::{HandSetup, Scene, Within, nearest_per_link};
 use crate::synth::{EnergyOptions, Evaluator, Weights};
 
 /// Planning settings.
@@ -155,7 +155,14 @@ pub fn plan(
     let mut pts = Vec::new();
     let mut dirs = Vec::new();
     for b in &scene.bodies {
-        let near = nearest_per_link(&syn.pen_points, &world, b, threshold, m.links.len());
+        let near = nearest_per_link(
+            &syn.pen_points,
+            &world,
+            b,
+            threshold,
+            m.links.len(),
+            Within::NearestPerLink,
+        );
         for (l, v) in near.per_link.into_iter().enumerate() {
             if let Some(p) = v {
                 let local = Vector3::from(syn.pen_points.local[p.index]);

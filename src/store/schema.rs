@@ -332,6 +332,10 @@ const EMBEDDED: &[(&str, &str)] = &[
         "filtered_grasps",
         include_str!("../../schemas/filtered_grasps.toml"),
     ),
+    (
+        "grasp_contacts",
+        include_str!("../../schemas/grasp_contacts.toml"),
+    ),
     ("grasps", include_str!("../../schemas/grasps.toml")),
     ("metrics", include_str!("../../schemas/metrics.toml")),
     (

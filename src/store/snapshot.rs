@@ -104,6 +104,13 @@ pub struct StageRecord {
     /// when shards ran in parallel. Snapshots written before the rename call it `cpu_ms`.
     #[serde(default, alias = "cpu_ms")]
     pub shard_wall_ms: u64,
+    /// Process CPU time (user + system) spent computing its shards (ms), measured with
+    /// getrusage; `None` when some shard came from a process that did not record it.
+    #[serde(default, rename = "process_cpu_ms")]
+    pub cpu_ms: Option<u64>,
+    /// Elapsed time of the run that committed it, from its start to the commit (ms).
+    #[serde(default)]
+    pub elapsed_ms: Option<u64>,
 }
 
 /// An input table as a stage saw it.

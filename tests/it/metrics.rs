@@ -11,7 +11,7 @@ use multigrasp::object::{CompileOptions, ObjectDef, ObjectSplit, ShapeSpec};
 use multigrasp::pipeline::{
     InputSlot, OutputDecl, ParamError, RunOptions, ShardContext, Stage, StageError,
 };
-use multigrasp::scene::{HandSetup, PlacedBody, Scene};
+use multigrasp::scene::{HandSetup, PlacedBody, Scene, Within};
 use multigrasp::store::Dataset;
 use nalgebra::{UnitQuaternion, Vector3};
 
@@ -185,6 +185,39 @@ for pts in sets:
 print(json.dumps(out))
 "#;
 
+/// Four contacts on a sphere's equator (at +-x and +-y, normals through the centre) with
+/// 4-edge pyramids. The q1 module's tangent bases give each contact the friction edges
+/// +-mu along the two axes tangent to it (y and z at +-x, x and z at +-y). Normal forces
+/// pass through the centre, so each edge's wrench is [n + mu t, mu (a x t)] with arm
+/// a = -n (radius-normalised). Take the pure-torque direction v = (0, 0, 0, 1, 1, 1)/sqrt(3):
+/// v . w = mu (a x t) . (1, 1, 1)/sqrt(3), and a x t is a unit axis for every edge, so every
+/// contact's best edge reaches exactly mu/sqrt(3): the hull has a supporting facet at that
+/// distance, Q1 <= mu/sqrt(3). No direction does better (over pure torques the support is
+/// mu |v_t|_inf >= mu/sqrt(3); scipy's qhull agrees that mixed directions are no lower), so
+/// Q1 = mu/sqrt(3): 0.288675 for mu = 0.5.
+#[test]
+fn q1_of_four_equatorial_contacts_is_mu_over_sqrt_3() {
+    let r = 0.03;
+    let c = Vector3::zeros();
+    let four = sphere_contacts(
+        &[Vector3::x(), -Vector3::x(), Vector3::y(), -Vector3::y()],
+        r,
+    );
+    for mu in [0.2, 0.5, 0.8] {
+        let q = q1(&four, &c, r, mu, 4);
+        let expected = mu / 3f64.sqrt();
+        assert!(
+            (q - expected).abs() < 1e-9,
+            "mu {mu}: Q1 {q}, derived {expected}"
+        );
+    }
+    // Finer pyramids approach the friction cone from inside: never above the 4-edge
+    // pyramid's circumscribing cone, and growing towards it with the edge count.
+    let q8 = q1(&four, &c, r, 0.5, 8);
+    let q64 = q1(&four, &c, r, 0.5, 64);
+    assert!(q8 > 0.2887 && q64 > q8, "{q8} {q64}");
+}
+
 #[test]
 fn q1_agrees_with_qhull_within_1e_6() {
     let r = 0.04;
@@ -292,13 +325,15 @@ fn pn_of_a_hand_pressed_into_a_box_is_the_depth() {
         state[3..9].copy_from_slice(&multigrasp::hand::matrix_to_rot6d(&rot));
         let mut ws = hand.model.workspace();
         hand.model.forward(&state, &mut ws);
-        let g = grasp_geometry(&hand, &scene, &ws, 0.005);
+        let g = grasp_geometry(&hand, &scene, &ws, 0.005, Within::All);
         assert!(
             (g.pen - depth).abs() < 0.0001,
             "depth {depth}: PN {:.4} mm",
             g.pen * 1000.0
         );
-        assert!(!g.contacts[0].is_empty());
+        assert!(!g.links[0].is_empty());
+        // Every link's nearest point is one of the points within the threshold.
+        assert!(g.all_points[0].len() >= g.links[0].len());
     }
 }
 
@@ -380,7 +415,8 @@ fn a_metric_change_recomputes_the_metrics_table_only() {
         text.contains("Q1")
             && text.contains("PN mm")
             && text.contains("Div deg")
-            && text.contains("time s/g"),
+            && text.contains("CPU s/prop")
+            && text.contains("CPU s/acc"),
         "{text}"
     );
     let row = text
@@ -445,7 +481,7 @@ fn a_sweep_of_two_synthesize_stages_keeps_ids_and_report_rows_apart() {
          params = {{ proposals = 3, steps = 30, mala_steps = 10 }}\noutputs = {{ grasps = \"grasps_b\" }}\n\n\
          [[stage]]\nid = \"metrics_a\"\nkind = \"metrics\"\ninputs = {{ grasps = \"synth_a\", placements = \"placements\", objects = \"objects\" }}\n\n\
          [[stage]]\nid = \"metrics_b\"\nkind = \"metrics\"\ninputs = {{ grasps = \"synth_b\", placements = \"placements\", objects = \"objects\" }}\n\
-         outputs = {{ metrics = \"metrics_b\" }}\n\n\
+         outputs = {{ metrics = \"metrics_b\", grasp_contacts = \"grasp_contacts_b\" }}\n\n\
          [[stage]]\nid = \"roll_a\"\nkind = \"rollout\"\ninputs = {{ grasps = \"synth_a\", placements = \"placements\", objects = \"objects\" }}\n\
          params = {{ attempts = 1, max_grasps = 2 }}\n",
         header("sweep", &ds, 4)
@@ -475,6 +511,70 @@ fn a_sweep_of_two_synthesize_stages_keeps_ids_and_report_rows_apart() {
     };
     let (a, b) = (row("grasps*"), row("grasps_b*"));
     assert_eq!((a[2].as_str(), b[2].as_str()), ("3", "3"), "{text}");
-    assert!(a[8].ends_with('%'), "synth_a has rollouts: {text}");
-    assert_eq!(b[8], "-", "synth_b has none of its own: {text}");
+    assert!(a[9].ends_with('%'), "synth_a has rollouts: {text}");
+    assert_eq!(b[9], "-", "synth_b has none of its own: {text}");
+}
+
+/// Recomputes each object's Q1 from the `grasp_contacts` rows with scipy's qhull, as a
+/// user with their own tool would, and compares with the metrics table's `q1_objects`.
+const RECOMPUTE_Q1: &str = r#"
+import json, sys, glob
+import numpy as np, polars as pl
+from scipy.spatial import ConvexHull
+ds, mu, edges = sys.argv[1], float(sys.argv[2]), int(sys.argv[3])
+contacts = pl.read_parquet(glob.glob(ds + "/grasp_contacts/*.parquet"))
+metrics = pl.read_parquet(glob.glob(ds + "/metrics/*.parquet"))
+worst, compared, miscounted, positive = 0.0, 0, 0, 0
+for (gid, obj), rows in contacts.group_by(["grasp_id", "object"]):
+    m = metrics.filter(pl.col("grasp_id") == gid)
+    miscounted += int(m["contacts_objects"][0][obj] != len(rows))
+    w = []
+    for p, n, c, r in zip(rows["position"], rows["normal"], rows["centre"], rows["radius_m"]):
+        p, n, c = np.array(p, float), np.array(n, float), np.array(c, float)
+        ni = -n / np.linalg.norm(n)
+        h = np.array([1.0, 0, 0]) if abs(ni[0]) < 0.9 else np.array([0, 1.0, 0])
+        t1 = h - ni * ni.dot(h); t1 /= np.linalg.norm(t1); t2 = np.cross(ni, t1)
+        for k in range(edges):
+            a = 2 * np.pi * k / edges
+            f = ni + mu * (np.cos(a) * t1 + np.sin(a) * t2)
+            w.append(np.r_[f, np.cross((p - c) / r, f)])
+    try:
+        q = max(0.0, -ConvexHull(np.array(w)).equations[:, -1].max())
+    except Exception:
+        q = 0.0  # fewer than 7 affinely independent wrenches: no 6-D interior
+    stored = m["q1_objects"][0][obj]
+    worst = max(worst, abs(q - stored)); compared += 1; positive += int(q > 0)
+print(json.dumps({"compared": compared, "worst": worst, "miscounted": miscounted, "positive": positive}))
+"#;
+
+#[test]
+fn grasp_contacts_let_scipy_recompute_q1_and_all_points_q1_is_never_lower() {
+    let s = Scratch::new("metricscontacts");
+    let ds = s.join("ds");
+    let file = write_pipeline(&s.path, "m", &metrics_pipeline(&ds, 0.5));
+    let p = load(&file, &multigrasp::stages::builtin());
+    run_in_process(&p, &RunOptions::default());
+    let d = Dataset::open(&ds).unwrap();
+    assert!(query_count(&d, "SELECT count(*) AS n FROM grasp_contacts") > 0);
+    // More contacts can only enlarge the wrench hull: q1_all >= q1 (float32 rounding aside).
+    let lower = query_count(
+        &d,
+        "SELECT count(*) AS n FROM metrics WHERE q1_all IS NULL OR q1_all < q1 - 0.000001",
+    );
+    assert_eq!(lower, 0);
+    let python = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
+    let out = Command::new(&python)
+        .args(["-c", RECOMPUTE_Q1, ds.to_str().unwrap(), "0.5", "8"])
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run {python}: {e}"));
+    assert!(out.status.success(), "{}", stderr(&out));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(
+        v["positive"].as_u64().unwrap() > 0,
+        "some Q1 above zero: {v}"
+    );
+    // One row per touching link: as many per grasp and object as contacts_objects says.
+    assert_eq!(v["miscounted"], 0, "{v}");
+    // Positions and normals are stored as float32: agreement to 1e-4.
+    assert!(v["worst"].as_f64().unwrap() < 1e-4, "{v}");
 }

@@ -321,5 +321,5 @@ fn the_rollout_stage_writes_the_same_table_for_the_same_seed() {
         .unwrap_or_else(|| panic!("{text}"));
     let cols: Vec<&str> = row.split_whitespace().collect();
     assert_eq!(cols[2], "4", "{row}");
-    assert_eq!(cols[8], format!("{:.1}%", 100.0 * rate), "{row}");
+    assert_eq!(cols[9], format!("{:.1}%", 100.0 * rate), "{row}");
 }
