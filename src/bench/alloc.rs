@@ -1,6 +1,7 @@
 //! A global allocator that counts allocations per thread, so benchmarks can report that a
-//! hot loop allocates nothing. The `multigrasp` binary installs it; a thread-local counter
-//! costs a few nanoseconds per allocation and nothing otherwise.
+//! hot loop allocates nothing. The test harness and the `multigrasp-counting` binary install
+//! it (the `multigrasp` binary does not); a thread-local counter costs a few nanoseconds per
+//! allocation.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;

@@ -1,10 +1,14 @@
 //! `multigrasp bench defaults`: the synthesis defaults against their alternatives, on the
 //! same proposals (same scenes, same seeds, same start poses).
 //!
+//! Synthesis draws the same random numbers in every variant, so the start poses are equal
+//! and the runs differ only by the settings.
+//!
 //! Variants: `default` (today's `SynthParams::default()`), `noise` (the Langevin noise
 //! flipped: 0.5 step sizes when the default is 0, 0 otherwise), `torque` (the force-closure
 //! torque convention flipped) and `previous` (the defaults before the fidelity issue: noise 0,
-//! torques in metres, force-closure weight 1). Each runs `--size` proposals (default 256: the
+//! torques in metres, force-closure weight 1, penetration weight 100, contacts re-chosen every
+//! 500 steps). Each runs `--size` proposals (default 256: the
 //! eight pairs of `bench synth`, 32 each) through the full schedule, is judged by the default
 //! filter, and its accepted grasps are measured as the `metrics` stage does (default
 //! parameters): yield, mean Q1 (one contact per link) and its share of zeros, mean all-points
@@ -36,8 +40,10 @@ fn variants() -> Vec<(&'static str, SynthParams)> {
     let mut previous = default.clone();
     previous.schedule.noise = 0.0;
     previous.fc_normalize_torque = false;
+    previous.schedule.select_every = 500;
     previous.weights = Weights {
         fc: 1.0,
+        pen: 100.0,
         ..default.weights
     };
     vec![

@@ -84,13 +84,18 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         Figure::new("kinematics", "dofs", m.dofs.len() as f64, "dofs"),
         Figure::new("kinematics", "threads", 1.0, "threads"),
     ];
-    if let Some(a) = allocs {
-        figures.push(Figure::new(
+    match allocs {
+        Some(a) => figures.push(Figure::new(
             "kinematics",
             "allocations_per_evaluation",
             a,
             "allocations",
-        ));
+        )),
+        None if opts.verbose => eprintln!(
+            "allocations are not counted by this binary: `multigrasp-counting bench kinematics` \
+             counts them"
+        ),
+        None => {}
     }
     Ok(figures)
 }

@@ -1,19 +1,102 @@
-//! `multigrasp bench metrics`: Q1 of two-object grasps with 4 contacts per object and 8-edge
-//! friction pyramids (64 wrenches per grasp, two 6-D hulls), on one thread. Contacts are
-//! surface samples of the cube and the cylinder chosen in opposing pairs (so that most
-//! sets are in force closure and the hull search runs to its end).
+//! `multigrasp bench metrics`, on one thread:
+//!
+//! - the metrics stage's per-grasp work (forward kinematics, contacts, penetration in both
+//!   directions, Q1; with and without the all-points Q1) on real grasps: 64 proposals
+//!   synthesized with the default schedule on the eight pairs of `bench synth` (on both
+//!   cores, not timed), the accepted ones measured;
+//! - Q1 alone of two-object grasps with 4 contacts per object and 8-edge friction pyramids
+//!   (64 wrenches per grasp, two 6-D hulls). Contacts are surface samples of the cube and the
+//!   cylinder chosen in opposing pairs (so that most sets are in force closure and the hull
+//!   search runs to its end).
 
 use std::path::Path;
+use std::sync::Arc;
 use std::time::Instant;
 
 use nalgebra::Vector3;
+use rayon::prelude::*;
 
+use super::synth::scenes;
 use super::{BenchOptions, Figure, median};
 use crate::math::Rng;
-use crate::metrics::{Contact, q1};
-use crate::object::{CompileOptions, default_objects};
+use crate::metrics::{Contact, MetricsParams, grasp_metrics, q1};
+use crate::object::{CompileOptions, ObjectModel, default_objects};
+use crate::synth::{Measures, SynthParams, Thresholds, synthesize_one};
 
 pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
+    let mut figures = stage_work(opts)?;
+    figures.extend(q1_alone(opts)?);
+    Ok(figures)
+}
+
+/// The metrics stage's per-grasp work on synthesized grasps.
+fn stage_work(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
+    let models: Vec<Arc<ObjectModel>> = default_objects()
+        .iter()
+        .map(|d| {
+            d.compile(Path::new("."), &CompileOptions::default())
+                .map(Arc::new)
+        })
+        .collect::<Result<_, _>>()?;
+    let synth = SynthParams::default();
+    let synth_scenes = scenes(&models, synth.object_points)?;
+    let hand = synth.hand_setup().map_err(|e| anyhow::anyhow!("{e}"))?;
+    if opts.verbose {
+        eprintln!("synthesizing 64 proposals (default schedule, both cores)...");
+    }
+    let grasps: Vec<(usize, Vec<f64>)> = (0..64usize)
+        .into_par_iter()
+        .with_max_len(1)
+        .filter_map(|i| {
+            let s = i % synth_scenes.len();
+            let (p, _) = synthesize_one(&hand, &synth_scenes[s], &synth, 20_000 + i as u64);
+            let m = Measures::of(&p.terms, synth_scenes[s].bodies.len());
+            Thresholds::default()
+                .judge(&m)
+                .is_none()
+                .then_some((s, p.state))
+        })
+        .collect();
+    anyhow::ensure!(!grasps.is_empty(), "no proposal was accepted");
+    let all = MetricsParams::default();
+    let measured = scenes(&models, all.object_points)?;
+    let judge = all.hand_setup().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let per_link = MetricsParams {
+        all_points_q1: false,
+        ..all.clone()
+    };
+    let mut figures = Vec::new();
+    for (name, p) in [("per_link", &per_link), ("with_all_points", &all)] {
+        let mut rates = Vec::new();
+        for _ in 0..opts.runs.max(1) {
+            let t = Instant::now();
+            for (s, state) in &grasps {
+                std::hint::black_box(grasp_metrics(&judge, &measured[*s], state, p));
+            }
+            rates.push(grasps.len() as f64 / t.elapsed().as_secs_f64());
+        }
+        let rate = median(&mut rates);
+        if opts.verbose {
+            eprintln!("stage work, {name}: {rate:.0} grasps/s");
+        }
+        figures.push(Figure::new(
+            "metrics",
+            &format!("stage_grasps_per_s_{name}"),
+            rate,
+            "1/s",
+        ));
+    }
+    figures.push(Figure::new(
+        "metrics",
+        "stage_grasps_measured",
+        grasps.len() as f64,
+        "grasps",
+    ));
+    Ok(figures)
+}
+
+/// Q1 alone on hand-picked contact sets.
+fn q1_alone(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
     let models: Vec<_> = default_objects()
         .into_iter()
         .filter(|d| d.name == "cube" || d.name == "cylinder")

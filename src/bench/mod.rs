@@ -71,7 +71,7 @@ pub const BENCHES: &[(&str, &str)] = &[
     ),
     (
         "metrics",
-        "Q1 of two-object grasps, 4 contacts per object, 8-edge pyramids, one thread",
+        "metrics stage work per synthesized grasp (FK, contacts, PN, Q1); Q1 alone; one thread",
     ),
     (
         "synth",

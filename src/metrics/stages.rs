@@ -142,22 +142,18 @@ impl Stage for MetricsStage {
     }
 
     fn check(&self, p: &MetricsParams) -> Result<(), ParamError> {
-        if !(p.mu.is_finite() && p.mu >= 0.0) {
+        // mu = 0 collapses every friction cone to its normal: the 6-D wrench hull is flat
+        // and Q1 is 0 for every grasp.
+        ParamError::check_above("mu", p.mu, 0.0, 2.0)?;
+        ParamError::check_count("cone_edges", p.cone_edges, 3, 64)?;
+        ParamError::check_above("contact_threshold_mm", p.contact_threshold_mm, 0.0, 50.0)?;
+        ParamError::check_count("pen_points", p.pen_points, 10, 20_000)?;
+        ParamError::check_count("object_points", p.object_points, 1, 4096)?;
+        ParamError::check_count("min_contacts", p.min_contacts, 1, 64)?;
+        if p.source.as_deref().is_some_and(|s| s.trim().is_empty()) {
             return Err(ParamError::new(
-                "mu",
-                format!("must be zero or positive, got {}", p.mu),
-            ));
-        }
-        if !(3..=64).contains(&p.cone_edges) {
-            return Err(ParamError::new("cone_edges", "must be in 3..=64"));
-        }
-        if !(p.contact_threshold_mm.is_finite() && p.contact_threshold_mm > 0.0) {
-            return Err(ParamError::new("contact_threshold_mm", "must be positive"));
-        }
-        if p.pen_points < 10 || p.object_points == 0 {
-            return Err(ParamError::new(
-                "pen_points",
-                "need at least 10 hand and 1 object points",
+                "source",
+                "must not be empty (leave it out for the grasps table's name)",
             ));
         }
         synthesis_hand(&p.hand)

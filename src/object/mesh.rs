@@ -7,7 +7,7 @@
 use std::collections::HashMap;
 use std::path::Path;
 
-use nalgebra::Vector3;
+use nalgebra::{Matrix3, Vector3};
 
 use super::ObjectError;
 
@@ -489,6 +489,20 @@ impl TriMesh {
             c += (a + b + d) * (v / 4.0);
         }
         (vol, c / vol)
+    }
+
+    /// Second moment of the enclosed volume about the origin: the integral of x x^T (m^5),
+    /// summed over the signed tetrahedra (origin, a, b, c) of the faces; a tetrahedron's is
+    /// det(A) A C A^T with A = [a b c] and C = (1 + I)/120 (ones plus identity, over 120).
+    pub fn second_moment(&self) -> Matrix3<f64> {
+        let canonical = (Matrix3::repeat(1.0) + Matrix3::identity()) / 120.0;
+        let mut s = Matrix3::zeros();
+        for f in 0..self.faces.len() {
+            let [a, b, c] = self.tri(f);
+            let m = Matrix3::from_columns(&[a, b, c]);
+            s += m * canonical * m.transpose() * m.determinant();
+        }
+        s
     }
 
     /// Total surface area.

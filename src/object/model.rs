@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use nalgebra::Vector3;
+use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::ObjectError;
@@ -78,6 +78,9 @@ pub struct ObjectModel {
     pub mass: f64,
     /// Centre of mass in the object frame.
     pub centre: Vector3<f64>,
+    /// Inertia tensor about the centre of mass, object frame (kg m^2), of the uniform
+    /// density over the object's volume.
+    pub inertia: Matrix3<f64>,
     /// Largest distance from the centre of mass to the surface.
     pub radius: f64,
     /// BLAKE3 of the mesh file(s), when the shape has meshes.
@@ -119,16 +122,31 @@ impl ObjectDef {
         if self.name.is_empty() {
             return Err(bad("name", "must not be empty".into()));
         }
+        // Combination ids join names with '+': a name with '+' (or spaces, '#') would make
+        // two different combinations read the same.
+        if let Some(c) = self
+            .name
+            .chars()
+            .find(|c| !(c.is_ascii_alphanumeric() || "_-.".contains(*c)))
+        {
+            return Err(bad(
+                "name",
+                format!("{c:?} is not allowed (letters, digits, '_', '-', '.')"),
+            ));
+        }
         if !(self.scale.is_finite() && self.scale > 0.0) {
             return Err(bad(
                 "scale",
                 format!("must be positive, got {}", self.scale),
             ));
         }
-        if !(self.density.is_finite() && self.density > 0.0) {
+        if !(self.density.is_finite() && (10.0..=25_000.0).contains(&self.density)) {
             return Err(bad(
                 "density",
-                format!("must be positive, got {}", self.density),
+                format!(
+                    "must be in [10, 25000] kg/m^3 (foam to tungsten), got {}",
+                    self.density
+                ),
             ));
         }
         validate_shape(&self.shape, "shape", base, &bad)
@@ -150,10 +168,13 @@ impl ObjectDef {
             (ShapeSpec::Mesh { .. }, [(m, _, _)]) => Some(m),
             _ => None,
         };
-        let (volume, centre) = match single_mesh {
+        let (volume, centre, second) = match single_mesh {
             Some(m) => {
                 let (v, c) = m.volume_and_centroid();
-                (v * self.scale.powi(3), c * self.scale)
+                let (v, c) = (v * self.scale.powi(3), c * self.scale);
+                // Second moment about the origin, scaled (length^5), then about the centre.
+                let s = m.second_moment() * self.scale.powi(5) - c * c.transpose() * v;
+                (v, c, s)
             }
             None => integrate(&sdf),
         };
@@ -210,6 +231,7 @@ impl ObjectDef {
             volume,
             mass: volume * self.density,
             centre,
+            inertia: (Matrix3::identity() * second.trace() - second) * self.density,
             radius,
             mesh_hash,
             mesh_report: meshes.first().map(|(_, r, _)| r.clone()),
@@ -354,8 +376,11 @@ fn validate_shape(
             Ok(())
         }
         ShapeSpec::Transform { xyz, rpy, shape } => {
-            if xyz.iter().chain(rpy).any(|v| !v.is_finite()) {
+            if xyz.iter().any(|v| !v.is_finite()) {
                 return Err(bad(&format!("{at}.xyz"), "must be finite numbers".into()));
+            }
+            if rpy.iter().any(|v| !v.is_finite()) {
+                return Err(bad(&format!("{at}.rpy"), "must be finite numbers".into()));
             }
             validate_shape(shape, &format!("{at}.shape"), base, bad)
         }
@@ -436,9 +461,10 @@ fn compile_shape(
     })
 }
 
-/// Volume and centre of mass by integrating the occupancy clamp(1/2 - d/h) over a grid of
-/// cells of size h (anti-aliased, so errors shrink with h squared on smooth surfaces).
-pub fn integrate(sdf: &Sdf) -> (f64, Vector3<f64>) {
+/// Volume, centre of mass and second moment about the centre (the integral of
+/// (x - c)(x - c)^T over the volume) by integrating the occupancy clamp(1/2 - d/h) over a grid
+/// of cells of size h (anti-aliased, so errors shrink with h squared on smooth surfaces).
+pub fn integrate(sdf: &Sdf) -> (f64, Vector3<f64>, Matrix3<f64>) {
     let (lo, hi) = sdf.bounds();
     let n = 96usize;
     let ext = hi - lo;
@@ -450,6 +476,7 @@ pub fn integrate(sdf: &Sdf) -> (f64, Vector3<f64>) {
     ];
     let mut vol = 0.0;
     let mut m1 = Vector3::zeros();
+    let mut m2 = Matrix3::zeros();
     for k in 0..counts[2] {
         for j in 0..counts[1] {
             for i in 0..counts[0] {
@@ -458,18 +485,19 @@ pub fn integrate(sdf: &Sdf) -> (f64, Vector3<f64>) {
                 let occ = (0.5 - sdf.distance(&p) / h).clamp(0.0, 1.0);
                 vol += occ;
                 m1 += p * occ;
+                m2 += p * p.transpose() * occ;
             }
         }
     }
     let cell = h * h * h;
-    (
-        vol * cell,
-        if vol > 0.0 {
-            m1 / vol
-        } else {
-            Vector3::zeros()
-        },
-    )
+    if vol <= 0.0 {
+        return (0.0, Vector3::zeros(), Matrix3::zeros());
+    }
+    let c = m1 / vol;
+    // Each cell's own second moment (h^2/12 per axis) is added to its point mass.
+    let own = Matrix3::identity() * (h * h / 12.0);
+    let second = (m2 / vol - c * c.transpose() + own) * (vol * cell);
+    (vol * cell, c, second)
 }
 
 /// `n` points on the zero level set, spread evenly: candidates drawn in a thin band around

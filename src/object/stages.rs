@@ -181,14 +181,17 @@ impl Stage for ObjectsStage {
     }
 
     fn check(&self, p: &ObjectsParams) -> Result<(), ParamError> {
-        if p.points == 0 {
-            return Err(ParamError::new("points", "must be at least 1"));
-        }
-        if !(8..=512).contains(&p.grid_resolution) {
-            return Err(ParamError::new("grid_resolution", "must be in 8..=512"));
-        }
-        if p.surface_samples < 100 {
-            return Err(ParamError::new("surface_samples", "must be at least 100"));
+        ParamError::check_count("points", p.points, 1, 16_384)?;
+        ParamError::check_count("grid_resolution", p.grid_resolution, 8, 512)?;
+        ParamError::check_count("surface_samples", p.surface_samples, 100, 100_000)?;
+        if p.points > p.surface_samples {
+            return Err(ParamError::new(
+                "points",
+                format!(
+                    "{} points cannot be drawn from {} surface samples",
+                    p.points, p.surface_samples
+                ),
+            ));
         }
         let defs = p.definitions()?;
         // Check every definition now (meshes are loaded and checked), so bad input is
@@ -197,10 +200,10 @@ impl Stage for ObjectsStage {
             let field = format!("objects[{i}] ({})", d.name);
             d.validate(Path::new("."))
                 .map_err(|e| ParamError::new(&field, e.to_string()))?;
-            if !d.mesh_files(Path::new(".")).is_empty() {
-                d.compile(Path::new("."), &p.compile_options())
-                    .map_err(|e| ParamError::new(&field, e.to_string()))?;
-            }
+            // Compiled too (meshes loaded, resting poses found), so that an object that
+            // cannot rest on a table is refused now, not half-way through the stage.
+            d.compile(Path::new("."), &p.compile_options())
+                .map_err(|e| ParamError::new(&field, e.to_string()))?;
         }
         let _ = defs;
         Ok(())
@@ -588,24 +591,50 @@ impl Stage for PlacementsStage {
                 format!("{c:?} must have 1..={MAX_OBJECTS} objects"),
             ));
         }
-        if p.per_combo == 0 {
-            return Err(ParamError::new("per_combo", "must be at least 1"));
-        }
-        if !(p.span.is_finite() && p.span > 0.0) {
+        // Repeated sizes or combinations would give repeated placement ids.
+        let mut sizes = p.sizes.clone();
+        sizes.sort_unstable();
+        if sizes.windows(2).any(|w| w[0] == w[1]) {
             return Err(ParamError::new(
-                "span",
-                format!("must be positive, got {}", p.span),
+                "sizes",
+                format!("{:?} repeats a size", p.sizes),
             ));
         }
-        if !(p.clearance.is_finite() && p.clearance >= 0.0) {
-            return Err(ParamError::new("clearance", "must be zero or positive"));
+        if let Some(combos) = &p.combos {
+            if combos.is_empty() {
+                return Err(ParamError::new(
+                    "combos",
+                    "is empty: give at least one combination (or leave it out for sizes)",
+                ));
+            }
+            let mut seen = std::collections::BTreeSet::new();
+            for c in combos {
+                let mut key = c.clone();
+                key.sort();
+                if !seen.insert(key) {
+                    return Err(ParamError::new(
+                        "combos",
+                        format!("{c:?} is given twice (the order of names does not matter)"),
+                    ));
+                }
+            }
         }
+        if p.max_per_size == Some(0) {
+            return Err(ParamError::new(
+                "max_per_size",
+                "must be at least 1 (leave it out for every combination)",
+            ));
+        }
+        ParamError::check_count("per_combo", p.per_combo, 1, 100_000)?;
+        ParamError::check_above("span", p.span, 0.0, 0.5)?;
+        ParamError::check_closed("clearance", p.clearance, 0.0, 0.05)?;
         if !(0.0..1.0).contains(&p.test_fraction) {
-            return Err(ParamError::new("test_fraction", "must be in [0, 1)"));
+            return Err(ParamError::new(
+                "test_fraction",
+                format!("must be in [0, 1), got {}", p.test_fraction),
+            ));
         }
-        if p.max_attempts == 0 {
-            return Err(ParamError::new("max_attempts", "must be at least 1"));
-        }
+        ParamError::check_count("max_attempts", p.max_attempts, 1, 1_000_000)?;
         Ok(())
     }
 

@@ -74,6 +74,42 @@ impl ParamError {
             message: message.into(),
         }
     }
+
+    /// `v` is finite and in [lo, hi].
+    pub fn check_closed(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), ParamError> {
+        if v.is_finite() && (lo..=hi).contains(&v) {
+            Ok(())
+        } else {
+            Err(ParamError::new(
+                field,
+                format!("must be in [{lo}, {hi}], got {v}"),
+            ))
+        }
+    }
+
+    /// `v` is finite and in (lo, hi]: above `lo`, at most `hi`.
+    pub fn check_above(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), ParamError> {
+        if v.is_finite() && v > lo && v <= hi {
+            Ok(())
+        } else {
+            Err(ParamError::new(
+                field,
+                format!("must be in ({lo}, {hi}], got {v}"),
+            ))
+        }
+    }
+
+    /// A count in lo..=hi.
+    pub fn check_count(field: &str, v: usize, lo: usize, hi: usize) -> Result<(), ParamError> {
+        if (lo..=hi).contains(&v) {
+            Ok(())
+        } else {
+            Err(ParamError::new(
+                field,
+                format!("must be in {lo}..={hi}, got {v}"),
+            ))
+        }
+    }
 }
 
 /// Errors a stage reports while running. Each names the table, column, row or object a

@@ -149,8 +149,20 @@ pub fn scene_xml(
     let _ = writeln!(x, "    </body>");
     for (j, (o, g)) in objects.iter().zip(&geoms).enumerate() {
         let m = &o.model;
-        let r = (0.6 * m.radius).max(0.005);
-        let inertia = 0.4 * m.mass * r * r;
+        // The object's own inertia about its centre of mass (object frame), floored so a
+        // degenerate sliver stays simulable.
+        let mass = m.mass.max(1e-3);
+        let floor = 1e-9;
+        let i = m.inertia * (mass / m.mass.max(1e-12));
+        let inertia = format!(
+            "{} {} {} {} {} {}",
+            i[(0, 0)].max(floor),
+            i[(1, 1)].max(floor),
+            i[(2, 2)].max(floor),
+            i[(0, 1)],
+            i[(0, 2)],
+            i[(1, 2)]
+        );
         let _ = writeln!(
             x,
             "    <body name=\"obj{j}\" pos=\"{}\" quat=\"{}\">",
@@ -160,9 +172,8 @@ pub fn scene_xml(
         let _ = writeln!(x, "      <freejoint name=\"obj{j}_free\"/>");
         let _ = writeln!(
             x,
-            "      <inertial pos=\"{}\" mass=\"{}\" diaginertia=\"{inertia} {inertia} {inertia}\"/>",
+            "      <inertial pos=\"{}\" mass=\"{mass}\" fullinertia=\"{inertia}\"/>",
             v3(&m.centre),
-            m.mass.max(1e-3)
         );
         for line in g {
             let _ = writeln!(x, "      {line}");

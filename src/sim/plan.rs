@@ -206,6 +206,7 @@ pub fn plan(
         .collect();
     let start = Start {
         base: waypoints[0].0,
+        base_rot: [0.0; 3],
         q: waypoints[0].1.clone(),
         objects: Start::poses_of(&scene.bodies),
     };
@@ -215,6 +216,7 @@ pub fn plan(
         controller: Scripted {
             waypoints,
             squeeze: to_execution(exec, m, &q_squeeze),
+            base_rot: [0.0; 3],
             protocol: *protocol,
         },
         contact_links,

@@ -87,6 +87,9 @@ pub trait Controller {
 pub struct Start {
     /// Base position (the hand root's position).
     pub base: [f64; 3],
+    /// Base hinge angles (rad) about the frame turned to the grasp's rotation (zero: the
+    /// grasp's own rotation).
+    pub base_rot: [f64; 3],
     /// Hand dofs.
     pub q: Vec<f64>,
     /// Object poses: position and quaternion (w, x, y, z).
@@ -154,6 +157,7 @@ pub fn simulate(
         let qpos = data.qpos_mut();
         for k in 0..3 {
             qpos[world.base_qpos[k]] = start.base[k];
+            qpos[world.base_qpos[3 + k]] = start.base_rot[k];
         }
         for (a, v) in world.dof_qpos.iter().zip(&start.q) {
             qpos[*a] = *v;
@@ -174,7 +178,14 @@ pub fn simulate(
     let steps = (protocol.duration() / dt).round() as usize;
     let n_dof = world.dof_qpos.len();
     let mut action = Action {
-        base: [start.base[0], start.base[1], start.base[2], 0.0, 0.0, 0.0],
+        base: [
+            start.base[0],
+            start.base[1],
+            start.base[2],
+            start.base_rot[0],
+            start.base_rot[1],
+            start.base_rot[2],
+        ],
         q: start.q.clone(),
     };
     let mut q = vec![0.0; n_dof];
@@ -307,6 +318,8 @@ pub struct Scripted {
     pub waypoints: Vec<([f64; 3], Vec<f64>)>,
     /// Finger targets while squeezing and lifting.
     pub squeeze: Vec<f64>,
+    /// Base hinge targets throughout (rad; zero: the grasp's rotation).
+    pub base_rot: [f64; 3],
     /// The protocol.
     pub protocol: Protocol,
 }
@@ -344,6 +357,6 @@ impl Controller for Scripted {
             action.base[2] = last.0[2] + f * p.lift_m;
             action.q.copy_from_slice(&self.squeeze);
         }
-        action.base[3..].copy_from_slice(&[0.0; 3]);
+        action.base[3..].copy_from_slice(&self.base_rot);
     }
 }

@@ -49,12 +49,15 @@ pub struct RolloutParams {
     pub controller: String,
     /// Only grasps the filter accepted (when the input has the column).
     pub accepted_only: bool,
-    /// At most this many grasps (the first ones), when given.
+    /// At most this many grasps per shard (the first ones of each), when given.
     pub max_grasps: Option<usize>,
     /// Standard deviation of the start and pre-grasp position perturbation (mm).
     pub perturb_mm: f64,
     /// Standard deviation of the pre-grasp joint perturbation (rad).
     pub perturb_rad: f64,
+    /// Standard deviation of the hand's rotation perturbation, per base hinge (rad): the
+    /// start and every base target turn by the same small rotation.
+    pub perturb_rot_rad: f64,
     /// Physics.
     pub sim: SimOptions,
     /// Reaching and squeezing.
@@ -73,6 +76,7 @@ impl Default for RolloutParams {
             max_grasps: None,
             perturb_mm: 3.0,
             perturb_rad: 0.02,
+            perturb_rot_rad: 0.02,
             sim: SimOptions::default(),
             plan: PlanOptions::default(),
             protocol: Protocol::default(),
@@ -163,6 +167,13 @@ pub fn rollout_grasp(
             for k in 0..3 {
                 start.base[k] += dp[k];
             }
+            let dr = [
+                rng.normal() * p.perturb_rot_rad,
+                rng.normal() * p.perturb_rot_rad,
+                rng.normal() * p.perturb_rot_rad,
+            ];
+            start.base_rot = dr;
+            ctrl.base_rot = dr;
             for (i, v) in ctrl.squeeze.iter_mut().enumerate() {
                 let d = rng.normal() * p.perturb_rad;
                 *v += d;
@@ -179,7 +190,8 @@ impl Stage for RolloutStage {
     type Params = RolloutParams;
     const KIND: &'static str = "rollout";
     // 2: categorical failures with failure_detail and max_lift; heights of the centre of mass.
-    const CODE_VERSION: u32 = 2;
+    // 3: rotation perturbation; object inertia from the object's own mass distribution.
+    const CODE_VERSION: u32 = 3;
     const ABOUT: &'static str =
         "physics rollouts in MuJoCo: reach, squeeze, lift; success per attempt";
 
@@ -211,8 +223,14 @@ impl Stage for RolloutStage {
     }
 
     fn check(&self, p: &RolloutParams) -> Result<(), ParamError> {
-        if p.attempts == 0 {
-            return Err(ParamError::new("attempts", "must be at least 1"));
+        let above = ParamError::check_above;
+        let closed = ParamError::check_closed;
+        ParamError::check_count("attempts", p.attempts, 1, 1000)?;
+        if p.max_grasps == Some(0) {
+            return Err(ParamError::new(
+                "max_grasps",
+                "must be at least 1 (leave it out for every grasp)",
+            ));
         }
         if p.controller != "scripted" {
             return Err(ParamError::new(
@@ -223,54 +241,49 @@ impl Stage for RolloutStage {
                 ),
             ));
         }
-        if !(p.sim.timestep.is_finite() && p.sim.timestep > 0.0 && p.sim.timestep <= 0.05) {
-            return Err(ParamError::new("sim.timestep", "must be in (0, 0.05] s"));
-        }
+        above("sim.timestep", p.sim.timestep, 0.0, 0.05)?;
         // Zero or negative values here give 0-step phases, 0/0 lifts or a hand that cannot
-        // move: refused before any work.
-        let positive = [
-            ("sim.finger_kp", p.sim.finger_kp),
-            ("sim.base_kp", p.sim.base_kp),
-            ("sim.base_rot_kp", p.sim.base_rot_kp),
-            ("sim.friction", p.sim.friction),
-            ("plan.contact_mm", p.plan.contact_mm),
+        // move; very large ones make MuJoCo diverge or a rollout last for ever: refused
+        // before any work.
+        above("sim.finger_kp", p.sim.finger_kp, 0.0, 1e3)?;
+        above("sim.base_kp", p.sim.base_kp, 0.0, 1e6)?;
+        above("sim.base_rot_kp", p.sim.base_rot_kp, 0.0, 1e5)?;
+        above("sim.friction", p.sim.friction, 0.0, 5.0)?;
+        closed("sim.finger_damping", p.sim.finger_damping, 0.0, 100.0)?;
+        above("plan.contact_mm", p.plan.contact_mm, 0.0, 50.0)?;
+        closed("plan.reach_back_m", p.plan.reach_back_m, 0.0, 1.0)?;
+        closed("plan.smoothness", p.plan.smoothness, 0.0, 1e6)?;
+        closed(
+            "plan.squeeze_rad",
+            p.plan.squeeze_rad,
+            0.0,
+            std::f64::consts::PI,
+        )?;
+        ParamError::check_count("plan.path_iterations", p.plan.path_iterations, 0, 10_000)?;
+        closed("perturb_mm", p.perturb_mm, 0.0, 50.0)?;
+        closed("perturb_rad", p.perturb_rad, 0.0, 0.5)?;
+        closed("perturb_rot_rad", p.perturb_rot_rad, 0.0, 0.5)?;
+        // Each moving phase lasts at least one step; none more than a minute.
+        let dt = p.sim.timestep;
+        above("protocol.reach_s", p.protocol.reach_s, 0.0, 60.0)?;
+        above("protocol.squeeze_s", p.protocol.squeeze_s, 0.0, 60.0)?;
+        above("protocol.lift_s", p.protocol.lift_s, 0.0, 60.0)?;
+        closed("protocol.hold_s", p.protocol.hold_s, 0.0, 60.0)?;
+        for (name, v) in [
             ("protocol.reach_s", p.protocol.reach_s),
             ("protocol.squeeze_s", p.protocol.squeeze_s),
             ("protocol.lift_s", p.protocol.lift_s),
-            ("protocol.lift_m", p.protocol.lift_m),
-            ("protocol.success_m", p.protocol.success_m),
-        ];
-        for (name, v) in positive {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(ParamError::new(name, format!("must be positive, got {v}")));
-            }
-        }
-        let nonneg = [
-            ("perturb_mm", p.perturb_mm),
-            ("perturb_rad", p.perturb_rad),
-            ("sim.finger_damping", p.sim.finger_damping),
-            ("plan.reach_back_m", p.plan.reach_back_m),
-            ("plan.smoothness", p.plan.smoothness),
-            ("plan.squeeze_rad", p.plan.squeeze_rad),
-            ("protocol.hold_s", p.protocol.hold_s),
-        ];
-        for (name, v) in nonneg {
-            if !(v.is_finite() && v >= 0.0) {
+        ] {
+            if v < dt {
                 return Err(ParamError::new(
                     name,
-                    format!("must be zero or positive, got {v}"),
+                    format!("{v} s is shorter than one step (sim.timestep = {dt} s)"),
                 ));
             }
         }
-        if p.plan.waypoints < 2 {
-            return Err(ParamError::new(
-                "plan.waypoints",
-                format!(
-                    "must be at least 2 (start and pre-grasp), got {}",
-                    p.plan.waypoints
-                ),
-            ));
-        }
+        above("protocol.lift_m", p.protocol.lift_m, 0.0, 1.0)?;
+        above("protocol.success_m", p.protocol.success_m, 0.0, 1.0)?;
+        ParamError::check_count("plan.waypoints", p.plan.waypoints, 2, 1000)?;
         if p.protocol.record_every == 0 {
             return Err(ParamError::new(
                 "protocol.record_every",

@@ -41,10 +41,12 @@ pub struct Weights {
 
 impl Default for Weights {
     fn default() -> Self {
+        // fc 2 and pen 200 (were 1 and 100) with dimensionless torques: chosen on quick.toml's
+        // proposals and `bench defaults` (see the README's synthesis section).
         Weights {
-            fc: 1.0,
+            fc: 2.0,
             dis: 100.0,
-            pen: 100.0,
+            pen: 200.0,
             table: 100.0,
             spen: 100.0,
             joints: 1.0,

@@ -15,6 +15,12 @@
 //! Langevin drift s^2/2 g would move the hand tens of micrometres, so the drift is first
 //! order, as in the reference implementation. Steps t >= mala_steps: Adam on fixed contacts
 //! with learning rate `refine_step`, keeping only steps that lower the energy.
+//!
+//! With the default `noise = 0` this is not a Langevin sampler: the proposal is
+//! deterministic given the contacts, the randomness is in the contact switches and the
+//! Metropolis test, and no proposal-density correction is made (the reference adds noise
+//! and makes none either). The noise is a parameter; the README gives the measurement
+//! behind the default.
 
 use serde::{Deserialize, Serialize};
 
@@ -39,7 +45,8 @@ pub struct Schedule {
     pub temp_period: usize,
     /// Probability per step and object of redrawing one contact.
     pub switch_probability: f64,
-    /// Gaussian noise, in units of the step size.
+    /// Gaussian noise added to every coordinate each step, in units of the step size.
+    /// Default 0: with noise 0.5 or 1 the accepted grasps' Q1 was lower (README, synthesis).
     pub noise: f64,
     /// Decay of the squared-gradient average.
     pub mu: f64,
@@ -48,7 +55,8 @@ pub struct Schedule {
     /// Keep joints inside their limits by clamping after each step.
     pub clamp_joints: bool,
     /// Every this many MALA steps, each object's contacts are re-chosen as the best for the
-    /// current pose (Eq. (1)'s minimum over contact sets); 0 only at the end.
+    /// current pose (Eq. (1)'s minimum over contact sets); 0 only at the end. Default 100
+    /// (was 500: more frequent choice raised the accepted grasps' Q1, README).
     pub select_every: usize,
 }
 
@@ -66,7 +74,7 @@ impl Default for Schedule {
             mu: 0.98,
             refine_step: 0.0005,
             clamp_joints: true,
-            select_every: 500,
+            select_every: 100,
         }
     }
 }

@@ -59,12 +59,17 @@ pub struct SynthParams {
     pub contacts_per_link: usize,
     /// Energy weights.
     pub weights: Weights,
-    /// Force-closure margin (the reference release uses 0.2).
+    /// Force-closure margin (the reference release uses 0.2): the energy and the stored
+    /// `e_fc_objects` are relu(E_FC - margin), so the filter's `fc_max` bounds the excess of
+    /// E_FC over the margin, not E_FC itself.
     pub fc_margin: f64,
     /// Keypoints of different fingers closer than this count as self-penetration (m).
     pub spen_distance: f64,
-    /// Torque arms of the force-closure error divided by the object radius (false: torques
-    /// about the centre of mass in metres, as the reference implementation does).
+    /// Torque arms of the force-closure error divided by the object radius (the default:
+    /// dimensionless torques, as Q1 takes them, so the filter's `fc_max` bounds torque
+    /// imbalance as much as force imbalance). false: torques about the centre of mass in
+    /// metres, as the reference implementation does; their part of E_FC is then about 1e-3
+    /// of the force part and the filter tests force balance only.
     pub fc_normalize_torque: bool,
     /// Step and temperature schedules.
     pub schedule: Schedule,
@@ -94,7 +99,7 @@ impl Default for SynthParams {
             weights: Weights::default(),
             fc_margin: 0.0,
             spen_distance: 0.015,
-            fc_normalize_torque: false,
+            fc_normalize_torque: true,
             schedule: Schedule::default(),
             init: InitOptions::default(),
             n_objects: Vec::new(),
@@ -122,54 +127,21 @@ impl SynthParams {
 }
 
 fn check_params(p: &SynthParams) -> Result<(), ParamError> {
-    let positive = |field: &str, v: f64| {
-        if v.is_finite() && v > 0.0 {
-            Ok(())
-        } else {
-            Err(ParamError::new(field, format!("must be positive, got {v}")))
-        }
-    };
-    let nonneg = |field: &str, v: f64| {
-        if v.is_finite() && v >= 0.0 {
-            Ok(())
-        } else {
-            Err(ParamError::new(
-                field,
-                format!("must be zero or positive, got {v}"),
-            ))
-        }
-    };
-    let fraction = |field: &str, v: f64| {
-        if v.is_finite() && v > 0.0 && v <= 1.0 {
-            Ok(())
-        } else {
-            Err(ParamError::new(
-                field,
-                format!("must be in (0, 1], got {v}"),
-            ))
-        }
-    };
-    if p.proposals == 0 {
-        return Err(ParamError::new("proposals", "must be at least 1"));
-    }
-    if p.steps == 0 {
-        return Err(ParamError::new("steps", "must be at least 1"));
-    }
+    let count = ParamError::check_count;
+    let closed = ParamError::check_closed;
+    let above = ParamError::check_above;
+    count("proposals", p.proposals, 1, 100_000)?;
+    count("steps", p.steps, 1, 1_000_000)?;
     if p.mala_steps > p.steps {
         return Err(ParamError::new(
             "mala_steps",
             format!("must not exceed steps ({} > {})", p.mala_steps, p.steps),
         ));
     }
-    if !(1..=8).contains(&p.contacts_per_object) {
-        return Err(ParamError::new("contacts_per_object", "must be in 1..=8"));
-    }
-    if p.pen_points < 10 {
-        return Err(ParamError::new("pen_points", "must be at least 10"));
-    }
-    if p.contacts_per_link == 0 {
-        return Err(ParamError::new("contacts_per_link", "must be at least 1"));
-    }
+    count("contacts_per_object", p.contacts_per_object, 1, 8)?;
+    count("pen_points", p.pen_points, 10, 20_000)?;
+    count("object_points", p.object_points, 1, 4096)?;
+    count("contacts_per_link", p.contacts_per_link, 1, 64)?;
     let w = &p.weights;
     for (name, v) in [
         ("weights.fc", w.fc),
@@ -179,44 +151,63 @@ fn check_params(p: &SynthParams) -> Result<(), ParamError> {
         ("weights.spen", w.spen),
         ("weights.joints", w.joints),
     ] {
-        nonneg(name, v)?;
+        closed(name, v, 0.0, 1e6)?;
     }
-    nonneg("fc_margin", p.fc_margin)?;
-    nonneg("spen_distance", p.spen_distance)?;
+    if w.fc == 0.0 && w.dis == 0.0 && w.pen == 0.0 {
+        return Err(ParamError::new(
+            "weights",
+            "fc, dis and pen are all 0: nothing would pull the hand to a grasp",
+        ));
+    }
+    closed("fc_margin", p.fc_margin, 0.0, 1.0)?;
+    closed("spen_distance", p.spen_distance, 0.0, 0.05)?;
     let s = &p.schedule;
-    positive("schedule.step", s.step)?;
-    fraction("schedule.step_decay", s.step_decay)?;
-    positive("schedule.temperature", s.temperature)?;
-    fraction("schedule.temp_decay", s.temp_decay)?;
-    if s.step_period == 0 || s.temp_period == 0 {
-        return Err(ParamError::new(
-            "schedule.step_period",
-            "periods must be at least 1",
-        ));
-    }
-    if !(0.0..=1.0).contains(&s.switch_probability) {
-        return Err(ParamError::new(
-            "schedule.switch_probability",
-            "must be in [0, 1]",
-        ));
-    }
-    nonneg("schedule.noise", s.noise)?;
+    above("schedule.step", s.step, 0.0, 0.1)?;
+    above("schedule.step_decay", s.step_decay, 0.0, 1.0)?;
+    above("schedule.temperature", s.temperature, 0.0, 1e6)?;
+    above("schedule.temp_decay", s.temp_decay, 0.0, 1.0)?;
+    count("schedule.step_period", s.step_period, 1, 1_000_000)?;
+    count("schedule.temp_period", s.temp_period, 1, 1_000_000)?;
+    closed(
+        "schedule.switch_probability",
+        s.switch_probability,
+        0.0,
+        1.0,
+    )?;
+    closed("schedule.noise", s.noise, 0.0, 10.0)?;
     if !(0.0..1.0).contains(&s.mu) {
-        return Err(ParamError::new("schedule.mu", "must be in [0, 1)"));
+        return Err(ParamError::new(
+            "schedule.mu",
+            format!("must be in [0, 1), got {}", s.mu),
+        ));
     }
-    positive("schedule.refine_step", s.refine_step)?;
+    above("schedule.refine_step", s.refine_step, 0.0, 0.1)?;
+    count("schedule.select_every", s.select_every, 0, 1_000_000)?;
     let i = &p.init;
-    positive("init.standoff_min", i.standoff_min)?;
-    if !(i.standoff_max.is_finite() && i.standoff_max >= i.standoff_min) {
+    above("init.standoff_min", i.standoff_min, 0.0, 1.0)?;
+    if !(i.standoff_max.is_finite() && i.standoff_max >= i.standoff_min && i.standoff_max <= 1.0) {
         return Err(ParamError::new(
             "init.standoff_max",
-            "must be at least init.standoff_min",
+            format!(
+                "must be in [init.standoff_min, 1] m, got {}",
+                i.standoff_max
+            ),
         ));
     }
-    if !(0.0..=90.0).contains(&i.max_tilt_deg) {
-        return Err(ParamError::new("init.max_tilt_deg", "must be in [0, 90]"));
+    closed("init.max_tilt_deg", i.max_tilt_deg, 0.0, 90.0)?;
+    above("init.joint_fraction", i.joint_fraction, 0.0, 1.0)?;
+    if p.max_per_combo == Some(0) {
+        return Err(ParamError::new(
+            "max_per_combo",
+            "must be at least 1 (leave it out for all placements)",
+        ));
     }
-    fraction("init.joint_fraction", i.joint_fraction)?;
+    if let Some(bad) = p.combos.iter().find(|c| c.trim().is_empty()) {
+        return Err(ParamError::new(
+            "combos",
+            format!("{bad:?} is not a combination (names joined by '+', e.g. \"cube+pear\")"),
+        ));
+    }
     if let Some(bad) = p.n_objects.iter().find(|&&n| n == 0 || n > MAX_OBJECTS) {
         return Err(ParamError::new(
             "n_objects",

@@ -95,6 +95,12 @@ impl Stage for SyntheticGrasps {
         if !p.accept_below.is_finite() {
             return Err(ParamError::new("accept_below", "must be a finite number"));
         }
+        if p.delay_ms > 600_000 {
+            return Err(ParamError::new(
+                "delay_ms",
+                format!("must be at most 600000 (10 minutes), got {}", p.delay_ms),
+            ));
+        }
         Ok(())
     }
 
@@ -227,6 +233,15 @@ impl Stage for TableSummary {
 
     fn outputs(&self, _params: &Self::Params) -> Vec<OutputDecl> {
         vec![OutputDecl::new("summary", "table_summary")]
+    }
+
+    fn check(&self, p: &Self::Params) -> Result<(), ParamError> {
+        match p.max_energy {
+            Some(e) if e.is_nan() => {
+                Err(ParamError::new("max_energy", "must be a number, got NaN"))
+            }
+            _ => Ok(()),
+        }
     }
 
     fn run_shard(&self, p: &Self::Params, ctx: &mut ShardContext<'_>) -> Result<(), StageError> {

@@ -183,25 +183,49 @@ fn rollout_zero_or_negative_durations_refused_at_plan_time() {
             "zero_lift",
             "{ protocol = { lift_s = 0.0 } }",
             "stage \"roll\".params.protocol.lift_s",
-            "must be positive, got 0",
+            "must be in (0, 60], got 0",
         ),
         (
             "negative_hold",
             "{ protocol = { hold_s = -0.5 } }",
             "stage \"roll\".params.protocol.hold_s",
-            "must be zero or positive, got -0.5",
+            "must be in [0, 60], got -0.5",
         ),
         (
             "zero_friction",
             "{ sim = { friction = 0.0 } }",
             "stage \"roll\".params.sim.friction",
-            "must be positive",
+            "must be in (0, 5], got 0",
         ),
         (
             "one_waypoint",
             "{ plan = { waypoints = 1 } }",
             "stage \"roll\".params.plan.waypoints",
-            "at least 2",
+            "must be in 2..=1000, got 1",
+        ),
+        (
+            "endless_reach",
+            "{ protocol = { reach_s = 1e9 } }",
+            "stage \"roll\".params.protocol.reach_s",
+            "must be in (0, 60], got 1000000000",
+        ),
+        (
+            "squeeze_under_a_step",
+            "{ protocol = { squeeze_s = 0.001 } }",
+            "stage \"roll\".params.protocol.squeeze_s",
+            "shorter than one step",
+        ),
+        (
+            "wild_rotation",
+            "{ perturb_rot_rad = 2.0 }",
+            "stage \"roll\".params.perturb_rot_rad",
+            "must be in [0, 0.5], got 2",
+        ),
+        (
+            "no_grasps",
+            "{ max_grasps = 0 }",
+            "stage \"roll\".params.max_grasps",
+            "at least 1",
         ),
         (
             "success_above_lift",
@@ -294,4 +318,79 @@ fn corrupted_parquet_file() {
         }
         std::fs::write(f, bytes).unwrap();
     });
+}
+
+/// A synthesize stage after objects and placements, with `params` for it.
+fn synth_chain(params: &str) -> String {
+    format!(
+        "[[stage]]\nid = \"objects\"\nkind = \"objects\"\n\n\
+         [[stage]]\nid = \"placements\"\nkind = \"placements\"\ninputs = {{ objects = \"objects\" }}\n\n\
+         [[stage]]\nid = \"synth\"\nkind = \"synthesize\"\n\
+         inputs = {{ placements = \"placements\", objects = \"objects\" }}\n\
+         params = {params}\n\n\
+         [[stage]]\nid = \"metrics\"\nkind = \"metrics\"\n\
+         inputs = {{ grasps = \"synth\", placements = \"placements\", objects = \"objects\" }}\n"
+    )
+}
+
+#[test]
+fn synthesis_and_metrics_parameters_out_of_range_are_refused_by_name() {
+    for (name, text, field, message) in [
+        (
+            "no_object_points",
+            synth_chain("{ object_points = 0 }"),
+            "stage \"synth\".params.object_points",
+            "must be in 1..=4096, got 0",
+        ),
+        (
+            "zero_temp_period",
+            synth_chain("{ schedule = { temp_period = 0 } }"),
+            "stage \"synth\".params.schedule.temp_period",
+            "got 0",
+        ),
+        (
+            "all_pulls_off",
+            synth_chain("{ weights = { fc = 0.0, dis = 0.0, pen = 0.0 } }"),
+            "stage \"synth\".params.weights",
+            "nothing would pull",
+        ),
+        (
+            "huge_noise",
+            synth_chain("{ schedule = { noise = 100.0 } }"),
+            "stage \"synth\".params.schedule.noise",
+            "must be in [0, 10], got 100",
+        ),
+        (
+            "far_start",
+            synth_chain("{ init = { standoff_max = 10.0 } }"),
+            "stage \"synth\".params.init.standoff_max",
+            "got 10",
+        ),
+        (
+            "no_combo",
+            synth_chain("{ max_per_combo = 0 }"),
+            "stage \"synth\".params.max_per_combo",
+            "at least 1",
+        ),
+        (
+            "frictionless_q1",
+            synth_chain("{}").replace(
+                "inputs = { grasps = \"synth\"",
+                "params = { mu = 0.0 }\ninputs = { grasps = \"synth\"",
+            ),
+            "stage \"metrics\".params.mu",
+            "must be in (0, 2], got 0",
+        ),
+        (
+            "no_min_contacts",
+            synth_chain("{}").replace(
+                "inputs = { grasps = \"synth\"",
+                "params = { min_contacts = 0 }\ninputs = { grasps = \"synth\"",
+            ),
+            "stage \"metrics\".params.min_contacts",
+            "must be in 1..=64, got 0",
+        ),
+    ] {
+        refused(name, &text, &[field, message]);
+    }
 }

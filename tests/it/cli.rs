@@ -2,6 +2,7 @@
 //! shipped pipeline files.
 
 use std::path::Path;
+use std::process::Command;
 
 use multigrasp::store::Dataset;
 
@@ -397,4 +398,33 @@ fn the_shipped_pipelines_load_and_quick_ends_in_rollouts() {
     names.sort();
     assert!(names.contains(&"quick.toml".to_string()), "{names:?}");
     assert!(names.len() >= 3, "{names:?}");
+}
+
+#[test]
+fn only_the_counting_binary_counts_allocations() {
+    let s = Scratch::new("benchalloc");
+    let figures = |exe: &str| -> Vec<serde_json::Value> {
+        let out = Command::new(exe)
+            .args(["bench", "kinematics", "--json", "--runs", "1"])
+            .current_dir(&s.path)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+        stdout(&out)
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    };
+    let allocs = |f: &[serde_json::Value]| {
+        f.iter()
+            .find(|f| f["metric"] == "allocations_per_evaluation")
+            .map(|f| f["value"].as_f64().unwrap())
+    };
+    // The production binary has the system allocator: no figure.
+    assert_eq!(allocs(&figures(bin())), None);
+    // The counting one measures the kinematics loop: it allocates nothing.
+    assert_eq!(
+        allocs(&figures(env!("CARGO_BIN_EXE_multigrasp-counting"))),
+        Some(0.0)
+    );
 }

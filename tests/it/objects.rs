@@ -827,3 +827,63 @@ fn primitives_rest_in_closed_form_as_the_hull_method_finds() {
         }
     }
 }
+
+#[test]
+fn inertia_of_a_box_and_a_mesh_sphere_matches_the_closed_forms() {
+    // A box from the SDF grid integration: I_xx = m (b^2 + c^2) / 3 with half extents
+    // (a, b, c), no products of inertia.
+    let (a, b, c) = (0.02, 0.03, 0.015);
+    let def = ObjectDef {
+        name: "b".into(),
+        shape: ShapeSpec::Box {
+            half_extents: [a, b, c],
+        },
+        density: 500.0,
+        scale: 1.0,
+        split: ObjectSplit::Train,
+    };
+    let m = def
+        .compile(Path::new("."), &CompileOptions::default())
+        .unwrap();
+    let exact = [
+        m.mass * (b * b + c * c) / 3.0,
+        m.mass * (a * a + c * c) / 3.0,
+        m.mass * (a * a + b * b) / 3.0,
+    ];
+    for k in 0..3 {
+        let rel = (m.inertia[(k, k)] - exact[k]).abs() / exact[k];
+        assert!(
+            rel < 0.02,
+            "axis {k}: {} vs {}",
+            m.inertia[(k, k)],
+            exact[k]
+        );
+        for l in 0..3 {
+            if l != k {
+                assert!(m.inertia[(k, l)].abs() < 1e-3 * exact[k], "{}", m.inertia);
+            }
+        }
+    }
+    // A mesh sphere from its tetrahedra: 2/5 m r^2 (the icosphere is slightly inside the
+    // sphere, and its own mass is used, so the agreement is to its faceting), and scaling the
+    // mesh by s scales the inertia by s^5 at fixed density.
+    let s = Scratch::new("inertia");
+    let (v, f) = icosphere(0.03, 4);
+    let file = s.join("ico.obj");
+    write_obj(&file, &v, &f);
+    let sphere = mesh_object(&file)
+        .compile(Path::new("."), &CompileOptions::default())
+        .unwrap();
+    let expected = 0.4 * sphere.mass * 0.03 * 0.03;
+    for k in 0..3 {
+        let rel = (sphere.inertia[(k, k)] - expected).abs() / expected;
+        assert!(rel < 0.01, "{} vs {expected}", sphere.inertia[(k, k)]);
+    }
+    let mut twice = mesh_object(&file);
+    twice.scale = 2.0;
+    let big = twice
+        .compile(Path::new("."), &CompileOptions::default())
+        .unwrap();
+    let ratio = big.inertia[(0, 0)] / sphere.inertia[(0, 0)];
+    assert!((ratio - 32.0).abs() < 1e-6, "{ratio}");
+}

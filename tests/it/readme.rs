@@ -13,17 +13,24 @@ use crate::common::*;
 
 /// The README's `multigrasp ...` command lines and its Python blocks.
 fn readme_snippets() -> (Vec<String>, Vec<String>) {
+    let (commands, mut blocks) = readme_blocks();
+    (commands, blocks.remove("python").unwrap_or_default())
+}
+
+/// The README's `multigrasp ...` command lines and its fenced blocks by language.
+fn readme_blocks() -> (Vec<String>, std::collections::BTreeMap<String, Vec<String>>) {
     let text =
         std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("README.md")).unwrap();
     let mut commands = Vec::new();
-    let mut python = Vec::new();
+    let mut blocks: std::collections::BTreeMap<String, Vec<String>> = Default::default();
     let mut block: Option<(String, String)> = None;
     for line in text.lines() {
         if let Some((lang, body)) = block.as_mut() {
             if line.starts_with("```") {
-                if lang == "python" {
-                    python.push(std::mem::take(body));
-                }
+                blocks
+                    .entry(lang.clone())
+                    .or_default()
+                    .push(std::mem::take(body));
                 block = None;
             } else {
                 body.push_str(line);
@@ -37,7 +44,7 @@ fn readme_snippets() -> (Vec<String>, Vec<String>) {
             commands.push(format!("multigrasp {cmd}"));
         }
     }
-    (commands, python)
+    (commands, blocks)
 }
 
 #[test]
@@ -100,5 +107,80 @@ fn every_readme_command_and_snippet_runs_on_the_quick_dataset() {
             o.contains("train"),
             "python block {i} printed no split:\n{o}"
         );
+    }
+}
+
+/// Every ```toml block of the README runs: a whole pipeline file as it stands, a stage
+/// fragment under a pipeline header of its own (with the mesh file it names made here).
+#[test]
+fn every_readme_toml_example_runs() {
+    let (_, blocks) = readme_blocks();
+    let tomls = blocks.get("toml").cloned().unwrap_or_default();
+    assert!(tomls.len() >= 2, "{tomls:?}");
+    for (i, block) in tomls.iter().enumerate() {
+        let s = Scratch::new(&format!("readmetoml{i}"));
+        let text = if block.contains("[pipeline]") {
+            block.clone()
+        } else {
+            format!("[pipeline]\nname = \"readme{i}\"\ndataset = \"ds\"\n\n{block}")
+        };
+        // A closed mesh for the mesh examples: a 60 mm cube, in millimetres.
+        std::fs::create_dir_all(s.join("meshes")).unwrap();
+        let mut obj = String::new();
+        for v in 0..8 {
+            let c = |bit: usize| if v & bit != 0 { 30.0 } else { -30.0 };
+            obj.push_str(&format!("v {} {} {}\n", c(1), c(2), c(4)));
+        }
+        for f in [
+            [1, 3, 2],
+            [2, 3, 4],
+            [5, 6, 7],
+            [6, 8, 7],
+            [1, 2, 5],
+            [2, 6, 5],
+            [3, 7, 4],
+            [4, 7, 8],
+            [1, 5, 3],
+            [3, 5, 7],
+            [2, 4, 6],
+            [4, 8, 6],
+        ] {
+            obj.push_str(&format!("f {} {} {}\n", f[0], f[1], f[2]));
+        }
+        std::fs::write(s.join("meshes/mug.obj"), obj).unwrap();
+        std::fs::write(s.join("p.toml"), &text).unwrap();
+        let out = cli(&s.path, &["run", "p.toml"]);
+        assert_eq!(
+            out.status.code(),
+            Some(0),
+            "block {i}:\n{text}\n{}",
+            stderr(&out)
+        );
+        // Every stage the block declares ran and committed rows.
+        let out = cli(&s.path, &["status", "p.toml"]);
+        let status = stdout(&out);
+        assert!(
+            !status.contains("stale") && !status.contains("never"),
+            "{status}"
+        );
+        let ds = if block.contains("[pipeline]") {
+            let line = block.lines().find(|l| l.starts_with("dataset")).unwrap();
+            s.join(line.split('"').nth(1).unwrap())
+        } else {
+            s.join("ds")
+        };
+        let d = multigrasp::store::Dataset::open(&ds).unwrap();
+        let snap = d.latest().unwrap();
+        assert!(
+            snap.tables.values().all(|t| t.rows > 0),
+            "block {i}: {snap:?}"
+        );
+        if block.contains("name = \"mug\"") {
+            let names = query_count(
+                &d,
+                "SELECT count(*) AS n FROM objects WHERE name IN ('cube', 'pear', 'ball', 'mug')",
+            );
+            assert_eq!(names, 4, "block {i}");
+        }
     }
 }

@@ -66,6 +66,7 @@ fn joint_targets_are_tracked_and_limits_hold() {
         let base = [0.0, 0.0, 0.3];
         let start = Start {
             base,
+            base_rot: [0.0; 3],
             q: vec![0.0; hand.dofs.len()],
             objects: Vec::new(),
         };
@@ -127,6 +128,7 @@ fn a_thousand_random_rollouts_stay_finite_and_an_unstable_one_is_a_recorded_fail
         ];
         let start = Start {
             base,
+            base_rot: [0.0; 3],
             q: q.clone(),
             objects: Start::poses_of(&scene.bodies),
         };
@@ -162,6 +164,7 @@ fn a_thousand_random_rollouts_stay_finite_and_an_unstable_one_is_a_recorded_fail
     let world = World::new(&scene_xml(&hand, &rot, objects, &wild), &hand, 2).unwrap();
     let start = Start {
         base: [0.0, 0.0, 0.05],
+        base_rot: [0.0; 3],
         q: vec![0.0; hand.dofs.len()],
         objects: Start::poses_of(&scene.bodies),
     };

@@ -266,7 +266,8 @@ fn bad_synthesis_parameters_are_refused() {
         );
         assert!(!ds.exists(), "{name}: nothing written");
     }
-    // An empty placements table.
+    // No combinations at all: refused at plan time (it would make an empty placements
+    // table and nothing to synthesize).
     let text = pipeline(&ds, "proposals = 2, steps = 5, mala_steps = 5").replace(
         "combos = [[\"cube\", \"cylinder\"], [\"duck\", \"cube\"]]",
         "combos = []",
@@ -275,10 +276,11 @@ fn bad_synthesis_parameters_are_refused() {
     let out = cli(&s.path, &["run", file.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
     assert!(
-        stderr(&out).contains("input placements (table placements) has no rows"),
+        stderr(&out).contains("stage \"placements\".params.combos: is empty"),
         "{}",
         stderr(&out)
     );
+    assert!(!ds.exists(), "nothing written");
 }
 
 #[test]
