@@ -282,7 +282,7 @@ impl Stage for MetricsStage {
             let batch = RecordBatch::try_new(schema("metrics"), columns)
                 .map_err(StageError::batch("metrics"))?;
             ctx.write("metrics", &batch)?;
-            let contacts = contact_rows(b, &pids, &geometry, &scenes, &hand)?;
+            let contacts = contact_rows(b, pids, &geometry, &scenes, &hand)?;
             let batch = RecordBatch::try_new(schema("grasp_contacts"), contacts)
                 .map_err(StageError::batch("grasp_contacts"))?;
             ctx.write("grasp_contacts", &batch)?;
