@@ -196,6 +196,15 @@ pub struct HandModel {
 }
 
 impl HandModel {
+    /// A digest of the model's content (links, joints, limits, geometry, keypoints; not the
+    /// path it was loaded from): 16 hex digits of BLAKE3 over its full description. Grasps
+    /// tables carry it, so a grasp is never measured or simulated on an edited hand.
+    pub fn content_hash(&self) -> String {
+        let mut m = self.clone();
+        m.file = PathBuf::new();
+        blake3::hash(format!("{m:?}").as_bytes()).to_hex()[..16].to_string()
+    }
+
     /// Length of a state vector: 3 + 6 + number of dofs.
     pub fn state_len(&self) -> usize {
         9 + self.dofs.len()

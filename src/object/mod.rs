@@ -14,6 +14,7 @@
 mod catalog;
 mod mesh;
 mod model;
+mod pieces;
 mod placement;
 mod rest;
 mod sdf;

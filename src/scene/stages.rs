@@ -32,6 +32,19 @@ pub enum GraspsError {
         /// The hand the table names (its `hand` column).
         table_hand: String,
     },
+    /// The table names this hand but was made with a different model of it (an edited URDF
+    /// or sidecar, or another version of the built-in hand).
+    #[error(
+        "the grasps were made with another model of hand {hand:?} (model hash {table_hash}, the stage's is {hash}): the URDF or its sidecar changed since; rerun synthesis with this hand"
+    )]
+    EditedHand {
+        /// The hand in use.
+        hand: String,
+        /// Its content hash.
+        hash: String,
+        /// The table's `hand_hash`.
+        table_hash: String,
+    },
     /// The table's joint vectors have another length than the hand's degrees of freedom.
     #[error(
         "grasps have {table_dofs} joint values, the hand {hand:?} has {hand_dofs} dofs (set params.hand)"
@@ -98,6 +111,22 @@ pub fn decode_grasp_states(b: &RecordBatch, hand: &HandModel) -> Result<Vec<Vec<
             hand: hand.name.clone(),
             table_hand: other.to_string(),
         }));
+    }
+    if let Some(hashes) = b
+        .column_by_name("hand_hash")
+        .and_then(|c| c.as_any().downcast_ref::<StringArray>())
+    {
+        let ours = hand.content_hash();
+        if let Some(other) = (0..hashes.len())
+            .map(|i| hashes.value(i))
+            .find(|h| *h != ours)
+        {
+            return Err(StageError::area(GraspsError::EditedHand {
+                hand: hand.name.clone(),
+                hash: ours,
+                table_hash: other.to_string(),
+            }));
+        }
     }
     let (pos, _) = floats(b, "wrist_pos")?;
     let (rot, _) = floats(b, "wrist_rot")?;

@@ -32,6 +32,9 @@ pub struct SimOptions {
     pub friction: f64,
     /// Joint damping of the fingers (N m s / rad).
     pub finger_damping: f64,
+    /// Most convex pieces a non-convex object without MuJoCo primitives (torus, mug mesh)
+    /// is split into; 1 keeps one convex hull of the whole object.
+    pub hull_pieces: usize,
 }
 
 impl Default for SimOptions {
@@ -43,6 +46,7 @@ impl Default for SimOptions {
             base_rot_kp: 300.0,
             friction: 1.0,
             finger_damping: 0.1,
+            hull_pieces: 8,
         }
     }
 }
@@ -94,7 +98,7 @@ pub fn scene_xml(
     for (j, o) in objects.iter().enumerate() {
         let mut g = Vec::new();
         let mut meshes = Vec::new();
-        object_geoms(&o.model, j, &mut g, &mut meshes);
+        object_geoms(&o.model, j, opts.hull_pieces, &mut g, &mut meshes);
         for (name, verts) in meshes {
             let _ = write!(x, "    <mesh name=\"{name}\" vertex=\"");
             for v in verts {
@@ -305,10 +309,12 @@ fn write_link(x: &mut String, hand: &HandModel, l: usize, indent: usize, opts: &
 }
 
 /// MuJoCo geoms for an object: primitives where MuJoCo has them, the parts of unions, and
-/// convex hulls (as vertex meshes) for everything else.
+/// convex hulls (as vertex meshes) for everything else, of up to `pieces` convex pieces when
+/// the object is not convex.
 fn object_geoms(
     m: &ObjectModel,
     j: usize,
+    pieces: usize,
     out: &mut Vec<String>,
     meshes: &mut Vec<(String, Vec<Vector3<f64>>)>,
 ) {
@@ -333,12 +339,14 @@ fn object_geoms(
         }
         return;
     }
-    // A convex hull of the surface samples.
-    let name = format!("hull{j}");
-    meshes.push((name.clone(), m.surface.iter().map(|(p, _)| *p).collect()));
-    out.push(format!(
-        "<geom name=\"o{j}_hull\" type=\"mesh\" mesh=\"{name}\" {attrs}/>"
-    ));
+    // Convex hulls: of the surface samples, or of each convex piece.
+    for (k, verts) in m.convex_pieces(pieces).into_iter().enumerate() {
+        let name = format!("hull{j}_{k}");
+        meshes.push((name.clone(), verts));
+        out.push(format!(
+            "<geom name=\"o{j}_hull{k}\" type=\"mesh\" mesh=\"{name}\" {attrs}/>"
+        ));
+    }
 }
 
 type Part = (&'static str, String, Matrix3<f64>, Vector3<f64>);

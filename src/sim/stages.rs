@@ -250,6 +250,7 @@ impl Stage for RolloutStage {
         above("sim.base_rot_kp", p.sim.base_rot_kp, 0.0, 1e5)?;
         above("sim.friction", p.sim.friction, 0.0, 5.0)?;
         closed("sim.finger_damping", p.sim.finger_damping, 0.0, 100.0)?;
+        ParamError::check_count("sim.hull_pieces", p.sim.hull_pieces, 1, 64)?;
         above("plan.contact_mm", p.plan.contact_mm, 0.0, 50.0)?;
         closed("plan.reach_back_m", p.plan.reach_back_m, 0.0, 1.0)?;
         closed("plan.smoothness", p.plan.smoothness, 0.0, 1e6)?;

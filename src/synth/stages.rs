@@ -17,7 +17,7 @@ use super::energy::{EnergyOptions, Evaluator, Terms, Weights};
 use super::filter::{Measures, Thresholds};
 use super::init::{InitOptions, initial_proposal};
 use super::mala::{Proposal, Schedule, optimize};
-use crate::hand::HandError;
+use crate::hand::{HandError, HandModel};
 use crate::math::{Rng, content_id};
 use crate::object::{MAX_OBJECTS, PlacementRow, StoredObject, decode_placements, load_object_defs};
 use crate::pipeline::{
@@ -317,7 +317,8 @@ impl Stage for SynthesizeStage {
     type Params = SynthParams;
     const KIND: &'static str = "synthesize";
     // 2: grasp ids include the stage id (unique across stages of one dataset).
-    const CODE_VERSION: u32 = 2;
+    // 3: the hand_hash column.
+    const CODE_VERSION: u32 = 3;
     const ABOUT: &'static str =
         "multi-object grasp synthesis: augmented DFC energy, annealed Langevin + Metropolis";
 
@@ -404,7 +405,7 @@ impl Stage for SynthesizeStage {
         let n_dof = hand.model.dofs.len();
         let n_kp = 3 * hand.keypoints.len();
         let cpo = MAX_OBJECTS * p.contacts_per_object;
-        let batch = grasp_batch(&rows, &placements, &hand.model.name, n_dof, n_kp, cpo)?;
+        let batch = grasp_batch(&rows, &placements, &hand.model, n_dof, n_kp, cpo)?;
         {
             let w = ctx.writer("grasps")?;
             w.set_vector_len("q", n_dof);
@@ -418,7 +419,7 @@ impl Stage for SynthesizeStage {
 fn grasp_batch(
     rows: &[GraspRow],
     placements: &[PlacementRow],
-    hand: &str,
+    hand: &HandModel,
     n_dof: usize,
     n_kp: usize,
     cpo: usize,
@@ -455,7 +456,11 @@ fn grasp_batch(
         Arc::new(Int32Array::from(
             rows.iter().map(|r| r.proposal as i32).collect::<Vec<_>>(),
         )),
-        Arc::new(StringArray::from(vec![hand; rows.len()])),
+        Arc::new(StringArray::from(vec![hand.name.as_str(); rows.len()])),
+        Arc::new(StringArray::from(vec![
+            hand.content_hash().as_str();
+            rows.len()
+        ])),
         Arc::new(vector_column(
             flat(&|r| r.state[..3].iter().map(|v| *v as f32).collect()),
             3,

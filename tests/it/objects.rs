@@ -887,3 +887,53 @@ fn inertia_of_a_box_and_a_mesh_sphere_matches_the_closed_forms() {
     let ratio = big.inertia[(0, 0)] / sphere.inertia[(0, 0)];
     assert!((ratio - 32.0).abs() < 1e-6, "{ratio}");
 }
+
+#[test]
+fn a_torus_enters_the_simulator_in_convex_pieces_that_keep_its_hole() {
+    use multigrasp::math::triangulated_hull;
+    let compile = |shape: ShapeSpec| {
+        ObjectDef {
+            name: "p".into(),
+            shape,
+            density: 500.0,
+            scale: 1.0,
+            split: ObjectSplit::Train,
+        }
+        .compile(Path::new("."), &CompileOptions::default())
+        .unwrap()
+    };
+    let inside_hull = |verts: &[Vector3<f64>], x: &Vector3<f64>| {
+        let h = triangulated_hull(verts).unwrap();
+        h.triangles.iter().all(|t| {
+            let [a, b, c] = t.map(|i| h.points[i]);
+            (b - a).cross(&(c - a)).dot(&(x - a)) <= 0.0
+        })
+    };
+    let torus = compile(ShapeSpec::Torus {
+        major: 0.03,
+        minor: 0.01,
+    });
+    // One hull of the whole torus covers its centre; the pieces do not.
+    let whole = torus.convex_pieces(1);
+    assert_eq!(whole.len(), 1);
+    let centre = Vector3::zeros();
+    assert!(inside_hull(&whole[0], &centre));
+    let pieces = torus.convex_pieces(8);
+    assert!(pieces.len() >= 6, "{} pieces", pieces.len());
+    for p in &pieces {
+        assert!(!inside_hull(p, &centre), "a piece fills the hole");
+    }
+    // Every point of the ring's core circle is inside some piece (no cracks).
+    for i in 0..72 {
+        let a = std::f64::consts::TAU * i as f64 / 72.0;
+        let x = Vector3::new(0.03 * a.cos(), 0.03 * a.sin(), 0.0);
+        assert!(pieces.iter().any(|p| inside_hull(p, &x)), "crack at {a}");
+    }
+    // A convex shape stays one hull.
+    let cone = compile(ShapeSpec::Cone {
+        radius: 0.03,
+        height: 0.05,
+        top_radius: 0.0,
+    });
+    assert_eq!(cone.convex_pieces(8).len(), 1);
+}

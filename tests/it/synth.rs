@@ -385,9 +385,10 @@ fn grasps_of_another_hand_are_refused_naming_both() {
     use std::sync::Arc;
     let hand = multigrasp::hand::HandModel::shadow_for_synthesis();
     let n_dof = hand.dofs.len();
-    let batch_for = |name: &str| {
+    let batch_with = |name: &str, hash: &str| {
         let cols: Vec<ArrayRef> = vec![
             Arc::new(StringArray::from(vec![name; 2])),
+            Arc::new(StringArray::from(vec![hash; 2])),
             Arc::new(multigrasp::store::vector_column(vec![0.0; 6], 3)),
             Arc::new(multigrasp::store::vector_column(vec![0.0; 12], 6)),
             Arc::new(multigrasp::store::vector_column(
@@ -395,13 +396,14 @@ fn grasps_of_another_hand_are_refused_naming_both() {
                 n_dof,
             )),
         ];
-        let fields: Vec<Field> = ["hand", "wrist_pos", "wrist_rot", "q"]
+        let fields: Vec<Field> = ["hand", "hand_hash", "wrist_pos", "wrist_rot", "q"]
             .iter()
             .zip(&cols)
             .map(|(n, c)| Field::new(*n, c.data_type().clone(), false))
             .collect();
         RecordBatch::try_new(Arc::new(Schema::new(fields)), cols).unwrap()
     };
+    let batch_for = |name: &str| batch_with(name, &hand.content_hash());
     // Same dof count, other hand: refused with both names.
     let e = multigrasp::scene::decode_grasp_states(&batch_for("allegro_22"), &hand)
         .unwrap_err()
@@ -416,6 +418,23 @@ fn grasps_of_another_hand_are_refused_naming_both() {
             .len(),
         2
     );
+    // Same name, edited model (one joint limit moved): refused with both model hashes.
+    let mut edited = hand.clone();
+    edited.dofs[3].upper -= 0.1;
+    assert_ne!(edited.content_hash(), hand.content_hash());
+    let e = multigrasp::scene::decode_grasp_states(&batch_for(&hand.name), &edited)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("another model of hand")
+            && e.contains(&hand.content_hash())
+            && e.contains(&edited.content_hash()),
+        "{e}"
+    );
+    // Where the model was loaded from is not part of it.
+    let mut moved = hand.clone();
+    moved.file = std::path::PathBuf::from("/elsewhere/hand.urdf");
+    assert_eq!(moved.content_hash(), hand.content_hash());
 }
 
 #[test]
