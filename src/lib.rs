@@ -12,6 +12,7 @@
 //!   [`synthetic`] (grasp-like tables for benchmarks and smoke tests);
 //! - [`scene`]: the posed world of one placement (prepared hand, placed objects);
 //! - [`hand`]: URDF hands, batched forward kinematics with analytic gradients, surface points;
+//!   [`ik`]: keypoint inverse kinematics (Levenberg-Marquardt on the keypoint Jacobian);
 //! - [`object`]: objects with signed distances, resting poses and tabletop placements;
 //! - [`pipeline`]: the engine: pipeline files, the stage trait, stage keys, freshness and
 //!   execution (it knows no stage kind);
@@ -28,6 +29,7 @@
 pub mod bench;
 pub mod cli;
 pub mod hand;
+pub mod ik;
 pub mod math;
 pub mod metrics;
 pub mod object;

@@ -2,12 +2,13 @@
 //! measured on the real code paths, as medians over several runs. Build with `--release`.
 //!
 //! Files: `store` (write + commit throughput, query latency), `kinematics` (hand FK and
-//! gradient), `sdf` (object distance queries), `synth` (grasp synthesis), `defaults` (the synthesis defaults
+//! gradient), `sdf` (object distance queries), `ik` (keypoint inverse kinematics), `synth` (grasp synthesis), `defaults` (the synthesis defaults
 //! against their alternatives), `metrics` (Q1), `alloc`
 //! (allocation counting), `sim` (MuJoCo rollouts). Later areas add theirs here.
 
 pub mod alloc;
 mod defaults;
+mod ik;
 mod kinematics;
 mod metrics;
 mod sdf;
@@ -78,6 +79,10 @@ pub const BENCHES: &[(&str, &str)] = &[
         "grasp synthesis: hand-steps/s at batch 1,024; yield of a full 7,500-step run; memory",
     ),
     (
+        "ik",
+        "keypoint inverse kinematics: 2,000 reachable Shadow Hand targets on both cores",
+    ),
+    (
         "defaults",
         "synthesis defaults vs alternatives on the same 256 proposals: yield, Q1, PN, Div",
     ),
@@ -96,6 +101,7 @@ pub fn run(name: &str, opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         "synth" => synth::bench(opts),
         "metrics" => metrics::bench(opts),
         "defaults" => defaults::bench(opts),
+        "ik" => ik::bench(opts),
         "sim" => sim::bench(opts),
         _ => anyhow::bail!(
             "unknown benchmark {name:?} (benchmarks: {})",

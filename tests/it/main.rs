@@ -8,6 +8,7 @@ mod cli;
 mod crash;
 mod external;
 mod hand;
+mod ik;
 mod incremental;
 mod layers;
 mod metrics;
