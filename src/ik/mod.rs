@@ -106,7 +106,7 @@ impl<'a> Solver<'a> {
             let mut state = self.model.zero_state();
             let f = self.opts.starts.first().copied().unwrap_or(0.5);
             for (v, d) in state[9..].iter_mut().zip(&self.model.dofs) {
-                *v = d.lower + f * (d.upper - d.lower);
+                *v = joint_start(d.lower, d.upper, f);
             }
             return IkSolution {
                 state,
@@ -163,7 +163,7 @@ impl<'a> Solver<'a> {
     fn start(&self, target: &[f64], fraction: f64, s: &mut Scratch) -> Vec<f64> {
         let mut state = self.model.zero_state();
         for (v, d) in state[9..].iter_mut().zip(&self.model.dofs) {
-            *v = d.lower + fraction * (d.upper - d.lower);
+            *v = joint_start(d.lower, d.upper, fraction);
         }
         self.model.forward(&state, &mut s.ws);
         s.ws.transform(self.keypoints, &mut s.world);
@@ -266,6 +266,16 @@ impl<'a> Solver<'a> {
             target.len(),
             s.world.iter().flatten().zip(target).map(|(x, t)| t - x),
         )
+    }
+}
+
+/// A joint's start value at `fraction` of its range; a joint without finite limits (a
+/// continuous joint) starts at `fraction` of a turn around 0, within any one-sided limit.
+fn joint_start(lower: f64, upper: f64, fraction: f64) -> f64 {
+    if lower.is_finite() && upper.is_finite() {
+        lower + fraction * (upper - lower)
+    } else {
+        (std::f64::consts::TAU * (fraction - 0.5)).clamp(lower, upper)
     }
 }
 

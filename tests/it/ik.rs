@@ -20,7 +20,11 @@ fn random_state(hand: &HandModel, rng: &mut Rng) -> Vec<f64> {
     ));
     s[3..9].copy_from_slice(&matrix_to_rot6d(q.to_rotation_matrix().matrix()));
     for (v, d) in s[9..].iter_mut().zip(&hand.dofs) {
-        *v = rng.range(d.lower, d.upper);
+        // Continuous joints have no limits: any angle of one turn.
+        *v = rng.range(
+            d.lower.max(-std::f64::consts::PI),
+            d.upper.min(std::f64::consts::PI),
+        );
     }
     s
 }
@@ -145,4 +149,21 @@ fn the_same_targets_give_the_same_states_on_one_and_two_threads() {
         pool.install(|| Solver::new(&hand, &set, IkOptions::default()).solve_batch(&targets))
     };
     assert_eq!(solve(1), solve(2));
+}
+
+#[test]
+fn another_urdf_hand_needs_no_code_change() {
+    let s = crate::common::Scratch::new("iktri");
+    let file = s.join("tri.urdf");
+    std::fs::write(&file, crate::hand::THREE_FINGER).unwrap();
+    let hand = multigrasp::scene::synthesis_hand(file.to_str().unwrap()).unwrap();
+    let (set, _) = hand.keypoint_set();
+    assert!(set.len() >= 4, "{} keypoints", set.len());
+    let mut rng = Rng::new(15);
+    let targets: Vec<Vec<f64>> = (0..200)
+        .map(|_| keypoints(&hand, &set, &random_state(&hand, &mut rng)))
+        .collect();
+    let out = Solver::new(&hand, &set, IkOptions::default()).solve_batch(&targets);
+    let mean = out.iter().map(|s| s.mean_error_m).sum::<f64>() / out.len() as f64;
+    assert!(mean < 1e-4, "mean keypoint error {:.4} mm", mean * 1000.0);
 }
