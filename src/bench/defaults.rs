@@ -14,16 +14,13 @@
 //! parameters): yield, mean Q1 (one contact per link) and its share of zeros, mean all-points
 //! Q1, median PN, Div (mean per-joint standard deviation, degrees) and hand-steps/s.
 
-use std::path::Path;
-use std::sync::Arc;
 use std::time::Instant;
 
 use rayon::prelude::*;
 
-use super::synth::scenes;
+use super::synth::{default_models, scenes};
 use super::{BenchOptions, Figure, median};
 use crate::metrics::{MetricsParams, grasp_metrics, joint_diversity_deg};
-use crate::object::{CompileOptions, ObjectModel, default_objects};
 use crate::synth::{Measures, SynthParams, Thresholds, Weights, synthesize_one};
 
 /// The variants compared, by name.
@@ -55,13 +52,7 @@ fn variants() -> Vec<(&'static str, SynthParams)> {
 }
 
 pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
-    let models: Vec<Arc<ObjectModel>> = default_objects()
-        .iter()
-        .map(|d| {
-            d.compile(Path::new("."), &CompileOptions::default())
-                .map(Arc::new)
-        })
-        .collect::<Result<_, _>>()?;
+    let models = default_models()?;
     let metrics = MetricsParams::default();
     let measured = scenes(&models, metrics.object_points)?;
     let judge_hand = metrics.hand_setup().map_err(|e| anyhow::anyhow!("{e}"))?;

@@ -10,17 +10,16 @@
 //!   search runs to its end).
 
 use std::path::Path;
-use std::sync::Arc;
 use std::time::Instant;
 
 use nalgebra::Vector3;
 use rayon::prelude::*;
 
-use super::synth::scenes;
+use super::synth::{default_models, scenes};
 use super::{BenchOptions, Figure, median};
 use crate::math::Rng;
 use crate::metrics::{Contact, MetricsParams, grasp_metrics, q1};
-use crate::object::{CompileOptions, ObjectModel, default_objects};
+use crate::object::{CompileOptions, default_objects};
 use crate::synth::{Measures, SynthParams, Thresholds, synthesize_one};
 
 pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
@@ -31,13 +30,7 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
 
 /// The metrics stage's per-grasp work on synthesized grasps.
 fn stage_work(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
-    let models: Vec<Arc<ObjectModel>> = default_objects()
-        .iter()
-        .map(|d| {
-            d.compile(Path::new("."), &CompileOptions::default())
-                .map(Arc::new)
-        })
-        .collect::<Result<_, _>>()?;
+    let models = default_models()?;
     let synth = SynthParams::default();
     let synth_scenes = scenes(&models, synth.object_points)?;
     let hand = synth.hand_setup().map_err(|e| anyhow::anyhow!("{e}"))?;

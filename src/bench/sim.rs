@@ -10,27 +10,19 @@
 //!   x 5 attempts on all cores, planning and scene compilation included: wall time, the
 //!   success rate of the attempts and the end-to-end steps per second.
 
-use std::sync::Arc;
 use std::time::Instant;
 
 use rayon::prelude::*;
 
 use super::synth::scenes;
 use super::{BenchOptions, Figure, median};
-use crate::object::{CompileOptions, ObjectModel, default_objects};
 use crate::sim::{RolloutParams, World, plan, rollout_grasp, scene_xml, simulate};
 use crate::synth::{Measures, SynthParams, Thresholds, synthesize_one};
 
 pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
     let threads = rayon::current_num_threads();
     let sp = SynthParams::default();
-    let models: Vec<Arc<ObjectModel>> = default_objects()
-        .iter()
-        .map(|d| {
-            d.compile(std::path::Path::new("."), &CompileOptions::default())
-                .map(Arc::new)
-        })
-        .collect::<Result<_, _>>()?;
+    let models = super::synth::default_models()?;
     let scenes = scenes(&models, sp.object_points)?;
     let syn = sp.hand_setup().map_err(|e| anyhow::anyhow!("{e}"))?;
     let rp = RolloutParams::default();

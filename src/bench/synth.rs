@@ -35,6 +35,17 @@ const PAIRS: [(&str, &str); 8] = [
     ("knob", "pear"),
 ];
 
+/// The default catalog objects, compiled with the default options (the benches' objects).
+pub(super) fn default_models() -> anyhow::Result<Vec<Arc<ObjectModel>>> {
+    Ok(default_objects()
+        .iter()
+        .map(|d| {
+            d.compile(Path::new("."), &CompileOptions::default())
+                .map(Arc::new)
+        })
+        .collect::<Result<_, _>>()?)
+}
+
 pub(super) fn scenes(
     models: &[Arc<ObjectModel>],
     object_points: usize,
@@ -82,13 +93,7 @@ fn reset_peak_rss() -> Option<f64> {
 pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
     let threads = rayon::current_num_threads();
     let params = SynthParams::default();
-    let models: Vec<Arc<ObjectModel>> = default_objects()
-        .iter()
-        .map(|d| {
-            d.compile(Path::new("."), &CompileOptions::default())
-                .map(Arc::new)
-        })
-        .collect::<Result<_, _>>()?;
+    let models = default_models()?;
     let scenes = scenes(&models, params.object_points)?;
     let hand: Arc<HandSetup> = params.hand_setup().map_err(|e| anyhow::anyhow!("{e}"))?;
     let mut figures = Vec::new();
