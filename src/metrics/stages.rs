@@ -83,6 +83,15 @@ impl MetricsParams {
         // metrics share one prepared hand when their point counts agree.
         HandSetup::shared(&self.hand, self.pen_points, DEFAULT_CONTACTS_PER_LINK)
     }
+
+    /// Which hand points near an object the contacts keep (all of them for `q1_all`).
+    fn within(&self) -> Within {
+        if self.all_points_q1 {
+            Within::All
+        } else {
+            Within::NearestPerLink
+        }
+    }
 }
 
 /// The metrics of one grasp.
@@ -200,19 +209,7 @@ impl Stage for MetricsStage {
             }
         }
         let threshold = p.contact_threshold_mm / 1000.0;
-        let within = if p.all_points_q1 {
-            Within::All
-        } else {
-            Within::NearestPerLink
-        };
-        let set = SchemaSet::builtin();
-        let schema = |name: &str| {
-            Arc::new(
-                set.get(name)
-                    .expect("shipped schema")
-                    .arrow_schema(&BTreeMap::new()),
-            )
-        };
+        let within = p.within();
         for b in &batches {
             let n = b.num_rows();
             let pids = column::<UInt64Array>(b, "placement_id")?;
@@ -279,12 +276,13 @@ impl Stage for MetricsStage {
                         .collect::<Vec<_>>(),
                 )),
             ];
-            let batch = RecordBatch::try_new(schema("metrics"), columns)
+            let batch = RecordBatch::try_new(SchemaSet::shipped_arrow("metrics", &[]), columns)
                 .map_err(StageError::batch("metrics"))?;
             ctx.write("metrics", &batch)?;
             let contacts = contact_rows(b, pids, &geometry, &scenes, &hand)?;
-            let batch = RecordBatch::try_new(schema("grasp_contacts"), contacts)
-                .map_err(StageError::batch("grasp_contacts"))?;
+            let batch =
+                RecordBatch::try_new(SchemaSet::shipped_arrow("grasp_contacts", &[]), contacts)
+                    .map_err(StageError::batch("grasp_contacts"))?;
             ctx.write("grasp_contacts", &batch)?;
         }
         Ok(())
@@ -384,12 +382,13 @@ pub fn grasp_metrics(
 ) -> GraspMetrics {
     let mut ws = hand.model.workspace();
     hand.model.forward(state, &mut ws);
-    let within = if p.all_points_q1 {
-        Within::All
-    } else {
-        Within::NearestPerLink
-    };
-    let g = grasp_geometry(hand, scene, &ws, p.contact_threshold_mm / 1000.0, within);
+    let g = grasp_geometry(
+        hand,
+        scene,
+        &ws,
+        p.contact_threshold_mm / 1000.0,
+        p.within(),
+    );
     metrics_of(&g, scene, p)
 }
 

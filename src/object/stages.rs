@@ -1,7 +1,7 @@
 //! Stage kinds `objects` (the objects, their resting poses and surface point clouds) and
 //! `placements` (tabletop layouts of object combinations, with splits).
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, OnceLock};
 
@@ -235,23 +235,9 @@ impl Stage for ObjectsStage {
             );
             rows.push(id, &params, &m, n, ctx.item_seed(id));
         }
-        let set = SchemaSet::builtin();
-        let schema = |name: &str| {
-            Arc::new(
-                set.get(name)
-                    .expect("shipped schema")
-                    .arrow_schema(&BTreeMap::new()),
-            )
-        };
-        let lens = BTreeMap::from([
-            ("points".to_string(), 3 * n),
-            ("normals".to_string(), 3 * n),
-        ]);
-        let pts_schema = Arc::new(
-            set.get("object_points")
-                .expect("shipped")
-                .arrow_schema(&lens),
-        );
+        let schema = |name: &str| SchemaSet::shipped_arrow(name, &[]);
+        let pts_schema =
+            SchemaSet::shipped_arrow("object_points", &[("points", 3 * n), ("normals", 3 * n)]);
         let (objects, rest, points) = rows.finish();
         ctx.write(
             "objects",
@@ -756,12 +742,8 @@ impl Stage for PlacementsStage {
                 }
             }
         }
-        let schema = SchemaSet::builtin()
-            .get("placements")
-            .expect("shipped schema")
-            .arrow_schema(&BTreeMap::new());
         let batch = RecordBatch::try_new(
-            Arc::new(schema),
+            SchemaSet::shipped_arrow("placements", &[]),
             vec![
                 Arc::new(UInt64Array::from(rows.id)),
                 Arc::new(StringArray::from(rows.combo)),

@@ -465,16 +465,8 @@ fn batches(
             rows.iter().map(|r| r.seed).collect::<Vec<_>>(),
         )),
     ];
-    let set = SchemaSet::builtin();
-    let rb = RecordBatch::try_new(
-        Arc::new(
-            set.get("rollouts")
-                .expect("shipped")
-                .arrow_schema(&BTreeMap::new()),
-        ),
-        rcols,
-    )
-    .map_err(StageError::batch("rollouts"))?;
+    let rb = RecordBatch::try_new(SchemaSet::shipped_arrow("rollouts", &[]), rcols)
+        .map_err(StageError::batch("rollouts"))?;
     let samples: Vec<(&AttemptRow, &super::rollout::Sample)> = rows
         .iter()
         .flat_map(|r| r.outcome.trajectory.iter().map(move |s| (r, s)))
@@ -526,13 +518,8 @@ fn batches(
         )),
         Arc::new(vector_column(oz, MAX_OBJECTS)),
     ];
-    let lens = BTreeMap::from([("q".to_string(), n_dof.max(1))]);
     let tb = RecordBatch::try_new(
-        Arc::new(
-            set.get("trajectories")
-                .expect("shipped")
-                .arrow_schema(&lens),
-        ),
+        SchemaSet::shipped_arrow("trajectories", &[("q", n_dof.max(1))]),
         tcols,
     )
     .map_err(StageError::batch("trajectories"))?;

@@ -431,6 +431,20 @@ impl SchemaSet {
         self.schemas.get(name)
     }
 
+    /// The Arrow schema of a table shipped in `schemas/`, with the length of each
+    /// `float32[*]` column given by name. Panics for a name that is not shipped: stages
+    /// name their own output schemas, so that is a programming error.
+    pub fn shipped_arrow(name: &str, vec_lens: &[(&str, usize)]) -> Arc<Schema> {
+        let lens: BTreeMap<String, usize> =
+            vec_lens.iter().map(|(k, v)| (k.to_string(), *v)).collect();
+        Arc::new(
+            SchemaSet::builtin()
+                .get(name)
+                .unwrap_or_else(|| panic!("schema {name:?} is not shipped"))
+                .arrow_schema(&lens),
+        )
+    }
+
     /// Schema names, sorted.
     pub fn names(&self) -> impl Iterator<Item = &str> {
         self.schemas.keys().map(String::as_str)

@@ -507,16 +507,15 @@ fn grasp_batch(
             rows.iter().map(|r| r.seed).collect::<Vec<_>>(),
         )),
     ];
-    let lens = BTreeMap::from([
-        ("q".to_string(), n_dof.max(1)),
-        ("keypoints".to_string(), n_kp.max(1)),
-        ("contacts".to_string(), cpo),
-    ]);
-    let schema = SchemaSet::builtin()
-        .get("grasps")
-        .expect("shipped schema")
-        .arrow_schema(&lens);
-    RecordBatch::try_new(Arc::new(schema), columns).map_err(StageError::batch("grasps"))
+    let schema = SchemaSet::shipped_arrow(
+        "grasps",
+        &[
+            ("q", n_dof.max(1)),
+            ("keypoints", n_kp.max(1)),
+            ("contacts", cpo),
+        ],
+    );
+    RecordBatch::try_new(schema, columns).map_err(StageError::batch("grasps"))
 }
 
 /// Stage kind `filter`.

@@ -198,11 +198,8 @@ fn synthetic_batch(
         Arc::new(vector_column(state, STATE_LEN)),
         Arc::new(vector_column(keypoints, KEYPOINTS_LEN)),
     ];
-    let schema = SchemaSet::builtin()
-        .get("synthetic_grasps")
-        .expect("shipped schema")
-        .arrow_schema(&BTreeMap::new());
-    RecordBatch::try_new(Arc::new(schema), columns).map_err(StageError::batch("synthetic_grasps"))
+    RecordBatch::try_new(SchemaSet::shipped_arrow("synthetic_grasps", &[]), columns)
+        .map_err(StageError::batch("synthetic_grasps"))
 }
 
 /// Stage kind `table_summary`.
@@ -265,12 +262,8 @@ impl Stage for TableSummary {
                 a.2 += e;
             }
         }
-        let schema = SchemaSet::builtin()
-            .get("table_summary")
-            .expect("shipped schema")
-            .arrow_schema(&BTreeMap::new());
         let batch = RecordBatch::try_new(
-            Arc::new(schema),
+            SchemaSet::shipped_arrow("table_summary", &[]),
             vec![
                 Arc::new(StringArray::from(acc.keys().cloned().collect::<Vec<_>>())),
                 Arc::new(UInt64Array::from(
