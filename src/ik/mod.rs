@@ -186,12 +186,13 @@ impl<'a> Solver<'a> {
         let k = self.keypoints.len();
         let full = self.model.state_len();
         let mut lambda = self.opts.damping;
-        let mut cost = self.residual(&state, target, s).norm_squared();
+        // The scratch holds the forward kinematics of the current state throughout: posed
+        // here, and by the trial that became the current state.
+        let mut r = self.residual(&state, target, s);
+        let mut cost = r.norm_squared();
         let mut taken = 0;
         for _ in 0..self.opts.iterations {
             taken += 1;
-            // Residual and Jacobian at the current state (forward done by residual()).
-            let r = self.residual(&state, target, s);
             s.ws.point_jacobian(self.model, self.keypoints, &s.world, &mut s.jac);
             let p = Vector3::new(state[0], state[1], state[2]);
             let mut j = DMatrix::<f64>::zeros(3 * k, n);
@@ -225,9 +226,11 @@ impl<'a> Solver<'a> {
                     continue;
                 };
                 let trial = self.apply(&state, &step);
-                let c = self.residual(&trial, target, s).norm_squared();
+                let rt = self.residual(&trial, target, s);
+                let c = rt.norm_squared();
                 if c.is_finite() && c < cost {
                     state = trial;
+                    r = rt;
                     cost = c;
                     lambda = (lambda / 3.0).max(1e-9);
                     improved = true;
