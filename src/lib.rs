@@ -9,6 +9,8 @@
 //!   [`synth`] (multi-object grasp synthesis: augmented DFC energy, annealed Langevin),
 //!   [`metrics`] (Q1 through an exact 6-D hull, penetration, diversity),
 //!   [`sim`] (physics rollouts in MuJoCo: reach, squeeze, lift, success),
+//!   [`refine`] (grasp refinement, Eq. 3, and the perturbations it is tested on),
+//!   [`generate`] (the generator's training set; the diffusion model next),
 //!   [`synthetic`] (grasp-like tables for benchmarks and smoke tests);
 //! - [`scene`]: the posed world of one placement (prepared hand, placed objects);
 //! - [`hand`]: URDF hands, batched forward kinematics with analytic gradients, surface points;
@@ -28,12 +30,14 @@
 
 pub mod bench;
 pub mod cli;
+pub mod generate;
 pub mod hand;
 pub mod ik;
 pub mod math;
 pub mod metrics;
 pub mod object;
 pub mod pipeline;
+pub mod refine;
 pub mod scene;
 pub mod sim;
 pub mod stages;

@@ -12,5 +12,7 @@ pub fn builtin() -> Registry {
     crate::synth::register(&mut r);
     crate::metrics::register(&mut r);
     crate::sim::register(&mut r);
+    crate::refine::register(&mut r);
+    crate::generate::register(&mut r);
     r
 }

@@ -2,7 +2,7 @@
 //! measured on the real code paths, as medians over several runs. Build with `--release`.
 //!
 //! Files: `store` (write + commit throughput, query latency), `kinematics` (hand FK and
-//! gradient), `sdf` (object distance queries), `ik` (keypoint inverse kinematics), `synth` (grasp synthesis), `defaults` (the synthesis defaults
+//! gradient), `sdf` (object distance queries), `ik` (keypoint inverse kinematics), `refine` (grasp refinement), `synth` (grasp synthesis), `defaults` (the synthesis defaults
 //! against their alternatives), `metrics` (Q1), `alloc`
 //! (allocation counting), `sim` (MuJoCo rollouts). Later areas add theirs here.
 
@@ -11,6 +11,7 @@ mod defaults;
 mod ik;
 mod kinematics;
 mod metrics;
+mod refine;
 mod sdf;
 mod sim;
 mod store;
@@ -83,6 +84,10 @@ pub const BENCHES: &[(&str, &str)] = &[
         "keypoint inverse kinematics: 2,000 reachable Shadow Hand targets on both cores",
     ),
     (
+        "refine",
+        "grasp refinement (Eq. 3): 256 perturbed grasps of 2 objects on both cores; PN, contacts",
+    ),
+    (
         "defaults",
         "synthesis defaults vs alternatives on the same 256 proposals: yield, Q1, PN, Div",
     ),
@@ -102,6 +107,7 @@ pub fn run(name: &str, opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         "metrics" => metrics::bench(opts),
         "defaults" => defaults::bench(opts),
         "ik" => ik::bench(opts),
+        "refine" => refine::bench(opts),
         "sim" => sim::bench(opts),
         _ => anyhow::bail!(
             "unknown benchmark {name:?} (benchmarks: {})",

@@ -22,8 +22,8 @@ use crate::pipeline::{
     InputSlot, OutputDecl, ParamError, Registry, ShardContext, Stage, StageError, column,
 };
 use crate::scene::{
-    DEFAULT_CONTACTS_PER_LINK, HandSetup, Scene, Within, decode_grasp_states, hand_files,
-    placement_scene, synthesis_hand,
+    DEFAULT_CONTACTS_PER_LINK, HandSetup, Scene, Within, decode_grasp_states, grasp_scenes,
+    hand_files, synthesis_hand,
 };
 use crate::store::{SchemaSet, int32_vector_column, vector_column};
 
@@ -188,26 +188,7 @@ impl Stage for MetricsStage {
             .clone()
             .unwrap_or_else(|| ctx.shard.split(input.rows));
         let batches = input.read_rows(range)?;
-        let mut scenes: HashMap<u64, Scene> = HashMap::new();
-        for b in &batches {
-            let pids = column::<UInt64Array>(b, "placement_id")?;
-            for i in 0..b.num_rows() {
-                let pid = pids.value(i);
-                if scenes.contains_key(&pid) {
-                    continue;
-                }
-                let pl = placements.get(&pid).ok_or_else(|| StageError::MissingRow {
-                    referrer: "a grasp".into(),
-                    what: "placement",
-                    id: pid,
-                    table: "placements",
-                })?;
-                scenes.insert(
-                    pid,
-                    placement_scene(pid, &pl.bodies, &objects, p.object_points)?,
-                );
-            }
-        }
+        let scenes = grasp_scenes(&batches, &placements, &objects, p.object_points)?;
         let threshold = p.contact_threshold_mm / 1000.0;
         let within = p.within();
         for b in &batches {

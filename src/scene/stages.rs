@@ -1,15 +1,15 @@
 //! The adapter between tables and scenes: the scene of a row of a placements table, and
 //! the hand states of a grasps table. The only file of `scene` that knows about tables.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 
-use arrow::array::{Array, FixedSizeListArray, Float32Array, StringArray};
+use arrow::array::{Array, FixedSizeListArray, Float32Array, StringArray, UInt64Array};
 use arrow::record_batch::RecordBatch;
 use nalgebra::{UnitQuaternion, Vector3};
 
 use super::{PlacedBody, Scene};
 use crate::hand::{HandError, HandModel};
-use crate::object::StoredObject;
+use crate::object::{PlacementRow, StoredObject};
 use crate::pipeline::{StageError, column};
 
 impl From<HandError> for StageError {
@@ -83,6 +83,37 @@ pub fn placement_scene(
         })
         .collect::<Result<Vec<_>, StageError>>()?;
     Ok(Scene { bodies })
+}
+
+/// The scene of every placement the grasps of `batches` name (`placement_id`), each built
+/// once, `object_points` surface samples per object.
+pub fn grasp_scenes(
+    batches: &[RecordBatch],
+    placements: &HashMap<u64, PlacementRow>,
+    objects: &BTreeMap<u64, StoredObject>,
+    object_points: usize,
+) -> Result<HashMap<u64, Scene>, StageError> {
+    let mut scenes: HashMap<u64, Scene> = HashMap::new();
+    for b in batches {
+        let pids = column::<UInt64Array>(b, "placement_id")?;
+        for i in 0..b.num_rows() {
+            let pid = pids.value(i);
+            if scenes.contains_key(&pid) {
+                continue;
+            }
+            let pl = placements.get(&pid).ok_or_else(|| StageError::MissingRow {
+                referrer: "a grasp".into(),
+                what: "placement",
+                id: pid,
+                table: "placements",
+            })?;
+            scenes.insert(
+                pid,
+                placement_scene(pid, &pl.bodies, objects, object_points)?,
+            );
+        }
+    }
+    Ok(scenes)
 }
 
 fn floats(b: &RecordBatch, name: &str) -> Result<(Vec<f32>, usize), StageError> {

@@ -116,6 +116,7 @@ pub fn plan(
         fc_margin: 0.0,
         spen_distance: 0.0,
         fc_normalize_torque: false,
+        pull: None,
     };
     let mut eval = Evaluator::new(syn, scene, eopts);
     let no_contacts: Vec<u16> = Vec::new();

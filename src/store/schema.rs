@@ -329,6 +329,10 @@ impl TableSchema {
 /// The schema files of `schemas/`, compiled into the binary.
 const EMBEDDED: &[(&str, &str)] = &[
     (
+        "derived_grasps",
+        include_str!("../../schemas/derived_grasps.toml"),
+    ),
+    (
         "filtered_grasps",
         include_str!("../../schemas/filtered_grasps.toml"),
     ),
@@ -337,6 +341,10 @@ const EMBEDDED: &[(&str, &str)] = &[
         include_str!("../../schemas/grasp_contacts.toml"),
     ),
     ("grasps", include_str!("../../schemas/grasps.toml")),
+    (
+        "keypoint_stats",
+        include_str!("../../schemas/keypoint_stats.toml"),
+    ),
     ("metrics", include_str!("../../schemas/metrics.toml")),
     (
         "object_points",
@@ -353,6 +361,11 @@ const EMBEDDED: &[(&str, &str)] = &[
     (
         "table_summary",
         include_str!("../../schemas/table_summary.toml"),
+    ),
+    ("trainset", include_str!("../../schemas/trainset.toml")),
+    (
+        "trainset_points",
+        include_str!("../../schemas/trainset_points.toml"),
     ),
     (
         "trajectories",

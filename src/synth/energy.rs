@@ -66,6 +66,21 @@ pub struct EnergyOptions {
     /// Divide torque arms by the object's radius (dimensionless torques); otherwise torques
     /// are about the centre of mass in metres, as in the reference implementation.
     pub fc_normalize_torque: bool,
+    /// The contact pull of the refinement energy (Eq. 3); `None` in synthesis.
+    pub pull: Option<ContactPull>,
+}
+
+/// The contact term of the refinement energy (the paper's Eq. 3): for each object, the mean
+/// |d| of the hand's contact candidates whose signed distance to it is at most `tau`,
+/// averaged over the objects and weighted by `weight`. It pulls the fingers near a surface
+/// onto it (the paper writes the term with a minus sign and d the distance; minimising
+/// |d| is its stated intent: "guide floating fingers toward nearby object surfaces").
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ContactPull {
+    /// lambda_c.
+    pub weight: f64,
+    /// Candidates at most this far outside an object (or inside it) are pulled (m).
+    pub tau: f64,
 }
 
 /// The energy terms of one hand state (unweighted), and diagnostics.
@@ -93,6 +108,11 @@ pub struct Terms {
     pub max_table_m: f64,
     /// Mean |d| over contacts (m).
     pub contact_mean_m: f64,
+    /// The contact pull (Eq. 3): mean over objects of the mean |d| of the candidates within
+    /// tau (m); 0 without a pull.
+    pub pull_m: f64,
+    /// Candidates within tau of some object (counted once per object).
+    pub pull_points: usize,
 }
 
 impl Terms {
@@ -139,6 +159,9 @@ pub struct Evaluator<'a> {
     g_pen: Vec<[f64; 3]>,
     x_kp: Vec<[f64; 3]>,
     g_kp: Vec<[f64; 3]>,
+    x_c: Vec<[f64; 3]>,
+    g_c: Vec<[f64; 3]>,
+    near: Vec<(usize, f64, Vector3<f64>)>,
     near_links: Vec<usize>,
 }
 
@@ -151,11 +174,19 @@ impl<'a> Evaluator<'a> {
             g_pen: vec![[0.0; 3]; hand.pen_points.len()],
             x_kp: vec![[0.0; 3]; hand.keypoints.len()],
             g_kp: vec![[0.0; 3]; hand.keypoints.len()],
+            x_c: Vec::new(),
+            g_c: Vec::new(),
+            near: Vec::new(),
             near_links: Vec::with_capacity(hand.model.links.len()),
             hand,
             scene,
             opts,
         }
+    }
+
+    /// The contact pull in use (the refinement lowers its tau as it goes).
+    pub fn set_pull(&mut self, pull: Option<ContactPull>) {
+        self.opts.pull = pull;
     }
 
     /// The world position of contact candidate `c` (after an evaluation).
@@ -234,6 +265,7 @@ impl<'a> Evaluator<'a> {
         self.object_points_inside_hand(&mut t, want_grad);
         self.contact_terms(contacts, &mut t, want_grad);
         self.self_penetration(&mut t, want_grad);
+        self.contact_pull(&mut t, want_grad);
         self.joint_limits(&state[9..], &mut t, grad.as_deref_mut());
         if let Some(g) = grad {
             self.ws.gradient(&self.hand.model, g);
@@ -244,8 +276,55 @@ impl<'a> Evaluator<'a> {
             + w.pen * (t.pen_hand_m + t.pen_object_m)
             + w.table * t.table_m
             + w.spen * t.spen_m
-            + w.joints * t.joints_rad;
+            + w.joints * t.joints_rad
+            + self.opts.pull.map_or(0.0, |p| p.weight * t.pull_m);
         t
+    }
+
+    /// The contact pull of Eq. (3) (`pull`), when the options have one.
+    fn contact_pull(&mut self, t: &mut Terms, want_grad: bool) {
+        let Some(pull) = self.opts.pull else {
+            return;
+        };
+        let hand = self.hand;
+        let n = hand.contacts.len();
+        self.x_c.resize(n, [0.0; 3]);
+        self.ws.transform(&hand.contacts, &mut self.x_c);
+        self.g_c.clear();
+        self.g_c.resize(n, [0.0; 3]);
+        let n_obj = self.scene.bodies.len().max(1) as f64;
+        let mut any = false;
+        for b in &self.scene.bodies {
+            self.near.clear();
+            let reach = b.radius + pull.tau;
+            for (i, x) in self.x_c.iter().enumerate() {
+                let x = Vector3::from(*x);
+                if (x - b.centre).norm_squared() > reach * reach {
+                    continue;
+                }
+                let (d, g) = b.sdf_world(&x);
+                if d <= pull.tau {
+                    self.near.push((i, d, g));
+                }
+            }
+            if self.near.is_empty() {
+                continue;
+            }
+            let k = self.near.len() as f64;
+            t.pull_m += self.near.iter().map(|(_, d, _)| d.abs()).sum::<f64>() / (k * n_obj);
+            t.pull_points += self.near.len();
+            let scale = pull.weight / (k * n_obj);
+            for &(i, d, g) in &self.near {
+                let s = if d >= 0.0 { scale } else { -scale };
+                for c in 0..3 {
+                    self.g_c[i][c] += s * g[c];
+                }
+            }
+            any = true;
+        }
+        if want_grad && any {
+            self.ws.accumulate(&hand.contacts, &self.x_c, &self.g_c);
+        }
     }
 
     /// Hand penetration points inside objects and below the table (`pen_hand`, `table`).

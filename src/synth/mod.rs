@@ -16,9 +16,11 @@ mod init;
 mod mala;
 mod stages;
 
-pub use energy::{EnergyOptions, Evaluator, Terms, Weights};
+pub use energy::{ContactPull, EnergyOptions, Evaluator, Terms, Weights};
 pub use filter::{Criterion, Measures, Thresholds};
 pub use force_closure::force_closure_error;
 pub use init::{InitOptions, initial_proposal};
-pub use mala::{Proposal, Schedule, optimize};
-pub use stages::{FilterStage, SynthParams, SynthesizeStage, register, synthesize_one};
+pub use mala::{Proposal, Schedule, optimize, select_contacts};
+pub use stages::{
+    FilterStage, SynthParams, SynthesizeStage, register, synthesize_one, term_columns,
+};

@@ -116,12 +116,14 @@ impl SynthParams {
         HandSetup::shared(&self.hand, self.pen_points, self.contacts_per_link)
     }
 
-    fn energy_options(&self) -> EnergyOptions {
+    /// The synthesis energy's options (weights, margin, torque convention).
+    pub fn energy_options(&self) -> EnergyOptions {
         EnergyOptions {
             weights: self.weights,
             fc_margin: self.fc_margin,
             spen_distance: self.spen_distance,
             fc_normalize_torque: self.fc_normalize_torque,
+            pull: None,
         }
     }
 }
@@ -424,14 +426,9 @@ fn grasp_batch(
     n_kp: usize,
     cpo: usize,
 ) -> Result<RecordBatch, StageError> {
-    let f32s = |f: &dyn Fn(&GraspRow) -> f64| -> ArrayRef {
-        Arc::new(Float32Array::from(
-            rows.iter().map(|r| f(r) as f32).collect::<Vec<_>>(),
-        ))
-    };
     let flat = |f: &dyn Fn(&GraspRow) -> Vec<f32>| rows.iter().flat_map(f).collect::<Vec<f32>>();
     let n_objects = |r: &GraspRow| placements[r.placement].bodies.len();
-    let columns: Vec<ArrayRef> = vec![
+    let mut columns: Vec<ArrayRef> = vec![
         Arc::new(UInt64Array::from(
             rows.iter().map(|r| r.grasp_id).collect::<Vec<_>>(),
         )),
@@ -481,20 +478,10 @@ fn grasp_batch(
             rows.iter().flat_map(|r| r.contacts.clone()).collect(),
             cpo,
         )),
-        f32s(&|r| r.terms.total),
-        f32s(&|r| r.terms.fc_max(n_objects(r))),
-        Arc::new(vector_column(
-            flat(&|r| r.terms.fc.iter().map(|v| *v as f32).collect()),
-            MAX_OBJECTS,
-        )),
-        f32s(&|r| r.terms.dis_m),
-        f32s(&|r| r.terms.pen_hand_m + r.terms.pen_object_m),
-        f32s(&|r| r.terms.table_m),
-        f32s(&|r| r.terms.spen_m),
-        f32s(&|r| r.terms.joints_rad),
-        f32s(&|r| r.terms.max_pen_m * 1000.0),
-        f32s(&|r| r.terms.max_table_m * 1000.0),
-        f32s(&|r| r.terms.contact_mean_m * 1000.0),
+    ];
+    let terms: Vec<(Terms, usize)> = rows.iter().map(|r| (r.terms, n_objects(r))).collect();
+    columns.extend(term_columns(&terms));
+    columns.extend::<[ArrayRef; 3]>([
         Arc::new(Int32Array::from(
             rows.iter().map(|r| r.steps as i32).collect::<Vec<_>>(),
         )),
@@ -506,7 +493,7 @@ fn grasp_batch(
         Arc::new(UInt64Array::from(
             rows.iter().map(|r| r.seed).collect::<Vec<_>>(),
         )),
-    ];
+    ]);
     let schema = SchemaSet::shipped_arrow(
         "grasps",
         &[
@@ -516,6 +503,38 @@ fn grasp_batch(
         ],
     );
     RecordBatch::try_new(schema, columns).map_err(StageError::batch("grasps"))
+}
+
+/// The energy columns of a grasps table (`energy` to `contact_mm`, in schema order) for
+/// grasps with these terms and object counts.
+pub fn term_columns(terms: &[(Terms, usize)]) -> Vec<ArrayRef> {
+    let f32s = |f: &dyn Fn(&Terms, usize) -> f64| -> ArrayRef {
+        Arc::new(Float32Array::from(
+            terms
+                .iter()
+                .map(|(t, n)| f(t, *n) as f32)
+                .collect::<Vec<_>>(),
+        ))
+    };
+    vec![
+        f32s(&|t, _| t.total),
+        f32s(&|t, n| t.fc_max(n)),
+        Arc::new(vector_column(
+            terms
+                .iter()
+                .flat_map(|(t, _)| t.fc.map(|v| v as f32))
+                .collect(),
+            MAX_OBJECTS,
+        )),
+        f32s(&|t, _| t.dis_m),
+        f32s(&|t, _| t.pen_hand_m + t.pen_object_m),
+        f32s(&|t, _| t.table_m),
+        f32s(&|t, _| t.spen_m),
+        f32s(&|t, _| t.joints_rad),
+        f32s(&|t, _| t.max_pen_m * 1000.0),
+        f32s(&|t, _| t.max_table_m * 1000.0),
+        f32s(&|t, _| t.contact_mean_m * 1000.0),
+    ]
 }
 
 /// Stage kind `filter`.
@@ -585,11 +604,21 @@ impl Stage for FilterStage {
                 accepted.push(r.is_none());
                 reasons.push(r.map_or("", |c| c.name()));
             }
-            let mut cols: Vec<ArrayRef> = b.columns().to_vec();
+            // The grasps columns of the input (a derived table's own columns are left out),
+            // then the verdict.
+            let mut cols: Vec<ArrayRef> = Vec::with_capacity(schema.columns.len());
+            let mut fields: Vec<arrow::datatypes::FieldRef> = Vec::with_capacity(cols.capacity());
+            for c in &schema.columns[..schema.columns.len() - 2] {
+                let (i, f) = b
+                    .schema()
+                    .column_with_name(&c.name)
+                    .map(|(i, f)| (i, f.clone()))
+                    .ok_or_else(|| StageError::column("grasps", &c.name, &c.ty.to_string()))?;
+                cols.push(b.column(i).clone());
+                fields.push(Arc::new(f));
+            }
             cols.push(Arc::new(BooleanArray::from(accepted)));
             cols.push(Arc::new(StringArray::from(reasons)));
-            let mut fields: Vec<arrow::datatypes::FieldRef> =
-                b.schema().fields().iter().cloned().collect();
             let extra = schema.arrow_schema(&BTreeMap::new());
             let k = extra.fields().len();
             fields.push(extra.fields()[k - 2].clone());

@@ -3,6 +3,7 @@
 
 mod common;
 
+mod assemble;
 mod bad_input;
 mod cli;
 mod crash;
@@ -14,6 +15,7 @@ mod layers;
 mod metrics;
 mod objects;
 mod readme;
+mod refine;
 mod sim;
 mod store;
 mod synth;

@@ -57,6 +57,7 @@ fn energy_gradient_matches_finite_differences_for_every_term() {
             fc_margin: 0.0,
             spen_distance: if term == "spen" { 0.05 } else { 0.02 },
             fc_normalize_torque: term == "fc",
+            pull: None,
         };
         let mut eval = Evaluator::new(&hand, &scene, opts);
         let mut checked = 0;
@@ -151,6 +152,7 @@ fn a_short_run_lowers_the_energy_and_finds_grasps_that_pass() {
         fc_margin: params.fc_margin,
         spen_distance: params.spen_distance,
         fc_normalize_torque: params.fc_normalize_torque,
+        pull: None,
     };
     let mut eval = Evaluator::new(&hand, &scene, opts);
     let (mut before, mut after, mut accepted) = (0.0, 0.0, Vec::new());
