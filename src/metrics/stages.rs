@@ -181,7 +181,8 @@ impl Stage for MetricsStage {
         let placements = load_placements(ctx, "placements")?;
         let hand = p.hand_setup()?;
         let input = ctx.input("grasps")?;
-        let source = p.source.clone().unwrap_or_else(|| input.table.clone());
+        let table = input.table.clone();
+        let source = p.source.clone().unwrap_or_else(|| table.clone());
         let range = ctx
             .shard
             .rows
@@ -194,7 +195,7 @@ impl Stage for MetricsStage {
         for b in &batches {
             let n = b.num_rows();
             let pids = column::<UInt64Array>(b, "placement_id")?;
-            let states = decode_grasp_states(b, &hand.model)?;
+            let states = decode_grasp_states(b, &hand.model, &table)?;
             let (rows, geometry): (Vec<GraspMetrics>, Vec<GraspGeometry>) = (0..n)
                 .into_par_iter()
                 .map(|i| {

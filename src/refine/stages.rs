@@ -296,6 +296,7 @@ fn derive(
     let placements = load_placements(ctx, "placements")?;
     let hand = HandSetup::shared(&hp.hand, hp.pen_points, hp.contacts_per_link)?;
     let input = ctx.input("grasps")?;
+    let table = input.table.clone();
     let range = ctx
         .shard
         .rows
@@ -313,7 +314,7 @@ fn derive(
         if ctx.cancelled() {
             return Err(StageError::Cancelled);
         }
-        let states = decode_grasp_states(b, &hand.model)?;
+        let states = decode_grasp_states(b, &hand.model, &table)?;
         let pids = column::<UInt64Array>(b, "placement_id")?;
         let parents = column::<UInt64Array>(b, "grasp_id")?.values().to_vec();
         let contacts = column::<FixedSizeListArray>(b, "contacts")?;

@@ -24,9 +24,11 @@ impl From<HandError> for StageError {
 pub enum GraspsError {
     /// The table names another hand than the one it is read with.
     #[error(
-        "the grasps are for hand {table_hand:?}, the stage uses hand {hand:?} (set params.hand to the hand the grasps were made with)"
+        "the grasps of table {table:?} are for hand {table_hand:?}, the stage uses hand {hand:?} (set params.hand to the hand the grasps were made with)"
     )]
     OtherHand {
+        /// The grasps table.
+        table: String,
         /// The hand in use.
         hand: String,
         /// The hand the table names (its `hand` column).
@@ -35,9 +37,11 @@ pub enum GraspsError {
     /// The table names this hand but was made with a different model of it (an edited URDF
     /// or sidecar, or another version of the built-in hand).
     #[error(
-        "the grasps were made with another model of hand {hand:?} (model hash {table_hash}, the stage's is {hash}): the URDF or its sidecar changed since; rerun synthesis with this hand"
+        "the grasps of table {table:?} were made with another model of hand {hand:?} (model hash {table_hash}, the stage's is {hash}): the URDF or its sidecar changed since; rerun synthesis with this hand"
     )]
     EditedHand {
+        /// The grasps table.
+        table: String,
         /// The hand in use.
         hand: String,
         /// Its content hash.
@@ -47,9 +51,11 @@ pub enum GraspsError {
     },
     /// The table's joint vectors have another length than the hand's degrees of freedom.
     #[error(
-        "grasps have {table_dofs} joint values, the hand {hand:?} has {hand_dofs} dofs (set params.hand)"
+        "the grasps of table {table:?} have {table_dofs} joint values (column q), the hand {hand:?} has {hand_dofs} dofs (set params.hand)"
     )]
     HandMismatch {
+        /// The grasps table.
+        table: String,
         /// The hand in use.
         hand: String,
         /// Its degrees of freedom.
@@ -130,7 +136,12 @@ fn floats(b: &RecordBatch, name: &str) -> Result<(Vec<f32>, usize), StageError> 
 /// must match `hand`'s degrees of freedom, and the table's `hand` column (when it has one)
 /// must name `hand`. The table's `wrist_pos` and `wrist_rot` columns
 /// hold the pose of the hand's root link (the palm for synthesis), whatever its name.
-pub fn decode_grasp_states(b: &RecordBatch, hand: &HandModel) -> Result<Vec<Vec<f64>>, StageError> {
+/// `table` names the table in errors.
+pub fn decode_grasp_states(
+    b: &RecordBatch,
+    hand: &HandModel,
+    table: &str,
+) -> Result<Vec<Vec<f64>>, StageError> {
     if let Some(names) = b
         .column_by_name("hand")
         .and_then(|c| c.as_any().downcast_ref::<StringArray>())
@@ -139,6 +150,7 @@ pub fn decode_grasp_states(b: &RecordBatch, hand: &HandModel) -> Result<Vec<Vec<
             .find(|n| *n != hand.name)
     {
         return Err(StageError::area(GraspsError::OtherHand {
+            table: table.to_string(),
             hand: hand.name.clone(),
             table_hand: other.to_string(),
         }));
@@ -153,6 +165,7 @@ pub fn decode_grasp_states(b: &RecordBatch, hand: &HandModel) -> Result<Vec<Vec<
             .find(|h| *h != ours)
         {
             return Err(StageError::area(GraspsError::EditedHand {
+                table: table.to_string(),
                 hand: hand.name.clone(),
                 hash: ours,
                 table_hash: other.to_string(),
@@ -164,6 +177,7 @@ pub fn decode_grasp_states(b: &RecordBatch, hand: &HandModel) -> Result<Vec<Vec<
     let (q, n_dof) = floats(b, "q")?;
     if n_dof != hand.dofs.len() {
         return Err(StageError::area(GraspsError::HandMismatch {
+            table: table.to_string(),
             hand: hand.name.clone(),
             hand_dofs: hand.dofs.len(),
             table_dofs: n_dof,

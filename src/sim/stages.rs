@@ -329,7 +329,7 @@ impl Stage for RolloutStage {
             let acc = b
                 .column_by_name("accepted")
                 .and_then(|c| c.as_any().downcast_ref::<BooleanArray>().cloned());
-            let states = decode_grasp_states(&b, &syn.model)?;
+            let states = decode_grasp_states(&b, &syn.model, &input.table)?;
             for (i, state) in states.into_iter().enumerate() {
                 if p.accepted_only && acc.as_ref().is_some_and(|a| !a.value(i)) {
                     continue;

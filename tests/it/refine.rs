@@ -232,11 +232,12 @@ fn a_grasps_table_of_another_dof_count_is_refused() {
         ("q", f(vec![0.0; 20], 20)),
     ])
     .unwrap();
-    let e = decode_grasp_states(&batch, &hand.model)
+    let e = decode_grasp_states(&batch, &hand.model, "perturbed")
         .unwrap_err()
         .to_string();
     assert!(
-        e.contains("grasps have 20 joint values") && e.contains("22 dofs"),
+        e.contains("the grasps of table \"perturbed\" have 20 joint values")
+            && e.contains("22 dofs"),
         "{e}"
     );
 }

@@ -371,8 +371,9 @@ fn a_sliced_grasps_batch_decodes_its_own_rows() {
         .map(|(n, c)| Field::new(*n, c.data_type().clone(), false))
         .collect();
     let batch = RecordBatch::try_new(Arc::new(Schema::new(fields)), cols).unwrap();
-    let all = multigrasp::scene::decode_grasp_states(&batch, &hand).unwrap();
-    let sliced = multigrasp::scene::decode_grasp_states(&batch.slice(1, 2), &hand).unwrap();
+    let all = multigrasp::scene::decode_grasp_states(&batch, &hand, "grasps").unwrap();
+    let sliced =
+        multigrasp::scene::decode_grasp_states(&batch.slice(1, 2), &hand, "grasps").unwrap();
     assert_eq!(sliced, all[1..3].to_vec());
     assert_eq!(sliced[0][0], 3.0); // wrist_pos of row 1
     assert_eq!(sliced[1][3], 112.0); // wrist_rot[0] of row 2
@@ -407,7 +408,7 @@ fn grasps_of_another_hand_are_refused_naming_both() {
     };
     let batch_for = |name: &str| batch_with(name, &hand.content_hash());
     // Same dof count, other hand: refused with both names.
-    let e = multigrasp::scene::decode_grasp_states(&batch_for("allegro_22"), &hand)
+    let e = multigrasp::scene::decode_grasp_states(&batch_for("allegro_22"), &hand, "grasps")
         .unwrap_err()
         .to_string();
     assert!(
@@ -415,7 +416,7 @@ fn grasps_of_another_hand_are_refused_naming_both() {
         "{e}"
     );
     assert_eq!(
-        multigrasp::scene::decode_grasp_states(&batch_for(&hand.name), &hand)
+        multigrasp::scene::decode_grasp_states(&batch_for(&hand.name), &hand, "grasps")
             .unwrap()
             .len(),
         2
@@ -424,7 +425,7 @@ fn grasps_of_another_hand_are_refused_naming_both() {
     let mut edited = hand.clone();
     edited.dofs[3].upper -= 0.1;
     assert_ne!(edited.content_hash(), hand.content_hash());
-    let e = multigrasp::scene::decode_grasp_states(&batch_for(&hand.name), &edited)
+    let e = multigrasp::scene::decode_grasp_states(&batch_for(&hand.name), &edited, "grasps")
         .unwrap_err()
         .to_string();
     assert!(
