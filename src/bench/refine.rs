@@ -8,7 +8,8 @@
 //! of grasps touching every object with at least two links and the mean Q1 of the perturbed
 //! and the refined grasps (and the share with two links within 2 mm of every object); the
 //! mean keypoint displacement refinement gives the unperturbed accepted grasps; and the same
-//! with tau starting at 5 mm instead of the paper's 2 mm (`tau5_*`).
+//! with tau starting at 5 mm instead of the paper's 2 mm (`tau5_*`) and without the contact
+//! term (`pen_only_*`).
 
 use std::time::Instant;
 
@@ -164,6 +165,17 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
             .map(|((p, _), s)| (*p, s)),
     );
     let wide_shift = shift_of(&run_with(&wide, &accepted));
+    // Penetration alone (no contact term), for what the contact term does.
+    let pen_only = RefineOptions {
+        contact_weight: 0.0,
+        ..ropts
+    };
+    let pen_only_after = quality(&measure(
+        &mut perturbed
+            .iter()
+            .zip(&run_with(&pen_only, &perturbed))
+            .map(|((p, _), s)| (*p, s)),
+    ));
     let t = median(&mut times);
     let b = "refine";
     Ok(vec![
@@ -194,6 +206,14 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
             wide_shift * 1000.0,
             "mm",
         ),
+        Figure::new(b, "pen_only_refined_median_pn_mm", pen_only_after.0, "mm"),
+        Figure::new(
+            b,
+            "pen_only_refined_held_fraction",
+            pen_only_after.1,
+            "fraction",
+        ),
+        Figure::new(b, "pen_only_refined_mean_q1", pen_only_after.2, "Q1"),
         Figure::new(b, "threads", rayon::current_num_threads() as f64, "threads"),
     ])
 }
