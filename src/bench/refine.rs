@@ -7,7 +7,9 @@
 //! grasps/s, and, measured as the `metrics` stage does, the median penetration (PN), the share
 //! of grasps touching every object with at least two links and the mean Q1 of the perturbed
 //! and the refined grasps (and the share with two links within 2 mm of every object); the
-//! mean keypoint displacement refinement gives the unperturbed accepted grasps; and the same
+//! mean keypoint displacement refinement gives the unperturbed accepted grasps; the share
+//! holding every object with two links that touch it without sinking in more than 1 mm
+//! (`*_touching_fraction`); and the same
 //! with tau starting at 5 mm instead of the paper's 2 mm (`tau5_*`) and without the contact
 //! term (`pen_only_*`).
 
@@ -18,9 +20,9 @@ use rayon::prelude::*;
 use super::synth::{default_models, scenes};
 use super::{BenchOptions, Figure, median};
 use crate::math::Rng;
-use crate::metrics::{GraspMetrics, MetricsParams, grasp_metrics};
+use crate::metrics::{GraspMetrics, MetricsParams, grasp_geometry, grasp_metrics};
 use crate::refine::{Perturbation, RefineOptions, perturb, refine};
-use crate::scene::HandSetup;
+use crate::scene::{HandSetup, Within};
 use crate::synth::{Measures, SynthParams, Thresholds, synthesize_one};
 
 /// Median PN, share holding every object with two or more links, mean Q1.
@@ -170,12 +172,42 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         contact_weight: 0.0,
         ..ropts
     };
+    let pen_only_states = run_with(&pen_only, &perturbed);
     let pen_only_after = quality(&measure(
         &mut perturbed
             .iter()
-            .zip(&run_with(&pen_only, &perturbed))
+            .zip(&pen_only_states)
             .map(|((p, _), s)| (*p, s)),
     ));
+    // The share holding every object with two links that touch it without sinking in more
+    // than 1 mm (-1 mm <= d <= 5 mm): contacts the perturbation cannot fake by penetration.
+    let touching = |states: &mut dyn Iterator<Item = (usize, &Vec<f64>)>| -> f64 {
+        let mut n = 0usize;
+        let mut held = 0usize;
+        for (p, s) in states {
+            let scene = &measured_all[p];
+            let mut ws = judge.model.workspace();
+            judge.model.forward(s, &mut ws);
+            let g = grasp_geometry(&judge, scene, &ws, 0.005, Within::NearestPerLink);
+            let ok = g
+                .links
+                .iter()
+                .take(scene.bodies.len())
+                .all(|l| l.iter().filter(|c| c.distance >= -0.001).count() >= 2);
+            held += usize::from(ok);
+            n += 1;
+        }
+        held as f64 / n.max(1) as f64
+    };
+    let touch_original = touching(&mut accepted.iter().map(|(p, s)| (*p, s)));
+    let touch_before = touching(&mut perturbed.iter().map(|(p, s)| (*p, s)));
+    let touch_after = touching(&mut perturbed.iter().zip(&refined).map(|((p, _), s)| (*p, s)));
+    let touch_pen_only = touching(
+        &mut perturbed
+            .iter()
+            .zip(&pen_only_states)
+            .map(|((p, _), s)| (*p, s)),
+    );
     let t = median(&mut times);
     let b = "refine";
     Ok(vec![
@@ -195,6 +227,9 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         Figure::new(b, "original_held_2mm_fraction", tight_original, "fraction"),
         Figure::new(b, "perturbed_held_2mm_fraction", tight_before, "fraction"),
         Figure::new(b, "refined_held_2mm_fraction", tight_after, "fraction"),
+        Figure::new(b, "original_touching_fraction", touch_original, "fraction"),
+        Figure::new(b, "perturbed_touching_fraction", touch_before, "fraction"),
+        Figure::new(b, "refined_touching_fraction", touch_after, "fraction"),
         Figure::new(b, "unperturbed_keypoint_shift_mm", shift * 1000.0, "mm"),
         Figure::new(b, "tau5_refined_median_pn_mm", wide_after.0, "mm"),
         Figure::new(b, "tau5_refined_held_fraction", wide_after.1, "fraction"),
@@ -214,6 +249,12 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
             "fraction",
         ),
         Figure::new(b, "pen_only_refined_mean_q1", pen_only_after.2, "Q1"),
+        Figure::new(
+            b,
+            "pen_only_refined_touching_fraction",
+            touch_pen_only,
+            "fraction",
+        ),
         Figure::new(b, "threads", rayon::current_num_threads() as f64, "threads"),
     ])
 }

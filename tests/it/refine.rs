@@ -7,9 +7,9 @@ use std::sync::{Arc, OnceLock};
 
 use arrow::array::{ArrayRef, RecordBatch, UInt64Array};
 use multigrasp::math::Rng;
-use multigrasp::metrics::{MetricsParams, grasp_metrics};
+use multigrasp::metrics::{MetricsParams, grasp_geometry, grasp_metrics};
 use multigrasp::refine::{Perturbation, RefineOptions, perturb, refine};
-use multigrasp::scene::{HandSetup, Scene, decode_grasp_states};
+use multigrasp::scene::{HandSetup, Scene, Within, decode_grasp_states};
 use multigrasp::store::{Dataset, query_dataset};
 use multigrasp::synth::{Evaluator, Measures, SynthParams, Thresholds, synthesize_one};
 
@@ -54,9 +54,10 @@ fn hand() -> Arc<HandSetup> {
     SynthParams::default().hand_setup().unwrap()
 }
 
-/// Median PN (mm) and the share of grasps with two or more links on every object, as the
-/// metrics stage measures them.
-fn quality(scenes: &[Scene], grasps: &[(usize, Vec<f64>)]) -> (f64, f64) {
+/// Median PN (mm), the share of grasps with two or more links on every object as the
+/// metrics stage counts them (within 5 mm, penetrating links included), and the share with
+/// two or more links *touching* every object (within 5 mm and no more than 1 mm inside).
+fn quality(scenes: &[Scene], grasps: &[(usize, Vec<f64>)]) -> (f64, f64, f64) {
     let mp = MetricsParams {
         all_points_q1: false,
         ..Default::default()
@@ -69,7 +70,21 @@ fn quality(scenes: &[Scene], grasps: &[(usize, Vec<f64>)]) -> (f64, f64) {
     let mut pn: Vec<f64> = m.iter().map(|g| g.pen_mm).collect();
     pn.sort_by(f64::total_cmp);
     let held = m.iter().filter(|g| g.ratio >= 1.0).count() as f64 / m.len() as f64;
-    (pn[pn.len() / 2], held)
+    let touching = grasps
+        .iter()
+        .filter(|(s, g)| {
+            let scene = &scenes[*s];
+            let mut ws = judge.model.workspace();
+            judge.model.forward(g, &mut ws);
+            let geo = grasp_geometry(&judge, scene, &ws, 0.005, Within::NearestPerLink);
+            geo.links
+                .iter()
+                .take(scene.bodies.len())
+                .all(|l| l.iter().filter(|c| c.distance >= -0.001).count() >= 2)
+        })
+        .count() as f64
+        / grasps.len() as f64;
+    (pn[pn.len() / 2], held, touching)
 }
 
 fn mean_keypoint_shift(hand: &HandSetup, a: &[f64], b: &[f64]) -> f64 {
@@ -110,13 +125,13 @@ fn refinement_repairs_perturbed_grasps_and_leaves_good_ones_alone() {
     };
     let opts = RefineOptions::default();
     let refined = run(&opts, &perturbed);
-    let (pn_before, held_before) = quality(scenes, &perturbed);
-    let (pn_orig, held_orig) = quality(scenes, grasps);
+    let (pn_before, held_before, touch_before) = quality(scenes, &perturbed);
+    let (pn_orig, held_orig, touch_orig) = quality(scenes, grasps);
     eprintln!(
-        "original: {} grasps, PN {pn_orig:.2} mm, held {held_orig:.3}",
+        "original: {} grasps, PN {pn_orig:.2} mm, held {held_orig:.3}, touching {touch_orig:.3}",
         grasps.len()
     );
-    let (pn_after, held_after) = quality(scenes, &refined);
+    let (pn_after, held_after, touch_after) = quality(scenes, &refined);
     // Without the contact term (penetration alone) fingers are pushed off the objects.
     let no_pull = run(
         &RefineOptions {
@@ -125,9 +140,9 @@ fn refinement_repairs_perturbed_grasps_and_leaves_good_ones_alone() {
         },
         &perturbed,
     );
-    let (_, held_no_pull) = quality(scenes, &no_pull);
+    let (_, held_no_pull, touch_no_pull) = quality(scenes, &no_pull);
     eprintln!(
-        "{} grasps: PN {pn_before:.2} -> {pn_after:.2} mm, held {held_before:.3} -> {held_after:.3} (without the contact term {held_no_pull:.3})",
+        "{} grasps: PN {pn_before:.2} -> {pn_after:.2} mm, held {held_before:.3} -> {held_after:.3} (without the contact term {held_no_pull:.3}), touching {touch_before:.3} -> {touch_after:.3} (without {touch_no_pull:.3})",
         perturbed.len()
     );
     assert!(pn_before > 2.0, "the perturbation penetrates: {pn_before}");
