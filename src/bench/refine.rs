@@ -22,7 +22,7 @@ use super::{BenchOptions, Figure, median};
 use crate::math::Rng;
 use crate::metrics::{GraspMetrics, MetricsParams, grasp_geometry, grasp_metrics};
 use crate::refine::{Perturbation, RefineOptions, perturb, refine};
-use crate::scene::{HandSetup, Within};
+use crate::scene::Within;
 use crate::synth::{Measures, SynthParams, Thresholds, synthesize_one};
 
 /// Median PN, share holding every object with two or more links, mean Q1.
@@ -31,24 +31,6 @@ fn quality(m: &[GraspMetrics]) -> (f64, f64, f64) {
     let held = m.iter().filter(|g| g.ratio >= 1.0).count() as f64 / m.len().max(1) as f64;
     let q1 = m.iter().map(|g| g.q1.unwrap_or(0.0)).sum::<f64>() / m.len().max(1) as f64;
     (median(&mut pn), held, q1)
-}
-
-/// Mean distance between the keypoints of two states (m).
-fn keypoint_shift(hand: &HandSetup, a: &[f64], b: &[f64]) -> f64 {
-    let mut ws = hand.model.workspace();
-    let mut xa = vec![[0.0; 3]; hand.keypoints.len()];
-    let mut xb = xa.clone();
-    hand.model.forward(a, &mut ws);
-    ws.transform(&hand.keypoints, &mut xa);
-    hand.model.forward(b, &mut ws);
-    ws.transform(&hand.keypoints, &mut xb);
-    xa.iter()
-        .zip(&xb)
-        .map(|(p, q)| {
-            ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt()
-        })
-        .sum::<f64>()
-        / xa.len().max(1) as f64
 }
 
 pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
@@ -148,7 +130,7 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         accepted
             .iter()
             .zip(moved)
-            .map(|((_, a), b)| keypoint_shift(&hand, a, b))
+            .map(|((_, a), b)| hand.keypoint_shift(a, b))
             .sum::<f64>()
             / accepted.len() as f64
     };
@@ -189,12 +171,7 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
             let mut ws = judge.model.workspace();
             judge.model.forward(s, &mut ws);
             let g = grasp_geometry(&judge, scene, &ws, 0.005, Within::NearestPerLink);
-            let ok = g
-                .links
-                .iter()
-                .take(scene.bodies.len())
-                .all(|l| l.iter().filter(|c| c.distance >= -0.001).count() >= 2);
-            held += usize::from(ok);
+            held += usize::from(g.holds_touching(scene.bodies.len(), 2, 0.001));
             n += 1;
         }
         held as f64 / n.max(1) as f64

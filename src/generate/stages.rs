@@ -16,6 +16,7 @@ use super::assemble::{Candidate, keypoint_stats, select};
 use crate::object::{MAX_OBJECTS, load_placements};
 use crate::pipeline::{
     InputSlot, OutputDecl, ParamError, Registry, ShardContext, Stage, StageError, column,
+    f32_vectors,
 };
 use crate::store::{SchemaSet, uint64_vector_column, vector_column};
 
@@ -73,26 +74,10 @@ impl Stage for AssembleStage {
 
     fn inputs(&self) -> Vec<InputSlot> {
         vec![
-            InputSlot {
-                name: "grasps",
-                schema: Some("grasps"),
-                required: true,
-            },
-            InputSlot {
-                name: "placements",
-                schema: Some("placements"),
-                required: true,
-            },
-            InputSlot {
-                name: "object_points",
-                schema: Some("object_points"),
-                required: true,
-            },
-            InputSlot {
-                name: "metrics",
-                schema: Some("metrics"),
-                required: false,
-            },
+            InputSlot::required("grasps", "grasps"),
+            InputSlot::required("placements", "placements"),
+            InputSlot::required("object_points", "object_points"),
+            InputSlot::optional("metrics", "metrics"),
         ]
     }
 
@@ -134,6 +119,7 @@ impl Stage for AssembleStage {
             Err(_) => HashMap::new(),
         };
         let input = ctx.input("grasps")?;
+        let table = input.table.clone();
         let batches = input.read_all()?;
         // Candidates: (batch, row) of every grasp of the chosen splits (accepted ones).
         let mut at: Vec<(usize, usize)> = Vec::new();
@@ -145,7 +131,7 @@ impl Stage for AssembleStage {
             let combos = column::<StringArray>(b, "combo_id")?;
             let splits = column::<StringArray>(b, "split")?;
             let energy = column::<Float32Array>(b, "energy")?;
-            let (kps, n) = floats(b, "keypoints")?;
+            let (kps, n) = f32_vectors(b, &table, "keypoints")?;
             if *kp_len.get_or_insert(n) != n {
                 return Err(StageError::column("grasps", "keypoints", "one length"));
             }
@@ -326,16 +312,6 @@ fn pad(v: &[f64], n: usize) -> Vec<f32> {
     out
 }
 
-fn floats(b: &RecordBatch, name: &str) -> Result<(Vec<f32>, usize), StageError> {
-    let a = column::<FixedSizeListArray>(b, name)?;
-    let v = a
-        .values()
-        .as_any()
-        .downcast_ref::<Float32Array>()
-        .ok_or_else(|| StageError::column("grasps", name, "FixedSizeList<Float32>"))?;
-    Ok((v.values().to_vec(), a.value_length() as usize))
-}
-
 /// Q1 (null where unknown) and contact ratio by grasp id, from the metrics input.
 fn metrics_by_grasp(
     ctx: &ShardContext<'_>,
@@ -379,8 +355,8 @@ fn object_clouds(ctx: &ShardContext<'_>, k: usize) -> Result<HashMap<u64, Cloud>
     for b in ctx.input("object_points")?.read_all()? {
         let ids = column::<UInt64Array>(&b, "object_id")?;
         let names = column::<StringArray>(&b, "name")?;
-        let (pts, n3) = floats(&b, "points")?;
-        let (nrm, _) = floats(&b, "normals")?;
+        let (pts, n3) = f32_vectors(&b, "object_points", "points")?;
+        let (nrm, _) = f32_vectors(&b, "object_points", "normals")?;
         let n = n3 / 3;
         if n < k {
             return Err(StageError::area(AssembleError::TooFewPoints {

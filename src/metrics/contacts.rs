@@ -41,6 +41,15 @@ impl GraspGeometry {
     pub fn contacts(&self, j: usize) -> Vec<Contact> {
         self.links[j].iter().map(|c| c.contact).collect()
     }
+
+    /// Whether each of the first `objects` objects has at least `min_links` links touching
+    /// it without sinking in deeper than `max_depth` (m): contacts a penetration cannot fake.
+    pub fn holds_touching(&self, objects: usize, min_links: usize, max_depth: f64) -> bool {
+        self.links
+            .iter()
+            .take(objects)
+            .all(|l| l.iter().filter(|c| c.distance >= -max_depth).count() >= min_links)
+    }
 }
 
 /// A hand point near an object, projected onto the object's surface.

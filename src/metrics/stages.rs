@@ -22,8 +22,8 @@ use crate::pipeline::{
     InputSlot, OutputDecl, ParamError, Registry, ShardContext, Stage, StageError, column,
 };
 use crate::scene::{
-    DEFAULT_CONTACTS_PER_LINK, HandSetup, Scene, Within, decode_grasp_states, grasp_scenes,
-    hand_files, synthesis_hand,
+    DEFAULT_CONTACTS_PER_LINK, HandSetup, Scene, Within, decode_grasp_states, grasp_scene_inputs,
+    grasp_scenes, hand_files, synthesis_hand,
 };
 use crate::store::{SchemaSet, int32_vector_column, vector_column};
 
@@ -124,23 +124,7 @@ impl Stage for MetricsStage {
         "grasp metrics: Q1 (Ferrari-Canny), penetration depth, contacts per object";
 
     fn inputs(&self) -> Vec<InputSlot> {
-        vec![
-            InputSlot {
-                name: "grasps",
-                schema: Some("grasps"),
-                required: true,
-            },
-            InputSlot {
-                name: "placements",
-                schema: Some("placements"),
-                required: true,
-            },
-            InputSlot {
-                name: "objects",
-                schema: Some("objects"),
-                required: true,
-            },
-        ]
+        grasp_scene_inputs()
     }
 
     fn outputs(&self, _: &MetricsParams) -> Vec<OutputDecl> {

@@ -24,7 +24,7 @@ pub use plan::{
 pub use spec::{InputSpec, PipelineSpec, Sharding, SpecError, StageSpec};
 pub use stage::{
     DynStage, InputSlot, InputTable, OutputDecl, ParamError, ParamsError, Prepared, Registry,
-    ShardContext, ShardInfo, Stage, StageError, column,
+    ShardContext, ShardInfo, Stage, StageError, column, f32_vectors,
 };
 
 use std::path::Path;

@@ -34,6 +34,25 @@ pub struct InputSlot {
     pub required: bool,
 }
 
+impl InputSlot {
+    /// A slot the pipeline must connect, to a table of `schema`.
+    pub fn required(name: &'static str, schema: &'static str) -> InputSlot {
+        InputSlot {
+            name,
+            schema: Some(schema),
+            required: true,
+        }
+    }
+
+    /// A slot the pipeline may leave unconnected.
+    pub fn optional(name: &'static str, schema: &'static str) -> InputSlot {
+        InputSlot {
+            required: false,
+            ..InputSlot::required(name, schema)
+        }
+    }
+}
+
 /// A table a stage writes.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct OutputDecl {
@@ -244,6 +263,22 @@ pub fn column<'a, T: 'static>(b: &'a RecordBatch, name: &str) -> Result<&'a T, S
             column: name.to_string(),
             expected: short_type_name::<T>(),
         })
+}
+
+/// The values of vector column `name` (`FixedSizeList<Float32, N>`) of an input batch of
+/// table `table`, flat, with N.
+pub fn f32_vectors(
+    b: &RecordBatch,
+    table: &str,
+    name: &str,
+) -> Result<(Vec<f32>, usize), StageError> {
+    let a = column::<arrow::array::FixedSizeListArray>(b, name)?;
+    let v = a
+        .values()
+        .as_any()
+        .downcast_ref::<arrow::array::Float32Array>()
+        .ok_or_else(|| StageError::column(table, name, "FixedSizeList<Float32>"))?;
+    Ok((v.values().to_vec(), a.value_length() as usize))
 }
 
 /// A type's name without module paths (`PrimitiveArray<Float32Type>`), for messages.

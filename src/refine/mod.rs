@@ -83,6 +83,14 @@ impl Default for RefineOptions {
 }
 
 impl RefineOptions {
+    /// The contact term at iteration `t`.
+    pub fn pull(&self, t: usize) -> ContactPull {
+        ContactPull {
+            weight: self.contact_weight,
+            tau: self.tau(t),
+        }
+    }
+
     /// The energy options of Eq. (3) at threshold `tau` (m).
     pub fn energy_options(&self, tau: f64) -> EnergyOptions {
         EnergyOptions {
@@ -145,7 +153,7 @@ pub fn refine(hand: &HandSetup, scene: &Scene, state: &[f64], opts: &RefineOptio
     let mut rate = 1.0f64;
     let iterations = opts.iterations;
     for t in 0..iterations {
-        eval.set_pull(opts.energy_options(opts.tau(t)).pull);
+        eval.set_pull(Some(opts.pull(t)));
         let k = (t + 1) as i32;
         for i in 0..n {
             m[i] = b1 * m[i] + (1.0 - b1) * g[i];

@@ -22,7 +22,7 @@ use crate::pipeline::{
 };
 use crate::scene::{
     DEFAULT_CONTACTS_PER_LINK, DEFAULT_OBJECT_POINTS, DEFAULT_PEN_POINTS, HandSetup, Scene,
-    decode_grasp_states, grasp_scenes, hand_files, synthesis_hand,
+    decode_grasp_states, grasp_scene_inputs, grasp_scenes, hand_files, synthesis_hand,
 };
 use crate::store::{SchemaSet, vector_column};
 use crate::synth::{Evaluator, Proposal, SynthParams, Terms, select_contacts, term_columns};
@@ -130,26 +130,6 @@ fn check_source(s: &str) -> Result<(), ParamError> {
     Ok(())
 }
 
-fn grasp_inputs() -> Vec<InputSlot> {
-    vec![
-        InputSlot {
-            name: "grasps",
-            schema: Some("grasps"),
-            required: true,
-        },
-        InputSlot {
-            name: "placements",
-            schema: Some("placements"),
-            required: true,
-        },
-        InputSlot {
-            name: "objects",
-            schema: Some("objects"),
-            required: true,
-        },
-    ]
-}
-
 /// Stage kind `perturb`.
 pub struct PerturbStage;
 
@@ -161,7 +141,7 @@ impl Stage for PerturbStage {
         "grasps moved by a fixed distance and angle in random directions (test input for refine)";
 
     fn inputs(&self) -> Vec<InputSlot> {
-        grasp_inputs()
+        grasp_scene_inputs()
     }
 
     fn outputs(&self, _: &PerturbParams) -> Vec<OutputDecl> {
@@ -215,7 +195,7 @@ impl Stage for RefineStage {
         "grasp refinement (Eq. 3): penetration out, near fingers onto the surface, tau 2 -> 1 mm";
 
     fn inputs(&self) -> Vec<InputSlot> {
-        grasp_inputs()
+        grasp_scene_inputs()
     }
 
     fn outputs(&self, _: &RefineParams) -> Vec<OutputDecl> {

@@ -118,6 +118,22 @@ impl HandSetup {
 }
 
 impl HandSetup {
+    /// The mean distance between the keypoints of two hand states (m): how far a grasp moved.
+    pub fn keypoint_shift(&self, a: &[f64], b: &[f64]) -> f64 {
+        let mut ws = self.model.workspace();
+        let mut xa = vec![[0.0; 3]; self.keypoints.len()];
+        let mut xb = xa.clone();
+        self.model.forward(a, &mut ws);
+        ws.transform(&self.keypoints, &mut xa);
+        self.model.forward(b, &mut ws);
+        ws.transform(&self.keypoints, &mut xb);
+        xa.iter()
+            .zip(&xb)
+            .map(|(p, q)| (Vector3::from(*p) - Vector3::from(*q)).norm())
+            .sum::<f64>()
+            / xa.len().max(1) as f64
+    }
+
     /// The prepared hand for a reference, built once per process for the same settings.
     pub fn shared(
         reference: &str,

@@ -20,7 +20,9 @@ pub use hand::{
     DEFAULT_CONTACTS_PER_LINK, DEFAULT_OBJECT_POINTS, DEFAULT_PEN_POINTS, HandSetup, hand_files,
     synthesis_hand,
 };
-pub use stages::{GraspsError, decode_grasp_states, grasp_scenes, placement_scene};
+pub use stages::{
+    GraspsError, decode_grasp_states, grasp_scene_inputs, grasp_scenes, placement_scene,
+};
 
 use std::sync::Arc;
 

@@ -3,14 +3,14 @@
 
 use std::collections::{BTreeMap, HashMap};
 
-use arrow::array::{Array, FixedSizeListArray, Float32Array, StringArray, UInt64Array};
+use arrow::array::{Array, StringArray, UInt64Array};
 use arrow::record_batch::RecordBatch;
 use nalgebra::{UnitQuaternion, Vector3};
 
 use super::{PlacedBody, Scene};
 use crate::hand::{HandError, HandModel};
 use crate::object::{PlacementRow, StoredObject};
-use crate::pipeline::{StageError, column};
+use crate::pipeline::{InputSlot, StageError, column, f32_vectors};
 
 impl From<HandError> for StageError {
     fn from(e: HandError) -> StageError {
@@ -122,14 +122,14 @@ pub fn grasp_scenes(
     Ok(scenes)
 }
 
-fn floats(b: &RecordBatch, name: &str) -> Result<(Vec<f32>, usize), StageError> {
-    let a = column::<FixedSizeListArray>(b, name)?;
-    let v = a
-        .values()
-        .as_any()
-        .downcast_ref::<Float32Array>()
-        .ok_or_else(|| StageError::column("grasps", name, "FixedSizeList<Float32>"))?;
-    Ok((v.values().to_vec(), a.value_length() as usize))
+/// The input slots of a stage that reads a grasps table in its scenes: `grasps` (any table
+/// with the grasps columns), `placements`, `objects`.
+pub fn grasp_scene_inputs() -> Vec<InputSlot> {
+    vec![
+        InputSlot::required("grasps", "grasps"),
+        InputSlot::required("placements", "placements"),
+        InputSlot::required("objects", "objects"),
+    ]
 }
 
 /// The hand states [p, rot6d, q] of a batch of a grasps table, one per row; the joint values
@@ -172,9 +172,9 @@ pub fn decode_grasp_states(
             }));
         }
     }
-    let (pos, _) = floats(b, "wrist_pos")?;
-    let (rot, _) = floats(b, "wrist_rot")?;
-    let (q, n_dof) = floats(b, "q")?;
+    let (pos, _) = f32_vectors(b, table, "wrist_pos")?;
+    let (rot, _) = f32_vectors(b, table, "wrist_rot")?;
+    let (q, n_dof) = f32_vectors(b, table, "q")?;
     if n_dof != hand.dofs.len() {
         return Err(StageError::area(GraspsError::HandMismatch {
             table: table.to_string(),

@@ -25,7 +25,7 @@ use crate::pipeline::{
 };
 use crate::scene::{
     DEFAULT_CONTACTS_PER_LINK, DEFAULT_OBJECT_POINTS, DEFAULT_PEN_POINTS, HandSetup, Scene,
-    decode_grasp_states, hand_files, placement_scene, synthesis_hand,
+    decode_grasp_states, grasp_scene_inputs, hand_files, placement_scene, synthesis_hand,
 };
 use crate::store::{SchemaSet, vector_column};
 
@@ -196,23 +196,7 @@ impl Stage for RolloutStage {
         "physics rollouts in MuJoCo: reach, squeeze, lift; success per attempt";
 
     fn inputs(&self) -> Vec<InputSlot> {
-        vec![
-            InputSlot {
-                name: "grasps",
-                schema: Some("grasps"),
-                required: true,
-            },
-            InputSlot {
-                name: "placements",
-                schema: Some("placements"),
-                required: true,
-            },
-            InputSlot {
-                name: "objects",
-                schema: Some("objects"),
-                required: true,
-            },
-        ]
+        grasp_scene_inputs()
     }
 
     fn outputs(&self, _: &RolloutParams) -> Vec<OutputDecl> {

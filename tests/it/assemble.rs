@@ -77,6 +77,25 @@ fn floats(b: &RecordBatch, name: &str) -> (Vec<f32>, usize) {
     (v.values().to_vec(), a.value_length() as usize)
 }
 
+/// (grasp id, keypoints) of every row of a table.
+fn keypoints_by_id(ds: &Path, table: &str) -> Vec<(u64, Vec<f32>)> {
+    let mut out = Vec::new();
+    for b in read(ds, table) {
+        let ids = b
+            .column_by_name("grasp_id")
+            .unwrap()
+            .as_any()
+            .downcast_ref::<UInt64Array>()
+            .unwrap()
+            .clone();
+        let (k, n) = floats(&b, "keypoints");
+        for i in 0..b.num_rows() {
+            out.push((ids.value(i), k[i * n..(i + 1) * n].to_vec()));
+        }
+    }
+    out
+}
+
 fn pipeline(ds: &Path, assemble: &str) -> String {
     format!(
         "{}[[stage]]\nid = \"objects\"\nkind = \"objects\"\nparams = {{ names = [\"cube\", \"cylinder\", \"duck\"] }}\n\n\
@@ -121,40 +140,18 @@ fn the_trainset_tables_agree_with_their_inputs() {
         10
     );
     // Keypoints as in the grasps table, statistics over them.
-    let mut by_id = std::collections::HashMap::new();
-    for b in read(&ds, "filtered") {
-        let ids = b
-            .column_by_name("grasp_id")
-            .unwrap()
-            .as_any()
-            .downcast_ref::<UInt64Array>()
-            .unwrap()
-            .clone();
-        let (k, n) = floats(&b, "keypoints");
-        for i in 0..b.num_rows() {
-            by_id.insert(ids.value(i), k[i * n..(i + 1) * n].to_vec());
-        }
-    }
+    let by_id: std::collections::HashMap<u64, Vec<f32>> =
+        keypoints_by_id(&ds, "filtered").into_iter().collect();
     let mut sum = vec![0.0f64; 93];
-    let mut rows = 0;
-    for b in read(&ds, "trainset") {
-        let ids = b
-            .column_by_name("grasp_id")
-            .unwrap()
-            .as_any()
-            .downcast_ref::<UInt64Array>()
-            .unwrap()
-            .clone();
-        let (k, n) = floats(&b, "keypoints");
-        assert_eq!(n, 93);
-        for i in 0..b.num_rows() {
-            assert_eq!(&k[i * n..(i + 1) * n], by_id[&ids.value(i)].as_slice());
-            for c in 0..n {
-                sum[c] += f64::from(k[i * n + c]);
-            }
-            rows += 1;
+    let trainset = keypoints_by_id(&ds, "trainset");
+    for (id, k) in &trainset {
+        assert_eq!(k.len(), 93);
+        assert_eq!(k, &by_id[id]);
+        for c in 0..93 {
+            sum[c] += f64::from(k[c]);
         }
     }
+    let rows = trainset.len();
     let stats = read(&ds, "keypoint_stats");
     let (mean, _) = floats(&stats[0], "mean");
     for c in 0..93 {

@@ -76,32 +76,15 @@ fn quality(scenes: &[Scene], grasps: &[(usize, Vec<f64>)]) -> (f64, f64, f64) {
             let scene = &scenes[*s];
             let mut ws = judge.model.workspace();
             judge.model.forward(g, &mut ws);
-            let geo = grasp_geometry(&judge, scene, &ws, 0.005, Within::NearestPerLink);
-            geo.links
-                .iter()
-                .take(scene.bodies.len())
-                .all(|l| l.iter().filter(|c| c.distance >= -0.001).count() >= 2)
+            grasp_geometry(&judge, scene, &ws, 0.005, Within::NearestPerLink).holds_touching(
+                scene.bodies.len(),
+                2,
+                0.001,
+            )
         })
         .count() as f64
         / grasps.len() as f64;
     (pn[pn.len() / 2], held, touching)
-}
-
-fn mean_keypoint_shift(hand: &HandSetup, a: &[f64], b: &[f64]) -> f64 {
-    let mut ws = hand.model.workspace();
-    let mut xa = vec![[0.0; 3]; hand.keypoints.len()];
-    let mut xb = xa.clone();
-    hand.model.forward(a, &mut ws);
-    ws.transform(&hand.keypoints, &mut xa);
-    hand.model.forward(b, &mut ws);
-    ws.transform(&hand.keypoints, &mut xb);
-    xa.iter()
-        .zip(&xb)
-        .map(|(p, q)| {
-            ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt()
-        })
-        .sum::<f64>()
-        / xa.len() as f64
 }
 
 #[test]
@@ -160,7 +143,7 @@ fn refinement_repairs_perturbed_grasps_and_leaves_good_ones_alone() {
     let shift = grasps
         .iter()
         .zip(&same)
-        .map(|((_, a), (_, b))| mean_keypoint_shift(&hand, a, b))
+        .map(|((_, a), (_, b))| hand.keypoint_shift(a, b))
         .sum::<f64>()
         / grasps.len() as f64;
     assert!(
