@@ -2,12 +2,13 @@
 //! measured on the real code paths, as medians over several runs. Build with `--release`.
 //!
 //! Files: `store` (write + commit throughput, query latency), `kinematics` (hand FK and
-//! gradient), `sdf` (object distance queries), `ik` (keypoint inverse kinematics), `refine` (grasp refinement), `synth` (grasp synthesis), `defaults` (the synthesis defaults
+//! gradient), `sdf` (object distance queries), `ik` (keypoint inverse kinematics), `refine` (grasp refinement), `generate` (the diffusion generator), `synth` (grasp synthesis), `defaults` (the synthesis defaults
 //! against their alternatives), `metrics` (Q1), `alloc`
 //! (allocation counting), `sim` (MuJoCo rollouts). Later areas add theirs here.
 
 pub mod alloc;
 mod defaults;
+mod generate;
 mod ik;
 mod kinematics;
 mod metrics;
@@ -88,6 +89,10 @@ pub const BENCHES: &[(&str, &str)] = &[
         "grasp refinement (Eq. 3): 256 perturbed grasps of 2 objects on both cores; PN, contacts",
     ),
     (
+        "generate",
+        "diffusion generator: training samples/s at batch 64; 256 grasps (sample, IK, refine); memory",
+    ),
+    (
         "defaults",
         "synthesis defaults vs alternatives on the same 256 proposals: yield, Q1, PN, Div",
     ),
@@ -108,6 +113,7 @@ pub fn run(name: &str, opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         "defaults" => defaults::bench(opts),
         "ik" => ik::bench(opts),
         "refine" => refine::bench(opts),
+        "generate" => generate::bench(opts),
         "sim" => sim::bench(opts),
         _ => anyhow::bail!(
             "unknown benchmark {name:?} (benchmarks: {})",

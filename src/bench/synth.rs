@@ -79,13 +79,13 @@ fn status_mb(field: &str) -> Option<f64> {
     Some(kb / 1024.0)
 }
 
-fn peak_rss_mb() -> Option<f64> {
+pub(super) fn peak_rss_mb() -> Option<f64> {
     status_mb("VmHWM")
 }
 
 /// Resets the process's peak resident size to its current size; returns that size (MB), or
 /// `None` where the kernel does not offer the reset.
-fn reset_peak_rss() -> Option<f64> {
+pub(super) fn reset_peak_rss() -> Option<f64> {
     std::fs::write("/proc/self/clear_refs", "5").ok()?;
     status_mb("VmRSS")
 }

@@ -71,6 +71,19 @@ pub enum Event {
         /// Wall time.
         ms: u64,
     },
+    /// A shard reported progress of its own (a training stage: steps and loss).
+    ShardProgress {
+        /// Stage id.
+        stage: String,
+        /// Shard index.
+        shard: u32,
+        /// Units done.
+        done: u64,
+        /// Units in all.
+        total: u64,
+        /// What the shard says (for example the loss).
+        message: String,
+    },
     /// A shard failed.
     ShardFailed {
         /// Stage id.
@@ -193,6 +206,7 @@ impl Observer for EventLog {
 pub struct Progress {
     multi: MultiProgress,
     bars: Mutex<BTreeMap<String, (ProgressBar, u32, u32)>>,
+    tenths: Mutex<BTreeMap<String, u64>>,
     enabled: bool,
 }
 
@@ -209,6 +223,7 @@ impl Progress {
         Progress {
             multi: MultiProgress::with_draw_target(target),
             bars: Mutex::new(BTreeMap::new()),
+            tenths: Mutex::new(BTreeMap::new()),
             enabled: !quiet,
         }
     }
@@ -256,6 +271,37 @@ impl Observer for Progress {
                     self.println(format!("{stage:>14}  runs: {}", reasons.join("; ")));
                 }
                 bars.insert(stage.clone(), (bar, *cached, 0));
+            }
+            Event::ShardProgress {
+                stage,
+                shard,
+                done,
+                total,
+                message,
+            } => {
+                if let Some((bar, ..)) = bars.get(stage) {
+                    if self.multi.is_hidden() {
+                        // Logs: a line at every tenth of the way.
+                        let tenth = *done * 10 / (*total).max(1);
+                        let mut printed = self.tenths.lock().expect("not poisoned");
+                        let last = printed.insert(format!("{stage}/{shard}"), tenth);
+                        if last != Some(tenth) {
+                            drop(printed);
+                            drop(bars);
+                            self.println(format!(
+                                "{stage:>14}  shard {shard}: {done}/{total} {message}"
+                            ));
+                            return;
+                        }
+                    } else if bar.length() == Some(1) || bar.length() == Some(*total) {
+                        // A one-shard stage: the bar follows the shard's own units.
+                        bar.set_length(*total);
+                        bar.set_position(*done);
+                        bar.set_message(message.clone());
+                    } else {
+                        bar.set_message(format!("shard {shard}: {done}/{total} {message}"));
+                    }
+                }
             }
             Event::ShardDone { stage, .. } => {
                 if let Some((bar, cached, failed)) = bars.get(stage) {

@@ -562,6 +562,8 @@ impl<'a> StageRun<'a> {
             &self.inputs,
             &targets,
             cancel,
+            observer,
+            self.staging.join("scratch").join(format!("{shard:05}")),
         );
         let outcome = catch_unwind(AssertUnwindSafe(|| {
             let mut ctx = ctx;

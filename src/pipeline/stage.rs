@@ -20,6 +20,7 @@ use serde::de::DeserializeOwned;
 use toml::Spanned;
 use toml::de::DeValue;
 
+use super::events::{Event, Observer};
 use crate::math::{mix_seed, stage_seed};
 use crate::store::{StoreError, TableSchema, TableWriter, WrittenFile, read_parquet_files};
 
@@ -589,6 +590,8 @@ pub struct ShardContext<'a> {
     targets: &'a [OutputTarget],
     writers: BTreeMap<String, TableWriter>,
     cancel: &'a AtomicBool,
+    observer: &'a dyn Observer,
+    scratch: PathBuf,
 }
 
 impl<'a> ShardContext<'a> {
@@ -599,6 +602,8 @@ impl<'a> ShardContext<'a> {
         inputs: &'a BTreeMap<String, InputTable>,
         targets: &'a [OutputTarget],
         cancel: &'a AtomicBool,
+        observer: &'a dyn Observer,
+        scratch: PathBuf,
     ) -> ShardContext<'a> {
         ShardContext {
             stage_id,
@@ -609,7 +614,30 @@ impl<'a> ShardContext<'a> {
             targets,
             writers: BTreeMap::new(),
             cancel,
+            observer,
+            scratch,
         }
+    }
+
+    /// Reports progress within the shard (`done` of `total` units, and a short message such
+    /// as the current loss): the progress line shows it, the run's event log records it.
+    /// Call it now and then, not per item.
+    pub fn progress(&self, done: u64, total: u64, message: impl Into<String>) {
+        self.observer.event(&Event::ShardProgress {
+            stage: self.stage_id.to_string(),
+            shard: self.shard.index,
+            done,
+            total,
+            message: message.into(),
+        });
+    }
+
+    /// A folder of this shard's own in the stage's staging area, kept across interrupted
+    /// runs of the same stage key and removed when the stage commits: where a long shard
+    /// keeps what lets it resume (a training checkpoint). Created on first use.
+    pub fn scratch_dir(&self) -> Result<&std::path::Path, StoreError> {
+        std::fs::create_dir_all(&self.scratch).map_err(StoreError::io(&self.scratch))?;
+        Ok(&self.scratch)
     }
 
     /// The table connected to input slot `slot`.

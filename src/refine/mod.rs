@@ -31,7 +31,7 @@ use crate::math::Rng;
 use crate::scene::{HandSetup, Scene};
 use crate::synth::{ContactPull, EnergyOptions, Evaluator, Terms, Weights};
 
-pub use stages::{PerturbStage, RefineStage, register};
+pub use stages::{Derived, HandParams, PerturbStage, RefineStage, register, score, state_columns};
 
 /// Refinement settings (parameters of the `refine` stage).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

@@ -59,7 +59,8 @@ impl Default for HandParams {
 }
 
 impl HandParams {
-    fn check(&self) -> Result<(), ParamError> {
+    /// Checks the point counts and that the hand loads.
+    pub fn check(&self) -> Result<(), ParamError> {
         ParamError::check_count("pen_points", self.pen_points, 10, 20_000)?;
         ParamError::check_count("object_points", self.object_points, 1, 4096)?;
         ParamError::check_count("contacts_per_link", self.contacts_per_link, 1, 64)?;
@@ -249,12 +250,17 @@ impl Stage for RefineStage {
 type Make<'a> = dyn Fn(&HandSetup, &Scene, &[f64], u64) -> Vec<f64> + Sync + 'a;
 
 /// One derived grasp before it becomes columns.
-struct Derived {
-    state: Vec<f64>,
-    keypoints: Vec<f64>,
-    terms: Terms,
-    contacts: Vec<i32>,
-    n_objects: usize,
+pub struct Derived {
+    /// The hand state `[p, rot6d, q]`.
+    pub state: Vec<f64>,
+    /// Its keypoints (x y z each).
+    pub keypoints: Vec<f64>,
+    /// The energy terms.
+    pub terms: Terms,
+    /// Contact indices per object slot (-1 unused), `per_slot * MAX_OBJECTS`.
+    pub contacts: Vec<i32>,
+    /// Objects in the scene.
+    pub n_objects: usize,
 }
 
 /// Makes one derived row per (kept) input grasp with `make(hand, scene, state, seed)`, and
@@ -326,7 +332,7 @@ fn derive(
                 }
             })
             .collect();
-        let mut out: BTreeMap<&str, ArrayRef> = BTreeMap::new();
+        let mut out = state_columns(&hand, &rows, per_slot, steps);
         out.insert(
             "grasp_id",
             Arc::new(UInt64Array::from(
@@ -338,55 +344,7 @@ fn derive(
         );
         let n_dof = hand.model.dofs.len();
         let n_kp = 3 * hand.keypoints.len();
-        let flat = |a: usize, z: usize| -> Vec<f32> {
-            rows.iter()
-                .flat_map(|r| r.state[a..z].iter().map(|v| *v as f32))
-                .collect()
-        };
-        out.insert("wrist_pos", Arc::new(vector_column(flat(0, 3), 3)));
-        out.insert("wrist_rot", Arc::new(vector_column(flat(3, 9), 6)));
-        out.insert(
-            "q",
-            Arc::new(vector_column(flat(9, 9 + n_dof), n_dof.max(1))),
-        );
-        out.insert(
-            "keypoints",
-            Arc::new(vector_column(
-                rows.iter()
-                    .flat_map(|r| r.keypoints.iter().map(|v| *v as f32))
-                    .collect(),
-                n_kp.max(1),
-            )),
-        );
-        out.insert(
-            "contacts",
-            Arc::new(crate::store::int32_vector_column(
-                rows.iter().flat_map(|r| r.contacts.clone()).collect(),
-                per_slot * MAX_OBJECTS,
-            )),
-        );
-        let terms: Vec<(Terms, usize)> = rows.iter().map(|r| (r.terms, r.n_objects)).collect();
-        for (name, col) in [
-            "energy",
-            "e_fc",
-            "e_fc_objects",
-            "e_dis",
-            "e_pen",
-            "e_table",
-            "e_spen",
-            "e_joints",
-            "pen_mm",
-            "table_mm",
-            "contact_mm",
-        ]
-        .into_iter()
-        .zip(term_columns(&terms))
-        {
-            out.insert(name, col);
-        }
         let n = rows.len();
-        out.insert("steps", Arc::new(Int32Array::from(vec![steps as i32; n])));
-        out.insert("accepted_steps", Arc::new(Int32Array::from(vec![0; n])));
         out.insert("parent_grasp_id", Arc::new(UInt64Array::from(parents)));
         out.insert("source", Arc::new(StringArray::from(vec![source; n])));
         let lens = [
@@ -419,6 +377,69 @@ fn derive(
     Ok(())
 }
 
+/// The columns of `grasps` that follow from the states: pose, joints, keypoints, contacts,
+/// the energy terms, `steps` (as given) and `accepted_steps` (0).
+pub fn state_columns(
+    hand: &HandSetup,
+    rows: &[Derived],
+    per_slot: usize,
+    steps: usize,
+) -> BTreeMap<&'static str, ArrayRef> {
+    let mut out: BTreeMap<&'static str, ArrayRef> = BTreeMap::new();
+    let n_dof = hand.model.dofs.len();
+    let n_kp = 3 * hand.keypoints.len();
+    let flat = |a: usize, z: usize| -> Vec<f32> {
+        rows.iter()
+            .flat_map(|r| r.state[a..z].iter().map(|v| *v as f32))
+            .collect()
+    };
+    out.insert("wrist_pos", Arc::new(vector_column(flat(0, 3), 3)));
+    out.insert("wrist_rot", Arc::new(vector_column(flat(3, 9), 6)));
+    out.insert(
+        "q",
+        Arc::new(vector_column(flat(9, 9 + n_dof), n_dof.max(1))),
+    );
+    out.insert(
+        "keypoints",
+        Arc::new(vector_column(
+            rows.iter()
+                .flat_map(|r| r.keypoints.iter().map(|v| *v as f32))
+                .collect(),
+            n_kp.max(1),
+        )),
+    );
+    out.insert(
+        "contacts",
+        Arc::new(crate::store::int32_vector_column(
+            rows.iter().flat_map(|r| r.contacts.clone()).collect(),
+            per_slot * MAX_OBJECTS,
+        )),
+    );
+    let terms: Vec<(Terms, usize)> = rows.iter().map(|r| (r.terms, r.n_objects)).collect();
+    for (name, col) in [
+        "energy",
+        "e_fc",
+        "e_fc_objects",
+        "e_dis",
+        "e_pen",
+        "e_table",
+        "e_spen",
+        "e_joints",
+        "pen_mm",
+        "table_mm",
+        "contact_mm",
+    ]
+    .into_iter()
+    .zip(term_columns(&terms))
+    {
+        out.insert(name, col);
+    }
+    let n = rows.len();
+    out.insert("steps", Arc::new(Int32Array::from(vec![steps as i32; n])));
+    out.insert("accepted_steps", Arc::new(Int32Array::from(vec![0; n])));
+    out
+}
+
 /// The rows of `b` the filter accepted when `accepted_only` and `b` has a verdict.
 fn keep_accepted(b: RecordBatch, accepted_only: bool) -> Result<RecordBatch, StageError> {
     let Some(acc) = b
@@ -437,7 +458,7 @@ fn keep_accepted(b: RecordBatch, accepted_only: bool) -> Result<RecordBatch, Sta
 /// The synthesis energy (Eq. 1, default weights) at `state` with the stored contacts (the
 /// best candidates for the pose where a slot has none), its keypoints and the contacts used.
 #[allow(clippy::too_many_arguments)]
-fn score(
+pub fn score(
     hand: &HandSetup,
     scene: &Scene,
     state: &[f64],

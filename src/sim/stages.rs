@@ -51,6 +51,10 @@ pub struct RolloutParams {
     pub accepted_only: bool,
     /// At most this many grasps per shard (the first ones of each), when given.
     pub max_grasps: Option<usize>,
+    /// Only grasps of placements in these splits (empty: all; left out of the stage key
+    /// when empty, so that older datasets stay fresh).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub splits: Vec<String>,
     /// Standard deviation of the start and pre-grasp position perturbation (mm).
     pub perturb_mm: f64,
     /// Standard deviation of the pre-grasp joint perturbation (rad).
@@ -74,6 +78,7 @@ impl Default for RolloutParams {
             controller: "scripted".into(),
             accepted_only: true,
             max_grasps: None,
+            splits: Vec::new(),
             perturb_mm: 3.0,
             perturb_rad: 0.02,
             perturb_rot_rad: 0.02,
@@ -313,9 +318,19 @@ impl Stage for RolloutStage {
             let acc = b
                 .column_by_name("accepted")
                 .and_then(|c| c.as_any().downcast_ref::<BooleanArray>().cloned());
+            let split = b
+                .column_by_name("split")
+                .and_then(|c| c.as_any().downcast_ref::<StringArray>().cloned());
             let states = decode_grasp_states(&b, &syn.model, &input.table)?;
             for (i, state) in states.into_iter().enumerate() {
                 if p.accepted_only && acc.as_ref().is_some_and(|a| !a.value(i)) {
+                    continue;
+                }
+                if !p.splits.is_empty()
+                    && !split
+                        .as_ref()
+                        .is_some_and(|s| p.splits.iter().any(|x| x == s.value(i)))
+                {
                     continue;
                 }
                 grasps.push((ids.value(i), pids.value(i), state));

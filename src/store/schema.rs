@@ -340,6 +340,14 @@ const EMBEDDED: &[(&str, &str)] = &[
         "grasp_contacts",
         include_str!("../../schemas/grasp_contacts.toml"),
     ),
+    (
+        "generated_grasps",
+        include_str!("../../schemas/generated_grasps.toml"),
+    ),
+    (
+        "generator_model",
+        include_str!("../../schemas/generator_model.toml"),
+    ),
     ("grasps", include_str!("../../schemas/grasps.toml")),
     (
         "keypoint_stats",
@@ -361,6 +369,10 @@ const EMBEDDED: &[(&str, &str)] = &[
     (
         "table_summary",
         include_str!("../../schemas/table_summary.toml"),
+    ),
+    (
+        "training_log",
+        include_str!("../../schemas/training_log.toml"),
     ),
     ("trainset", include_str!("../../schemas/trainset.toml")),
     (

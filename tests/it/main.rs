@@ -8,6 +8,7 @@ mod bad_input;
 mod cli;
 mod crash;
 mod external;
+mod generate;
 mod hand;
 mod ik;
 mod incremental;

@@ -1,0 +1,749 @@
+//! The diffusion grasp generator: it learns (the loss of a tiny trainset falls 5x and its
+//! samples land near its grasps, an untrained model's do not), one model takes 1-3 objects and ignores the order of an
+//! object's points, the noise schedule matches its closed form, checkpoints round-trip
+//! bit-exactly and bad ones are refused naming the tensor, NaN stops training naming the
+//! batch, and the stages: staleness, determinism, resuming an interrupted training.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use arrow::array::{Array, RecordBatch};
+use multigrasp::generate::{
+    Condition, Diffusion, Example, Generator, LoadError, ModelConfig, NetConfig, Normalisation,
+    SampleOptions, Schedule, TrainError, TrainOptions, TrainSet, Trainer, condition, parameters,
+    read_model_table,
+};
+use multigrasp::hand::{HandModel, PointSet, matrix_to_rot6d};
+use multigrasp::math::Rng;
+use multigrasp::store::{Dataset, read_parquet_files};
+use nalgebra::UnitQuaternion;
+
+use crate::common::*;
+
+/// A small network (fast in tests).
+fn tiny_net() -> NetConfig {
+    NetConfig {
+        width: 32,
+        layers: 1,
+        heads: 2,
+        point_width: 16,
+        c1: 32,
+        n1: 8,
+        r1_m: 0.02,
+        c2: 8,
+        n2: 4,
+        r2_m: 0.04,
+        object_embedding: true,
+    }
+}
+
+fn keypoints(hand: &HandModel, set: &PointSet, state: &[f64]) -> Vec<f32> {
+    let mut ws = hand.workspace();
+    hand.forward(state, &mut ws);
+    let mut x = vec![[0.0; 3]; set.len()];
+    ws.transform(set, &mut x);
+    x.into_iter().flatten().map(|v| v as f32).collect()
+}
+
+/// Four distinct hand poses above a cube-and-cylinder placement, as keypoints.
+fn tiny_grasps() -> Vec<Vec<f32>> {
+    let hand = HandModel::shadow(&Default::default());
+    let (set, _) = hand.keypoint_set();
+    let mut rng = Rng::new(7);
+    (0..4)
+        .map(|k| {
+            let mut s = hand.zero_state();
+            s[0] = -0.04 + 0.03 * k as f64;
+            s[1] = 0.02 * (k % 2) as f64;
+            s[2] = 0.12 + 0.01 * k as f64;
+            let q = UnitQuaternion::from_euler_angles(std::f64::consts::PI, 0.3 * k as f64, 0.0);
+            s[3..9].copy_from_slice(&matrix_to_rot6d(q.to_rotation_matrix().matrix()));
+            for (v, d) in s[9..].iter_mut().zip(&hand.dofs) {
+                *v = rng.range(d.lower.max(-1.0), d.upper.min(1.0)) * 0.5;
+            }
+            keypoints(&hand, &set, &s)
+        })
+        .collect()
+}
+
+fn stats(grasps: &[Vec<f32>]) -> (Vec<f32>, Vec<f32>) {
+    let n = grasps.len() as f32;
+    let d = grasps[0].len();
+    let mean: Vec<f32> = (0..d)
+        .map(|i| grasps.iter().map(|g| g[i]).sum::<f32>() / n)
+        .collect();
+    let std: Vec<f32> = (0..d)
+        .map(|i| (grasps.iter().map(|g| (g[i] - mean[i]).powi(2)).sum::<f32>() / n).sqrt())
+        .collect();
+    (mean, std)
+}
+
+/// Object ids and posed surface points of a pair placement.
+fn clouds(a: &str, b: &str, seed: u64) -> Vec<(u64, Vec<[f32; 3]>)> {
+    let scene = pair_scene(a, b, seed);
+    scene
+        .bodies
+        .iter()
+        .enumerate()
+        .map(|(i, body)| {
+            (
+                i as u64 + 1,
+                body.surface
+                    .iter()
+                    .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
+                    .collect(),
+            )
+        })
+        .collect()
+}
+
+fn model_config(norm: Normalisation, net: NetConfig) -> ModelConfig {
+    ModelConfig {
+        net,
+        diffusion: Diffusion::default(),
+        norm,
+        points_per_object: 256,
+        hand: "shadow".into(),
+        hand_hash: "test".into(),
+        seed: 3,
+    }
+}
+
+/// Mean keypoint distance (m) between two keypoint vectors.
+fn distance(a: &[f32], b: &[f32]) -> f64 {
+    let n = a.len() / 3;
+    (0..n)
+        .map(|i| {
+            let d: f32 = (0..3).map(|c| (a[3 * i + c] - b[3 * i + c]).powi(2)).sum();
+            f64::from(d.sqrt())
+        })
+        .sum::<f64>()
+        / n as f64
+}
+
+/// Median over samples of the distance to the nearest training grasp (mm).
+fn median_nearest_mm(samples: &[Vec<f32>], train: &[Vec<f32>]) -> f64 {
+    let mut d: Vec<f64> = samples
+        .iter()
+        .map(|s| {
+            train
+                .iter()
+                .map(|t| distance(s, t))
+                .fold(f64::INFINITY, f64::min)
+                * 1e3
+        })
+        .collect();
+    d.sort_by(f64::total_cmp);
+    d[d.len() / 2]
+}
+
+#[test]
+fn a_tiny_trainset_is_learnt_and_reproduced() {
+    let grasps = tiny_grasps();
+    let (mean, std) = stats(&grasps);
+    let norm = Normalisation::keypoints(&mean, &std);
+    let net = tiny_net();
+    let cond = condition(&clouds("cube", "cylinder", 11), &norm, &net.grouping());
+    let examples: Vec<Example> = grasps
+        .iter()
+        .enumerate()
+        .map(|(i, g)| Example {
+            grasp_id: i as u64,
+            placement: 0,
+            x0: norm.encode(g),
+        })
+        .collect();
+    let set = TrainSet::new(vec![cond.clone()], examples);
+    let cfg = model_config(norm, net);
+    let opts = TrainOptions {
+        steps: 1500,
+        placements_per_batch: 1,
+        grasps_per_placement: 32,
+        lr: 5e-3,
+        ..TrainOptions::default()
+    };
+    let untrained = Generator::from_trained(
+        Trainer::new(&set, cfg.clone(), opts, None)
+            .unwrap()
+            .into_model(),
+        cfg.clone(),
+    );
+    let mut trainer = Trainer::new(&set, cfg.clone(), opts, None).unwrap();
+    let mut losses = Vec::new();
+    while !trainer.done() {
+        losses.push(trainer.step().unwrap().loss);
+    }
+    let first: f32 = losses[..20].iter().sum::<f32>() / 20.0;
+    let last: f32 = losses[losses.len() - 50..].iter().sum::<f32>() / 50.0;
+    eprintln!("loss {first} -> {last}");
+    assert!(last * 5.0 < first, "loss {first} -> {last}: not 5x lower");
+    let model = Generator::from_trained(trainer.into_model(), cfg);
+    let sample = SampleOptions {
+        sampling_steps: 100,
+        eta: 1.0,
+        sample_batch: 64,
+    };
+    let trained_mm = median_nearest_mm(&model.sample(&cond, 32, 1, &sample), &grasps);
+    let untrained_mm = median_nearest_mm(&untrained.sample(&cond, 32, 1, &sample), &grasps);
+    eprintln!("trained {trained_mm:.2} mm, untrained {untrained_mm:.2} mm");
+    // 1,500 steps of a width-32 model: about 8.5 mm (the median sample's mean keypoint
+    // distance to its nearest training grasp), against about 80 mm untrained.
+    assert!(
+        trained_mm < 10.0,
+        "trained samples are {trained_mm:.1} mm from the trainset"
+    );
+    assert!(
+        untrained_mm > 30.0 && trained_mm * 5.0 < untrained_mm,
+        "untrained samples are {untrained_mm:.1} mm from the trainset"
+    );
+    // The same seed, the same samples.
+    assert_eq!(
+        model.sample(&cond, 4, 9, &sample),
+        model.sample(&cond, 4, 9, &sample)
+    );
+}
+
+#[test]
+fn one_model_takes_one_to_three_objects_and_ignores_point_order() {
+    let grasps = tiny_grasps();
+    let (mean, std) = stats(&grasps);
+    let norm = Normalisation::keypoints(&mean, &std);
+    let net = tiny_net();
+    let cfg = model_config(norm.clone(), net);
+    let pair = clouds("cube", "cylinder", 11);
+    let triple: Vec<(u64, Vec<[f32; 3]>)> = pair
+        .iter()
+        .cloned()
+        .chain(
+            clouds("duck", "pear", 5)
+                .into_iter()
+                .take(1)
+                .map(|(_, p)| (9, p)),
+        )
+        .collect();
+    let single = vec![pair[0].clone()];
+    let conds: Vec<Condition> = [&single, &pair, &triple]
+        .iter()
+        .map(|o| condition(o, &norm, &net.grouping()))
+        .collect();
+    assert_eq!(
+        conds.iter().map(|c| c.groupings.len()).collect::<Vec<_>>(),
+        vec![1, 2, 3]
+    );
+    // A trainset over all three object counts trains (batches keep one count each).
+    let examples: Vec<Example> = (0..3)
+        .flat_map(|p| {
+            grasps
+                .iter()
+                .enumerate()
+                .map(move |(i, g)| (p, i, g.clone()))
+        })
+        .map(|(p, i, g)| Example {
+            grasp_id: (10 * p + i) as u64,
+            placement: p,
+            x0: norm.encode(&g),
+        })
+        .collect();
+    let set = TrainSet::new(conds.clone(), examples);
+    let opts = TrainOptions {
+        steps: 6,
+        placements_per_batch: 2,
+        grasps_per_placement: 4,
+        ..TrainOptions::default()
+    };
+    let mut trainer = Trainer::new(&set, cfg.clone(), opts, None).unwrap();
+    while !trainer.done() {
+        assert!(trainer.step().unwrap().loss.is_finite());
+    }
+    let model = Generator::from_trained(trainer.into_model(), cfg);
+    let sample = SampleOptions {
+        sampling_steps: 4,
+        eta: 0.0,
+        sample_batch: 8,
+    };
+    for c in &conds {
+        let s = model.sample(c, 3, 2, &sample);
+        assert_eq!(s.len(), 3);
+        assert!(
+            s.iter()
+                .all(|g| g.len() == 93 && g.iter().all(|v| v.is_finite()))
+        );
+    }
+    // Shuffling an object's points changes nothing (FPS and the ball query work on
+    // positions; max-pooling forgets order).
+    let mut shuffled = pair.clone();
+    let mut rng = Rng::new(5);
+    let pts = &mut shuffled[1].1;
+    for i in (1..pts.len()).rev() {
+        pts.swap(i, rng.below(i as u64 + 1) as usize);
+    }
+    let a = model.sample(&conds[1], 4, 3, &sample);
+    let b = model.sample(&condition(&shuffled, &norm, &net.grouping()), 4, 3, &sample);
+    for (x, y) in a.iter().zip(&b) {
+        for (u, v) in x.iter().zip(y) {
+            assert!((u - v).abs() < 1e-4, "{u} vs {v}");
+        }
+    }
+}
+
+#[test]
+fn the_noise_schedule_matches_its_closed_form() {
+    let s = Schedule::linear(100, 1e-4, 1e-2);
+    let mut rng = Rng::new(1);
+    let x0 = 0.7f64;
+    for t in [0usize, 10, 50, 99] {
+        let (a, b) = s.noising(t);
+        let n = 20_000;
+        let xs: Vec<f64> = (0..n)
+            .map(|_| f64::from(a) * x0 + f64::from(b) * rng.normal())
+            .collect();
+        let m = xs.iter().sum::<f64>() / n as f64;
+        let v = xs.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n as f64;
+        let ab: f64 = (0..=t).map(|i| 1.0 - s.betas[i]).product();
+        assert!((m - ab.sqrt() * x0).abs() < 0.02, "t {t}: mean {m}");
+        assert!(
+            (v - (1.0 - ab)).abs() < 0.05 * (1.0 - ab) + 1e-4,
+            "t {t}: var {v}"
+        );
+    }
+    // The oracle: the true noise as the prediction recovers x_0 with the full ancestral
+    // sampler too (eta 1, no fresh noise where it would be added: zero noise).
+    let x0 = [0.3f32, -1.2, 0.7];
+    let e = [0.5f32, 0.1, -0.9];
+    let (a, b) = s.noising(99);
+    let mut x: Vec<f32> = (0..3).map(|i| a * x0[i] + b * e[i]).collect();
+    let ts = s.timesteps(100);
+    for w in ts.windows(2) {
+        // With eta 1 the step's noise stands in for part of eps; give it eps itself so
+        // x_t stays on the same forward path.
+        s.step(&mut x, &e, w[0], Some(w[1]), 0.0, &[0.0; 3]);
+    }
+    s.step(&mut x, &e, 0, None, 0.0, &[0.0; 3]);
+    for i in 0..3 {
+        assert!((x[i] - x0[i]).abs() < 1e-4, "{x:?}");
+    }
+}
+
+#[test]
+fn checkpoints_round_trip_and_bad_ones_are_refused() {
+    let grasps = tiny_grasps();
+    let (mean, std) = stats(&grasps);
+    let norm = Normalisation::keypoints(&mean, &std);
+    let cfg = model_config(norm.clone(), tiny_net());
+    let cond = condition(&clouds("cube", "cylinder", 11), &norm, &cfg.net.grouping());
+    let set = TrainSet::new(
+        vec![cond],
+        grasps
+            .iter()
+            .enumerate()
+            .map(|(i, g)| Example {
+                grasp_id: 100 + i as u64,
+                placement: 0,
+                x0: norm.encode(g),
+            })
+            .collect(),
+    );
+    let opts = TrainOptions {
+        steps: 3,
+        placements_per_batch: 1,
+        grasps_per_placement: 4,
+        ..TrainOptions::default()
+    };
+    let mut t = Trainer::new(&set, cfg.clone(), opts, None).unwrap();
+    while !t.done() {
+        t.step().unwrap();
+    }
+    let stored: BTreeMap<String, (Vec<usize>, Vec<f32>)> = t
+        .parameters()
+        .into_iter()
+        .map(|(n, s, v)| (n, (s, v)))
+        .collect();
+    // Bit-exact round trip.
+    let g = Generator::load(cfg.clone(), &stored).unwrap();
+    for (n, s, v) in parameters(&g.model) {
+        let (s0, v0) = &stored[&n];
+        assert_eq!(&s, s0, "{n}");
+        assert!(
+            v.iter().zip(v0).all(|(a, b)| a.to_bits() == b.to_bits()),
+            "{n} changed"
+        );
+    }
+    // A missing tensor, a wrong shape (another width), an extra tensor: refused by name.
+    let mut missing = stored.clone();
+    missing.remove("blocks.0.cross_attn.key.weight");
+    let e = Generator::load(cfg.clone(), &missing).err().unwrap();
+    assert_eq!(
+        e,
+        LoadError::Missing("blocks.0.cross_attn.key.weight".into())
+    );
+    let mut wide = cfg.clone();
+    wide.net.width = 48;
+    match Generator::load(wide, &stored).err().unwrap() {
+        LoadError::Shape { name, .. } => assert!(!name.is_empty()),
+        other => panic!("{other}"),
+    }
+    let mut extra = stored.clone();
+    extra.insert("head.extra".into(), (vec![1], vec![0.0]));
+    assert!(
+        Generator::load(cfg.clone(), &extra)
+            .err()
+            .unwrap()
+            .to_string()
+            .contains("head.extra")
+    );
+    // Resuming loads the weights and continues the step count.
+    let r = Trainer::new(
+        &set,
+        cfg.clone(),
+        TrainOptions { steps: 5, ..opts },
+        Some((3, &stored)),
+    )
+    .unwrap();
+    assert_eq!(r.step_count(), 3);
+    let r_params = r.parameters();
+    assert!(r_params.iter().all(|(n, _, v)| v == &stored[n].1));
+    // An exact continuation: 3 steps, the optimiser state saved, 2 more = 5 straight.
+    let five_opts = TrainOptions { steps: 5, ..opts };
+    let mut straight = Trainer::new(&set, cfg.clone(), five_opts, None).unwrap();
+    while !straight.done() {
+        straight.step().unwrap();
+    }
+    let mut first = Trainer::new(&set, cfg.clone(), five_opts, None).unwrap();
+    for _ in 0..3 {
+        first.step().unwrap();
+    }
+    let dir = Scratch::new("generate_optim");
+    let file = dir.join("optimizer.bpk");
+    let ids = first.save_optimizer(&file).unwrap();
+    let at3: BTreeMap<String, (Vec<usize>, Vec<f32>)> = first
+        .parameters()
+        .into_iter()
+        .map(|(n, s, v)| (n, (s, v)))
+        .collect();
+    let mut second = Trainer::resume(
+        &set,
+        cfg.clone(),
+        five_opts,
+        Some((3, &at3, Some((&ids, &file)))),
+    )
+    .unwrap();
+    while !second.done() {
+        second.step().unwrap();
+    }
+    for ((n, _, a), (_, _, b)) in straight.parameters().iter().zip(second.parameters().iter()) {
+        assert!(
+            a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits()),
+            "{n}: the resumed run differs"
+        );
+    }
+    // NaN in a batch stops training with the step and the batch's grasps.
+    let bad = TrainSet::new(
+        set.conditions.clone(),
+        vec![Example {
+            grasp_id: 4242,
+            placement: 0,
+            x0: vec![f32::NAN; 93],
+        }],
+    );
+    let mut t = Trainer::new(&bad, cfg.clone(), opts, None).unwrap();
+    match t.step() {
+        Err(TrainError::NotFinite { step, grasps, .. }) => {
+            assert_eq!(step, 0);
+            assert!(grasps.contains("4242"), "{grasps}");
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+fn pipeline(ds: &Path, train: &str, generate: &str) -> String {
+    format!(
+        "{}[[stage]]\nid = \"objects\"\nkind = \"objects\"\nparams = {{ names = [\"cube\", \"cylinder\"], points = 256 }}\n\n\
+         [[stage]]\nid = \"placements\"\nkind = \"placements\"\ninputs = {{ objects = \"objects\" }}\n\
+         params = {{ combos = [[\"cube\", \"cylinder\"]], per_combo = 2, test_fraction = 0.0, held_out_pairs = [] }}\n\n\
+         [[stage]]\nid = \"synth\"\nkind = \"synthesize\"\ninputs = {{ placements = \"placements\", objects = \"objects\" }}\n\
+         params = {{ proposals = 4, steps = 150, mala_steps = 100 }}\n\n\
+         [[stage]]\nid = \"filter\"\nkind = \"filter\"\ninputs = {{ grasps = \"synth\" }}\n\n\
+         [[stage]]\nid = \"trainset\"\nkind = \"assemble\"\n\
+         inputs = {{ grasps = \"filter\", placements = \"placements\", object_points = \"objects\" }}\n\
+         params = {{ accepted_only = false, dedup_mm = 0.0, points_per_object = 128 }}\n\n\
+         [[stage]]\nid = \"generator\"\nkind = \"train_generator\"\n\
+         inputs = {{ trainset = \"trainset\", trainset_points = \"trainset\", keypoint_stats = \"trainset\" }}\n\
+         params = {{ width = 32, layers = 1, point_width = 16, c1 = 32, n1 = 8, c2 = 8, n2 = 4, \
+         placements_per_batch = 2, grasps_per_placement = 4, {train} }}\n\n\
+         [[stage]]\nid = \"generated\"\nkind = \"generate\"\n\
+         inputs = {{ model = \"generator\", placements = \"placements\", objects = \"objects\", object_points = \"objects\" }}\n\
+         params = {{ splits = [\"train\"], sampling_steps = 4, {generate} }}\n\n\
+         [[stage]]\nid = \"gen_metrics\"\nkind = \"metrics\"\n\
+         inputs = {{ grasps = \"generated\", placements = \"placements\", objects = \"objects\" }}\n",
+        header("gen", ds, 2)
+    )
+}
+
+fn read(ds: &Path, table: &str) -> Vec<RecordBatch> {
+    let d = Dataset::open(ds).unwrap();
+    let snap = d.latest().unwrap();
+    let t = &snap.tables[table];
+    let files: Vec<_> = t.files.iter().map(|f| (ds.join(&f.path), f.rows)).collect();
+    read_parquet_files(&files, None).unwrap()
+}
+
+fn table_hashes(ds: &Path, table: &str) -> Vec<String> {
+    let d = Dataset::open(ds).unwrap();
+    let snap = d.latest().unwrap();
+    snap.tables[table]
+        .files
+        .iter()
+        .map(|f| f.blake3.clone())
+        .collect()
+}
+
+fn ran(stderr_text: &str) -> Vec<String> {
+    stderr_text
+        .lines()
+        .filter(|l| l.contains("  done: "))
+        .map(|l| l.split_whitespace().next().unwrap_or("").to_string())
+        .collect()
+}
+
+#[test]
+fn the_stages_train_generate_and_recompute_only_what_changed() {
+    let s = Scratch::new("generate_stages");
+    let ds = s.join("ds");
+    let file = write_pipeline(
+        &s.path,
+        "gen",
+        &pipeline(&ds, "steps = 20", "per_placement = 3"),
+    );
+    let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let d = Dataset::open(&ds).unwrap();
+    // Two train placements x 3 grasps; the training log ends at the last step.
+    assert_eq!(query_count(&d, "SELECT count(*) AS n FROM generated"), 6);
+    assert_eq!(
+        query_count(
+            &d,
+            "SELECT count(*) AS n FROM generated WHERE source = 'generated' AND refined AND ik_mean_mm >= 0"
+        ),
+        6
+    );
+    assert_eq!(
+        query_count(&d, "SELECT max(step) AS n FROM training_log"),
+        20
+    );
+    assert_eq!(query_count(&d, "SELECT count(*) AS n FROM metrics"), 6);
+    // The model table reads back into the configured model.
+    let (cfg, step, tensors) = read_model_table(&read(&ds, "model"), "model").unwrap();
+    assert_eq!(step, 20);
+    let g = Generator::load(cfg, &tensors).unwrap();
+    assert_eq!(parameters(&g.model).len(), tensors.len());
+    // A dropped chunk (the second of a tensor): refused naming the tensor.
+    let batches = read(&ds, "model");
+    let b = &batches[0];
+    let chunks = b
+        .column_by_name("chunk")
+        .unwrap()
+        .as_any()
+        .downcast_ref::<arrow::array::Int32Array>()
+        .unwrap();
+    let drop = (0..b.num_rows()).find(|&i| chunks.value(i) == 1).unwrap();
+    let keep: arrow::array::BooleanArray = (0..b.num_rows()).map(|i| Some(i != drop)).collect();
+    let cut = arrow::compute::filter_record_batch(b, &keep).unwrap();
+    let name = b
+        .column_by_name("tensor")
+        .unwrap()
+        .as_any()
+        .downcast_ref::<arrow::array::StringArray>()
+        .unwrap()
+        .value(drop)
+        .to_string();
+    let mut cut_batches = vec![cut];
+    cut_batches.extend(batches[1..].iter().cloned());
+    let e = read_model_table(&cut_batches, "model")
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains(&name) && e.contains("truncated"), "{e}");
+
+    // per_placement changed: only generate and after.
+    let file = write_pipeline(
+        &s.path,
+        "gen",
+        &pipeline(&ds, "steps = 20", "per_placement = 2"),
+    );
+    let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert_eq!(
+        ran(&stderr(&out)),
+        vec!["generated", "gen_metrics"],
+        "{}",
+        stderr(&out)
+    );
+    // A model parameter changed: training and everything after it.
+    let file = write_pipeline(
+        &s.path,
+        "gen",
+        &pipeline(&ds, "steps = 20, lr = 0.002", "per_placement = 2"),
+    );
+    let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert_eq!(
+        ran(&stderr(&out)),
+        vec!["generator", "generated", "gen_metrics"],
+        "{}",
+        stderr(&out)
+    );
+    // Sampling is a function of the model and the seed: generating again from the same
+    // model table gives the same rows, byte for byte.
+    let before = table_hashes(&ds, "generated");
+    let out = cli(
+        &s.path,
+        &["run", file.to_str().unwrap(), "--force", "generated"],
+    );
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert_eq!(table_hashes(&ds, "generated"), before);
+    // The same pipeline in another dataset trains the same model: flex's parallel sums may
+    // associate differently from run to run, so the weights agree within 1e-4 (in practice
+    // they are usually bit-identical).
+    let ds2 = s.join("ds2");
+    let file2 = write_pipeline(
+        &s.path,
+        "gen2",
+        &pipeline(&ds2, "steps = 20, lr = 0.002", "per_placement = 2"),
+    );
+    let out = cli(&s.path, &["run", file2.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let (_, _, a) = read_model_table(&read(&ds, "model"), "model").unwrap();
+    let (_, _, b) = read_model_table(&read(&ds2, "model"), "model").unwrap();
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    for (name, (_, va)) in &a {
+        let vb = &b[name].1;
+        let worst = va
+            .iter()
+            .zip(vb)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0f32, f32::max);
+        assert!(worst <= 1e-4, "{name}: the two trainings differ by {worst}");
+    }
+}
+
+#[test]
+fn bad_generator_input_is_refused() {
+    let s = Scratch::new("generate_bad");
+    let ds = s.join("ds");
+    for (name, train, expect) in [
+        ("heads", "steps = 5, heads = 3", "params.heads"),
+        ("warmup", "steps = 5, warmup = 2.0", "params.warmup"),
+        ("lr", "steps = 5, lr = nan", "params.lr"),
+        ("output", "steps = 5, output = \"angles\"", "output"),
+        ("split", "steps = 5, splits = [\"tran\"]", "unknown split"),
+    ] {
+        let file = write_pipeline(&s.path, name, &pipeline(&ds, train, "per_placement = 2"));
+        let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+        assert_eq!(out.status.code(), Some(2), "{name}: {}", stderr(&out));
+        assert!(stderr(&out).contains(expect), "{name}: {}", stderr(&out));
+        assert!(!ds.exists(), "{name}: nothing written");
+    }
+    // No grasps of the chosen split: a clear error, exit 2, the earlier stages kept.
+    let file = write_pipeline(
+        &s.path,
+        "empty",
+        &pipeline(
+            &ds,
+            "steps = 5, splits = [\"test_geometry\"]",
+            "per_placement = 2",
+        ),
+    );
+    let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("no grasps of the chosen splits"),
+        "{}",
+        stderr(&out)
+    );
+    let d = Dataset::open(&ds).unwrap();
+    assert!(d.latest().unwrap().tables.contains_key("trainset"));
+    assert!(!d.latest().unwrap().tables.contains_key("model"));
+}
+
+/// A file named `name` under `dir`, at any depth.
+fn find(dir: &Path, name: &str) -> Option<PathBuf> {
+    for e in std::fs::read_dir(dir).ok()?.flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            if let Some(f) = find(&p, name) {
+                return Some(f);
+            }
+        } else if p.file_name().is_some_and(|n| n == name) {
+            return Some(p);
+        }
+    }
+    None
+}
+
+#[test]
+fn an_interrupted_training_resumes_from_its_checkpoint() {
+    let s = Scratch::new("generate_resume");
+    let ds = s.join("ds");
+    let file = write_pipeline(
+        &s.path,
+        "gen",
+        &pipeline(
+            &ds,
+            "steps = 1200, checkpoint_every = 40, log_every = 20",
+            "per_placement = 1",
+        ),
+    );
+    let mut child = Command::new(bin())
+        .args(["run", file.to_str().unwrap()])
+        .current_dir(&s.path)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let started = Instant::now();
+    let ckpt = loop {
+        if let Some(f) = find(&ds, "checkpoint.parquet") {
+            break f;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(300),
+            "no checkpoint written"
+        );
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the run ended before a checkpoint"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    std::thread::sleep(Duration::from_millis(300));
+    child.kill().unwrap();
+    child.wait().unwrap();
+    assert!(ckpt.is_file());
+    // Rerun with fewer steps left than it took: it says where it resumes and finishes.
+    let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let text = stderr(&out);
+    let at: u64 = text
+        .split("resumed from the checkpoint of step ")
+        .nth(1)
+        .and_then(|t| t.split_whitespace().next())
+        .and_then(|n| {
+            n.trim_end_matches(|c: char| !c.is_ascii_digit())
+                .parse()
+                .ok()
+        })
+        .unwrap_or_else(|| panic!("no resume message: {text}"));
+    assert!(at >= 40 && at % 40 == 0, "{at}");
+    let d = Dataset::open(&ds).unwrap();
+    assert_eq!(
+        query_count(&d, "SELECT max(step) AS n FROM training_log"),
+        1200
+    );
+    // The log keeps the intervals before the checkpoint (from the first run).
+    assert_eq!(
+        query_count(&d, "SELECT count(*) AS n FROM training_log"),
+        60
+    );
+}
