@@ -24,7 +24,7 @@ use super::synth::{default_models, peak_rss_mb, reset_peak_rss, scenes};
 use super::{BenchOptions, Figure, median};
 use crate::generate::{
     Diffusion, Example, Generator, ModelConfig, NetConfig, Normalisation, SampleOptions,
-    TrainOptions, TrainSet, Trainer, condition, keypoint_stats,
+    TrainOptions, TrainSet, Trainer, condition, keypoint_stats, scene_clouds,
 };
 use crate::hand::matrix_to_rot6d;
 use crate::ik::Solver;
@@ -70,24 +70,8 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
     let std: Vec<f32> = st.std.iter().map(|v| *v as f32).collect();
     let norm = Normalisation::keypoints(&mean, &std);
     let net = NetConfig::default();
-    let clouds = |i: usize| -> Vec<(u64, Vec<[f32; 3]>)> {
-        all[i]
-            .bodies
-            .iter()
-            .enumerate()
-            .map(|(k, b)| {
-                (
-                    k as u64 + 1,
-                    b.surface
-                        .iter()
-                        .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
-                        .collect(),
-                )
-            })
-            .collect()
-    };
     let conds: Vec<_> = (0..all.len())
-        .map(|i| condition(&clouds(i), &norm, &net.grouping()))
+        .map(|i| condition(&scene_clouds(&all[i]), &norm, &net.grouping()))
         .collect();
     let examples: Vec<Example> = grasps
         .iter()

@@ -203,6 +203,26 @@ pub fn condition(
     }
 }
 
+/// Object ids (1, 2, ... by slot) and surface points (placement frame) of a scene's
+/// bodies, as [`condition`] takes them (for benchmarks and tests; the stages read clouds
+/// from tables).
+pub fn scene_clouds(scene: &crate::scene::Scene) -> Vec<(u64, Vec<[f32; 3]>)> {
+    scene
+        .bodies
+        .iter()
+        .enumerate()
+        .map(|(k, b)| {
+            (
+                k as u64 + 1,
+                b.surface
+                    .iter()
+                    .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
+                    .collect(),
+            )
+        })
+        .collect()
+}
+
 /// One training example: its placement (index into the placements) and network values.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Example {

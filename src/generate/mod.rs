@@ -19,7 +19,9 @@ mod train;
 
 pub use assemble::{Candidate, KeypointStats, keypoint_stats, select};
 pub use cloud::{Grouping, GroupingSpec, ball_query, farthest_points, group};
-pub use data::{Condition, Example, GroupingMetres, Normalisation, Output, Sampler, condition};
+pub use data::{
+    Condition, Example, GroupingMetres, Normalisation, Output, Sampler, condition, scene_clouds,
+};
 pub use ddpm::Schedule;
 pub use model::{
     Denoiser, LoadError, NetConfig, load_parameters, load_parameters_with_ids, parameter_ids,

@@ -58,17 +58,18 @@ pub struct NetConfig {
 
 impl Default for NetConfig {
     fn default() -> Self {
+        let g = GroupingMetres::default();
         NetConfig {
             width: 96,
             layers: 3,
             heads: 4,
             point_width: 64,
-            c1: 128,
-            n1: 16,
-            r1_m: 0.015,
-            c2: 32,
-            n2: 8,
-            r2_m: 0.03,
+            c1: g.c1,
+            n1: g.n1,
+            r1_m: g.r1_m,
+            c2: g.c2,
+            n2: g.n2,
+            r2_m: g.r2_m,
             object_embedding: true,
         }
     }
@@ -448,6 +449,9 @@ impl ModuleVisitor for Collect {
         self.out.push((self.path.join("."), dims, values));
     }
 }
+
+/// Stored tensors by path: (shape, values).
+pub type Tensors = std::collections::BTreeMap<String, (Vec<usize>, Vec<f32>)>;
 
 /// Why a set of stored tensors does not fit a model.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

@@ -108,18 +108,7 @@ impl Stage for AssembleStage {
     }
 
     fn check(&self, p: &AssembleParams) -> Result<(), ParamError> {
-        if p.splits.is_empty() {
-            return Err(ParamError::new(
-                "splits",
-                format!("name at least one split ({})", SPLITS.join(", ")),
-            ));
-        }
-        if let Some(bad) = p.splits.iter().find(|s| !SPLITS.contains(&s.as_str())) {
-            return Err(ParamError::new(
-                "splits",
-                format!("unknown split {bad:?} (splits: {})", SPLITS.join(", ")),
-            ));
-        }
+        check_splits(&p.splits)?;
         ParamError::check_closed("dedup_mm", p.dedup_mm, 0.0, 100.0)?;
         if p.max_per_combo == Some(0) {
             return Err(ParamError::new(
@@ -524,6 +513,9 @@ fn model_batch(
 /// Tensors by path (shape, values).
 type Tensors = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
 
+/// One stored chunk of a tensor: its index and values.
+type Chunk = (i32, Vec<f32>);
+
 /// A model table read back: its configuration, step and tensors; truncated or inconsistent
 /// tensors are refused naming the tensor.
 pub fn read_model_table(
@@ -538,7 +530,7 @@ pub fn read_model_table(
     };
     let mut config: Option<String> = None;
     let mut step = 0usize;
-    let mut parts: BTreeMap<String, (Vec<usize>, Vec<(i32, Vec<f32>)>)> = BTreeMap::new();
+    let mut parts: BTreeMap<String, (Vec<usize>, Vec<Chunk>)> = BTreeMap::new();
     for b in batches {
         let names = column::<StringArray>(b, "tensor")?;
         let (shape, _) = i32_vectors(b, table, "shape")?;
@@ -692,7 +684,7 @@ impl Stage for TrainGeneratorStage {
         ParamError::check_count("width", n.width, 8, 1024)?;
         ParamError::check_count("layers", n.layers, 1, 32)?;
         ParamError::check_count("heads", n.heads, 1, 64)?;
-        if n.width % n.heads != 0 {
+        if !n.width.is_multiple_of(n.heads) {
             return Err(ParamError::new(
                 "heads",
                 format!(
@@ -1092,9 +1084,12 @@ fn read_trainset(
     Ok((rows, h, hash))
 }
 
+/// A slot, its object id and points.
+type SlotCloud = (i32, u64, Vec<[f32; 3]>);
+
 /// Object id and points per slot, by placement, from `trainset_points`.
 fn read_trainset_points(ctx: &ShardContext<'_>) -> Result<BTreeMap<u64, PosedClouds>, StageError> {
-    let mut by: BTreeMap<u64, Vec<(i32, u64, Vec<[f32; 3]>)>> = BTreeMap::new();
+    let mut by: BTreeMap<u64, Vec<SlotCloud>> = BTreeMap::new();
     for b in ctx.input("trainset_points")?.read_all()? {
         let pids = column::<UInt64Array>(&b, "placement_id")?;
         let slots = column::<arrow::array::Int32Array>(&b, "slot")?;
@@ -1411,7 +1406,7 @@ impl Stage for GenerateStage {
 fn choose_placements(placements: &HashMap<u64, PlacementRow>, p: &GenerateParams) -> Vec<u64> {
     let mut ids: Vec<&PlacementRow> = placements
         .values()
-        .filter(|pl| p.splits.iter().any(|s| *s == pl.split))
+        .filter(|pl| p.splits.contains(&pl.split))
         .filter(|pl| p.combos.as_ref().is_none_or(|c| c.contains(&pl.combo)))
         .collect();
     ids.sort_by_key(|pl| (pl.combo.clone(), pl.index, pl.id));

@@ -17,8 +17,8 @@ use serde::{Deserialize, Serialize};
 use super::data::{BatchPick, Condition, Example, Normalisation, Sampler};
 use super::ddpm::Schedule;
 use super::model::{
-    Denoiser, LoadError, NetConfig, ObjectInputs, load_parameters, load_parameters_with_ids,
-    parameter_ids, parameters,
+    Denoiser, LoadError, NetConfig, ObjectInputs, Tensors, load_parameters,
+    load_parameters_with_ids, parameter_ids, parameters,
 };
 use crate::math::{Rng, mix_seed};
 
@@ -247,7 +247,7 @@ impl<'a> Trainer<'a> {
         set: &'a TrainSet,
         cfg: ModelConfig,
         opts: TrainOptions,
-        resume: Option<(usize, &BTreeMap<String, (Vec<usize>, Vec<f32>)>)>,
+        resume: Option<(usize, &Tensors)>,
     ) -> Result<Trainer<'a>, TrainError> {
         Trainer::resume(set, cfg, opts, resume.map(|(s, t)| (s, t, None)))
     }

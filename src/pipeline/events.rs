@@ -291,7 +291,6 @@ impl Observer for Progress {
                             self.println(format!(
                                 "{stage:>14}  shard {shard}: {done}/{total} {message}"
                             ));
-                            return;
                         }
                     } else if bar.length() == Some(1) || bar.length() == Some(*total) {
                         // A one-shard stage: the bar follows the shard's own units.

@@ -595,6 +595,7 @@ pub struct ShardContext<'a> {
 }
 
 impl<'a> ShardContext<'a> {
+    #[allow(clippy::too_many_arguments)]
     pub(crate) fn new(
         stage_id: &'a str,
         shard: ShardInfo,

@@ -13,7 +13,7 @@ use arrow::array::{Array, RecordBatch};
 use multigrasp::generate::{
     Condition, Diffusion, Example, Generator, LoadError, ModelConfig, NetConfig, Normalisation,
     SampleOptions, Schedule, TrainError, TrainOptions, TrainSet, Trainer, condition, parameters,
-    read_model_table,
+    read_model_table, scene_clouds,
 };
 use multigrasp::hand::{HandModel, PointSet, matrix_to_rot6d};
 use multigrasp::math::Rng;
@@ -82,21 +82,7 @@ fn stats(grasps: &[Vec<f32>]) -> (Vec<f32>, Vec<f32>) {
 
 /// Object ids and posed surface points of a pair placement.
 fn clouds(a: &str, b: &str, seed: u64) -> Vec<(u64, Vec<[f32; 3]>)> {
-    let scene = pair_scene(a, b, seed);
-    scene
-        .bodies
-        .iter()
-        .enumerate()
-        .map(|(i, body)| {
-            (
-                i as u64 + 1,
-                body.surface
-                    .iter()
-                    .map(|p| [p[0] as f32, p[1] as f32, p[2] as f32])
-                    .collect(),
-            )
-        })
-        .collect()
+    scene_clouds(&pair_scene(a, b, seed))
 }
 
 fn model_config(norm: Normalisation, net: NetConfig) -> ModelConfig {
@@ -735,7 +721,7 @@ fn an_interrupted_training_resumes_from_its_checkpoint() {
                 .ok()
         })
         .unwrap_or_else(|| panic!("no resume message: {text}"));
-    assert!(at >= 40 && at % 40 == 0, "{at}");
+    assert!(at >= 40 && at.is_multiple_of(40), "{at}");
     let d = Dataset::open(&ds).unwrap();
     assert_eq!(
         query_count(&d, "SELECT max(step) AS n FROM training_log"),
