@@ -1216,7 +1216,7 @@ impl Stage for GenerateStage {
                 model_hand: cfg.hand.clone(),
                 model_hash: cfg.hand_hash.clone(),
                 hand: hand.model.name.clone(),
-                hash,
+                hash: hash.clone(),
             }));
         }
         let norm_dim = match cfg.norm.output {
@@ -1349,7 +1349,6 @@ impl Stage for GenerateStage {
                 "hand",
                 Arc::new(StringArray::from(vec![hand.model.name.as_str(); n])),
             );
-            let hash = hand.model.content_hash();
             out.insert(
                 "hand_hash",
                 Arc::new(StringArray::from(vec![hash.as_str(); n])),
