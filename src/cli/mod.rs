@@ -41,6 +41,9 @@ pub enum Command {
     RunShard(run::RunShardArgs),
     /// Publish a stage whose shards were all computed by `run-shard`.
     Commit(run::CommitArgs),
+    /// The commit job of a Slurm submission: commit a stage, submit the next.
+    #[command(hide = true)]
+    SubmissionStep(run::SubmissionStepArgs),
     /// Run SQL over the committed tables of a dataset.
     Query(query::QueryArgs),
     /// Show the stage, parameters and inputs behind a table, up to the sources.
@@ -93,6 +96,7 @@ pub fn execute(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Status(a) => status::status(a),
         Command::RunShard(a) => run::run_shard(a),
         Command::Commit(a) => run::commit(a),
+        Command::SubmissionStep(a) => run::submission_step(a),
         Command::Query(a) => query::query(a),
         Command::Lineage(a) => lineage::lineage(a),
         Command::Show(a) => show::show(a),

@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 
 use super::events::{Event, EventLog, Fanout, Observer};
 use super::plan::{KeyError, Pipeline, PlannedStage, StageKey, StageState, shard_key};
+use super::shards::{ShardGuard, ShardState, read_markers};
 use super::spec::SpecError;
 use super::stage::{InputTable, OutputTarget, ShardContext, ShardInfo, StageError};
 use crate::store::{
@@ -177,28 +178,38 @@ fn thread_pool(jobs: Option<usize>) -> rayon::ThreadPool {
         .expect("a thread pool")
 }
 
+/// The stages `--only` / `--until` select (all when neither is given).
+pub(crate) fn selected_stages(pipeline: &Pipeline, opts: &RunOptions) -> BTreeSet<String> {
+    if !opts.only.is_empty() {
+        opts.only.iter().cloned().collect()
+    } else if let Some(until) = &opts.until {
+        pipeline.ancestors_of(until).into_iter().collect()
+    } else {
+        pipeline.stages.iter().map(|s| s.id.clone()).collect()
+    }
+}
+
+/// Checks that the stage ids of `--until`, `--only` and `--force` exist.
+pub(crate) fn check_options(pipeline: &Pipeline, opts: &RunOptions) -> Result<(), RunError> {
+    check_ids(pipeline, "--until", opts.until.as_slice())?;
+    check_ids(pipeline, "--only", &opts.only)?;
+    check_ids(pipeline, "--force", &opts.force)
+}
+
 /// Runs what is stale (or forced) among the selected stages.
 pub fn run(
     pipeline: &Pipeline,
     opts: &RunOptions,
     observer: &dyn Observer,
 ) -> Result<RunSummary, RunError> {
-    check_ids(pipeline, "--until", opts.until.as_slice())?;
-    check_ids(pipeline, "--only", &opts.only)?;
-    check_ids(pipeline, "--force", &opts.force)?;
+    check_options(pipeline, opts)?;
     let started = Instant::now();
     let dataset = Dataset::open_or_create(&pipeline.spec.dataset)?;
     let lock = dataset.lock()?;
     let recovered = dataset.recover(&lock)?;
     let mut snap = dataset.latest()?;
 
-    let selected: BTreeSet<String> = if !opts.only.is_empty() {
-        opts.only.iter().cloned().collect()
-    } else if let Some(until) = &opts.until {
-        pipeline.ancestors_of(until).into_iter().collect()
-    } else {
-        pipeline.stages.iter().map(|s| s.id.clone()).collect()
-    };
+    let selected = selected_stages(pipeline, opts);
 
     // Before anything is written: rehash the committed inputs of the stages that will run,
     // so a corrupt table is refused with the dataset untouched.
@@ -341,14 +352,76 @@ pub fn run_shard(
         return Ok((path, true));
     }
     let cancel = AtomicBool::new(false);
-    work.run_one(shard, observer, &cancel, true)
-        .map_err(|e| RunError::StageFailed {
-            stage: st.id.clone(),
-            shard,
-            error: Box::new(e),
-            failed: 1,
-        })?;
+    let guard = ShardGuard::start(&work.staging.join("shards"), shard)?;
+    let result = work.run_one(shard, observer, &cancel, true);
+    guard.finish(result.as_ref().err().map(|e| e.to_string()));
+    result.map_err(|e| RunError::StageFailed {
+        stage: st.id.clone(),
+        shard,
+        error: Box::new(e),
+        failed: 1,
+    })?;
     Ok((path, false))
+}
+
+/// The shards of one stage as its staging folder shows them (for the current key).
+#[derive(Debug, Clone)]
+pub struct StageShards {
+    /// Stage id.
+    pub stage: String,
+    /// The stage key the shards belong to.
+    pub key: String,
+    /// Per shard, in order.
+    pub states: Vec<ShardState>,
+}
+
+impl StageShards {
+    /// Shards that are done.
+    pub fn done(&self) -> usize {
+        self.states
+            .iter()
+            .filter(|s| **s == ShardState::Done)
+            .count()
+    }
+
+    /// Shards an executor should (re)submit.
+    pub fn todo(&self) -> Vec<u32> {
+        (0..self.states.len() as u32)
+            .filter(|&i| self.states[i as usize].needs_work())
+            .collect()
+    }
+}
+
+/// Reads the staging folder of a stage's current key: which shards are done, running,
+/// failed, lost or not started. Fails when the stage has no key yet (inputs not committed).
+pub fn shard_states(
+    pipeline: &Pipeline,
+    dataset: &Dataset,
+    snap: &Snapshot,
+    stage_id: &str,
+) -> Result<StageShards, RunError> {
+    check_ids(pipeline, "--stage", &[stage_id.to_string()])?;
+    let st = pipeline.stage(stage_id).expect("checked");
+    let key = pipeline
+        .stage_key(st, snap)
+        .map_err(|reason| RunError::NotReady {
+            stage: st.id.clone(),
+            reason,
+            hint: "",
+        })?;
+    let work = StageRun::new(dataset, pipeline, st, &key, snap, None);
+    let dir = work.staging.join("shards");
+    let states = (0..key.shards)
+        .map(|i| match work.cached(i) {
+            Some(_) => ShardState::Done,
+            None => read_markers(&dir, i),
+        })
+        .collect();
+    Ok(StageShards {
+        stage: st.id.clone(),
+        key: key.key.clone(),
+        states,
+    })
 }
 
 /// Publishes a stage whose shards are all in staging (from `run-shard`), computing nothing.

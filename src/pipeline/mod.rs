@@ -7,16 +7,24 @@
 //!   stages are fresh, stale (and why) or missing;
 //! - `exec`: run what is stale, shards on rayon, resumable, one snapshot per stage; also
 //!   `run-shard` (one shard per process, for clusters) and `commit`;
+//! - `shards`: the markers `run-shard` leaves (running with a heartbeat, failed), read as
+//!   each shard's state;
+//! - `executor`: worker processes and Slurm job arrays over `run-shard` / `commit`;
 //! - `events`: the event type, the NDJSON log and the progress lines.
 
 mod events;
 mod exec;
+pub mod executor;
 mod plan;
+pub mod shards;
 mod spec;
 mod stage;
 
 pub use events::{Collect, Event, EventLog, Fanout, Observer, Progress};
-pub use exec::{RunError, RunOptions, RunSummary, commit, fragment_path, run, run_shard};
+pub use exec::{
+    RunError, RunOptions, RunSummary, StageShards, commit, fragment_path, run, run_shard,
+    shard_states,
+};
 pub use plan::{
     KeyError, Pipeline, PlannedStage, ResolvedInput, ResolvedOutput, StageKey, StageState,
     StageStatus, shard_key,

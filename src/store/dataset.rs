@@ -738,7 +738,7 @@ pub fn mtime_ns(path: &Path) -> Option<u64> {
 }
 
 /// Whether a process with this id exists (on Linux, through `/proc`).
-fn process_alive(pid: u32) -> bool {
+pub fn process_alive(pid: u32) -> bool {
     if pid == std::process::id() {
         return true;
     }

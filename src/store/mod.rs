@@ -31,7 +31,9 @@ mod snapshot;
 mod table;
 mod time;
 
-pub use dataset::{Dataset, Problem, TableCommit, VerifyReport, WriterLock, mtime_ns};
+pub use dataset::{
+    Dataset, Problem, TableCommit, VerifyReport, WriterLock, mtime_ns, process_alive,
+};
 pub use fsutil::{sync_dir, write_atomic};
 pub use hash::{HashingWriter, hash_file, hash_hex};
 pub use query::{OutputFormat, QueryResult, query_dataset, write_result};

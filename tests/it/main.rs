@@ -6,6 +6,7 @@ mod common;
 mod assemble;
 mod bad_input;
 mod cli;
+mod cluster;
 mod crash;
 mod external;
 mod generate;
