@@ -10,7 +10,8 @@
 //!   [`metrics`] (Q1 through an exact 6-D hull, penetration, diversity),
 //!   [`sim`] (physics rollouts in MuJoCo: reach, squeeze, lift, success),
 //!   [`refine`] (grasp refinement, Eq. 3, and the perturbations it is tested on),
-//!   [`generate`] (the generator's training set; the diffusion model next),
+//!   [`generate`] (the generator: training set, diffusion model, training, sampling),
+//!   [`rl`] (environments and PPO for the lifting policy),
 //!   [`synthetic`] (grasp-like tables for benchmarks and smoke tests);
 //! - [`scene`]: the posed world of one placement (prepared hand, placed objects);
 //! - [`hand`]: URDF hands, batched forward kinematics with analytic gradients, surface points;
@@ -38,6 +39,7 @@ pub mod metrics;
 pub mod object;
 pub mod pipeline;
 pub mod refine;
+pub mod rl;
 pub mod scene;
 pub mod sim;
 pub mod stages;

@@ -71,6 +71,7 @@ fn allowed(module: &str) -> &'static [&'static str] {
         "sim" => &["synth", "scene", "hand", "object", "math"],
         "refine" => &["synth", "scene", "hand", "object", "math"],
         "generate" => &["refine", "synth", "ik", "scene", "hand", "object", "math"],
+        "rl" => &["sim", "scene", "hand", "object", "math"],
         "synthetic" => &["math", "pipeline", "store"],
         "stages" => &[
             "pipeline",
@@ -81,6 +82,7 @@ fn allowed(module: &str) -> &'static [&'static str] {
             "sim",
             "refine",
             "generate",
+            "rl",
         ],
         // The edge: the command line and the benchmarks may use everything.
         _ => &[
@@ -92,6 +94,7 @@ fn allowed(module: &str) -> &'static [&'static str] {
             "sim",
             "refine",
             "generate",
+            "rl",
             "scene",
             "hand",
             "ik",

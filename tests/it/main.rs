@@ -18,6 +18,7 @@ mod metrics;
 mod objects;
 mod readme;
 mod refine;
+mod rl;
 mod sim;
 mod store;
 mod synth;

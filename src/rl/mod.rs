@@ -1,0 +1,10 @@
+//! Reinforcement learning for the lifting policy (the paper's Sec. III-A): environments
+//! stepped in parallel ([`env`]) and a PPO trainer in burn ([`ppo`]). The MuJoCo lifting
+//! environment and the `train_policy` stage build on these; the toy task [`env::PointReach`]
+//! checks that the trainer learns.
+
+pub mod env;
+pub mod ppo;
+
+pub use env::{Env, Envs, Episodes, Outcome, PointReach};
+pub use ppo::{ActorCritic, Iteration, ObsNorm, Ppo, PpoConfig};
