@@ -13,6 +13,7 @@ mod ik;
 mod kinematics;
 mod metrics;
 mod refine;
+mod rl;
 mod sdf;
 mod sim;
 mod store;
@@ -100,6 +101,10 @@ pub const BENCHES: &[(&str, &str)] = &[
         "sim",
         "MuJoCo rollouts: steps/s per core (hand + 2 objects, 200 Hz); 512 grasps x 5 attempts",
     ),
+    (
+        "rl",
+        "lifting environment + PPO: control steps/s of 512 environments, update time, memory",
+    ),
 ];
 
 /// Runs benchmark `name`.
@@ -115,6 +120,7 @@ pub fn run(name: &str, opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         "refine" => refine::bench(opts),
         "generate" => generate::bench(opts),
         "sim" => sim::bench(opts),
+        "rl" => rl::bench(opts),
         _ => anyhow::bail!(
             "unknown benchmark {name:?} (benchmarks: {})",
             BENCHES.iter().map(|b| b.0).collect::<Vec<_>>().join(", ")

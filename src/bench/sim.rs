@@ -19,8 +19,19 @@ use super::{BenchOptions, Figure, median};
 use crate::sim::{RolloutParams, World, plan, rollout_grasp, scene_xml, simulate};
 use crate::synth::{Measures, SynthParams, Thresholds, synthesize_one};
 
-pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
-    let threads = rayon::current_num_threads();
+/// What the rollout benchmarks start from: the bench scenes, the hands, the rollout
+/// parameters and the accepted pre-grasps (scene index, state).
+pub(super) struct PreGrasps {
+    pub scenes: Vec<crate::scene::Scene>,
+    pub syn: std::sync::Arc<crate::scene::HandSetup>,
+    pub exec: crate::hand::HandModel,
+    pub rp: RolloutParams,
+    pub pre: Vec<(usize, Vec<f64>)>,
+}
+
+/// Synthesizes 32 proposals (the eight bench pairs, four each) and keeps those the default
+/// filter accepts; an error when none is.
+pub(super) fn pregrasps(verbose: bool) -> anyhow::Result<PreGrasps> {
     let sp = SynthParams::default();
     let models = super::synth::default_models()?;
     let scenes = scenes(&models, sp.object_points)?;
@@ -54,13 +65,31 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         .filter(|p| p.2)
         .map(|p| (p.0, p.1))
         .collect();
-    if opts.verbose {
+    if verbose {
         eprintln!(
             "{} pre-grasps ({accepted} of 32 accepted) in {:.1} s",
             pre.len(),
             t.elapsed().as_secs_f64()
         );
     }
+    Ok(PreGrasps {
+        scenes,
+        syn,
+        exec,
+        rp,
+        pre,
+    })
+}
+
+pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
+    let threads = rayon::current_num_threads();
+    let PreGrasps {
+        scenes,
+        syn,
+        exec,
+        rp,
+        pre,
+    } = pregrasps(opts.verbose)?;
     let mut figures = vec![Figure::new("sim", "pre_grasps", pre.len() as f64, "grasps")];
 
     // Steps per second on one thread: the stepping only.

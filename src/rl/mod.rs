@@ -4,7 +4,9 @@
 //! checks that the trainer learns.
 
 pub mod env;
+pub mod lift;
 pub mod ppo;
 
 pub use env::{Env, Envs, Episodes, Outcome, PointReach};
+pub use lift::{LiftConfig, LiftEnv, LiftTask, Snapshot};
 pub use ppo::{ActorCritic, Iteration, ObsNorm, Ppo, PpoConfig};

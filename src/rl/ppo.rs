@@ -249,6 +249,10 @@ pub struct Iteration {
     pub entropy: f64,
     /// Mean approximate KL divergence old -> new over the updates.
     pub approx_kl: f64,
+    /// Seconds collecting the rollout (environments and policy inference).
+    pub rollout_s: f64,
+    /// Seconds of the minibatch updates.
+    pub update_s: f64,
 }
 
 /// PPO over a batch of environments.
@@ -316,6 +320,7 @@ impl<E: Env> Ppo<E> {
             self.envs.act_len(),
             self.cfg.horizon,
         );
+        let started = std::time::Instant::now();
         let model = self.model.take().expect("a model between iterations");
         let infer = model.valid();
         let mut obs_buf = Vec::with_capacity(h * n * o);
@@ -367,6 +372,8 @@ impl<E: Env> Ppo<E> {
             Self::values(v)
         };
 
+        let rollout_s = started.elapsed().as_secs_f64();
+        let started = std::time::Instant::now();
         // Generalised advantage estimation, backwards over the horizon.
         let (gamma, lambda) = (self.cfg.gamma as f32, self.cfg.lambda as f32);
         let mut adv = vec![0.0f32; h * n];
@@ -460,6 +467,8 @@ impl<E: Env> Ppo<E> {
             value_loss: vl / u,
             entropy: f64::from(entropy),
             approx_kl: kl / u,
+            rollout_s,
+            update_s: started.elapsed().as_secs_f64(),
         }
     }
 

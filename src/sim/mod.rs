@@ -19,5 +19,5 @@ pub use plan::{Plan, PlanOptions, plan, to_execution};
 pub use rollout::{
     Action, Controller, Observation, Outcome, Protocol, Sample, Scripted, Start, simulate,
 };
-pub use stages::{AttemptRow, RolloutParams, RolloutStage, register, rollout_grasp};
+pub use stages::{AttemptRow, RolloutParams, RolloutStage, register, rollout_grasp, rollout_setup};
 pub use world::{SimError, World};

@@ -152,7 +152,7 @@ pub fn simulate(
     protocol: &Protocol,
     controller: &mut dyn Controller,
 ) -> Outcome {
-    let mut data = MjData::new(&world.model);
+    let mut data = MjData::new(&*world.model);
     {
         let qpos = data.qpos_mut();
         for k in 0..3 {

@@ -14,9 +14,9 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::mjcf::{SimOptions, scene_xml};
-use super::plan::{PlanOptions, plan};
+use super::plan::{Plan, PlanOptions, plan};
 use super::rollout::{Outcome, Protocol, simulate};
-use super::world::World;
+use super::world::{SimError, World};
 use crate::hand::{HandError, HandModel, HandOptions};
 use crate::math::{Rng, content_id};
 use crate::object::{MAX_OBJECTS, StoredObject, load_object_defs, load_placements};
@@ -131,10 +131,8 @@ pub fn rollout_grasp(
     p: &RolloutParams,
     seeds: &[u64],
 ) -> Vec<(u64, Outcome)> {
-    let base = plan(exec, syn, scene, state, &p.plan, &p.protocol);
     let objects = &scene.bodies;
-    let xml = scene_xml(exec, &base.rotation, objects, &p.sim);
-    let world = match World::new(&xml, exec, objects.len()) {
+    let (world, base) = match rollout_setup(exec, syn, scene, state, p) {
         Ok(w) => w,
         Err(e) => {
             return seeds
@@ -189,6 +187,21 @@ pub fn rollout_grasp(
             (seed, simulate(&world, &start, &p.protocol, &mut ctrl))
         })
         .collect()
+}
+
+/// The compiled scene and the unperturbed plan (reach, squeeze, lift) of one pre-grasp,
+/// as every attempt of [`rollout_grasp`] starts from them.
+pub fn rollout_setup(
+    exec: &HandModel,
+    syn: &HandSetup,
+    scene: &Scene,
+    state: &[f64],
+    p: &RolloutParams,
+) -> Result<(World, Plan), SimError> {
+    let base = plan(exec, syn, scene, state, &p.plan, &p.protocol);
+    let xml = scene_xml(exec, &base.rotation, &scene.bodies, &p.sim);
+    let world = World::new(&xml, exec, scene.bodies.len())?;
+    Ok((world, base))
 }
 
 impl Stage for RolloutStage {

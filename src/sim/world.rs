@@ -1,6 +1,8 @@
 //! A compiled MuJoCo scene with the indices the rollouts need: where the base, the hand's
 //! degrees of freedom and the objects live in `qpos`, and which actuator drives what.
 
+use std::sync::Arc;
+
 use mujoco_rs::prelude::*;
 use mujoco_rs::wrappers::mj_model::MjtObjBase;
 
@@ -38,8 +40,11 @@ fn silence_warnings() {
 
 /// A scene ready to simulate.
 pub struct World {
-    /// The compiled model.
-    pub model: MjModel,
+    /// The compiled model (shared: every environment of a learned controller's training
+    /// steps its own `MjData` on it).
+    pub model: Arc<MjModel>,
+    /// Body id of the hand's base (its frame is the hand frame of observations).
+    pub base_body: usize,
     /// qpos addresses of the base joints (x, y, z, rx, ry, rz).
     pub base_qpos: [usize; 6],
     /// qpos address of each hand degree of freedom (in `HandModel::dofs` order).
@@ -88,8 +93,16 @@ impl World {
             object_qpos.push(joint(&format!("obj{j}_free"))?);
         }
         let n_actuators = model.ffi().nu as usize;
+        let base_body =
+            model
+                .name_to_id(MjtObjBase::mjOBJ_BODY, "wrist")
+                .ok_or(SimError::Missing {
+                    kind: "body",
+                    name: "wrist".into(),
+                })?;
         Ok(World {
-            model,
+            model: Arc::new(model),
+            base_body,
             base_qpos,
             dof_qpos,
             object_body,

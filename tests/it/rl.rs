@@ -110,3 +110,160 @@ fn environments_step_alike_on_one_and_many_threads() {
     one.reset(&mut rng, &mut obs);
     assert_eq!(obs[2], 1.0, "a whole episode ahead");
 }
+
+// ---------------------------------------------------------------------------------------
+// The lifting environment.
+
+use std::sync::Arc;
+use std::sync::atomic::AtomicU64;
+
+use multigrasp::hand::{matrix_to_rot6d, rot6d_to_matrix};
+use multigrasp::rl::{LiftConfig, LiftEnv, LiftTask};
+use multigrasp::scene::Scene;
+use multigrasp::sim::{RolloutParams, World, rollout_setup, simulate};
+use multigrasp::synth::SynthParams;
+use nalgebra::{UnitQuaternion, Vector3};
+
+use crate::common::pair_scene;
+use crate::sim::good_grasp;
+
+/// A single cylinder and a grasp the synthesis accepted for it (computed once).
+fn cylinder_grasp() -> &'static (Scene, Vec<f64>) {
+    static G: std::sync::OnceLock<(Scene, Vec<f64>)> = std::sync::OnceLock::new();
+    G.get_or_init(|| {
+        let scene = pair_scene("cylinder", "cylinder", 5);
+        let scene = Scene {
+            bodies: vec![scene.bodies[0].clone()],
+        };
+        let state = good_grasp(&scene, 12);
+        (scene, state)
+    })
+}
+
+fn task(scene: &Scene, state: &[f64]) -> (LiftTask, World, multigrasp::sim::Plan) {
+    let p = RolloutParams::default();
+    let syn = SynthParams::default().hand_setup().unwrap();
+    let exec = p.execution_hand(&syn.model).unwrap();
+    let (world, plan) = rollout_setup(&exec, &syn, scene, state, &p).unwrap();
+    let (w2, _) = rollout_setup(&exec, &syn, scene, state, &p).unwrap();
+    let t = LiftTask::new(Arc::new(w2), &plan, &p.protocol, &scene.bodies).unwrap();
+    (t, world, plan)
+}
+
+/// The scene and grasp turned by `angle` about the vertical axis through the origin.
+fn turned(scene: &Scene, state: &[f64], angle: f64) -> (Scene, Vec<f64>) {
+    let rz = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), angle);
+    let bodies = scene
+        .bodies
+        .iter()
+        .map(|b| {
+            let mut b = b.clone();
+            b.pos = rz * b.pos;
+            b.centre = rz * b.centre;
+            b.rot = rz * b.rot;
+            for s in &mut b.surface {
+                let v = rz * Vector3::new(s[0], s[1], s[2]);
+                *s = [v.x, v.y, v.z];
+            }
+            b
+        })
+        .collect();
+    let mut s = state.to_vec();
+    let p = rz * Vector3::new(s[0], s[1], s[2]);
+    s[..3].copy_from_slice(&[p.x, p.y, p.z]);
+    let r = rz.to_rotation_matrix().matrix() * rot6d_to_matrix(&s[3..9]);
+    s[3..9].copy_from_slice(&matrix_to_rot6d(&r));
+    (Scene { bodies }, s)
+}
+
+#[test]
+fn the_lift_environment_starts_where_the_rollout_stage_reaches_and_sees_in_hand_frame() {
+    let (scene, state) = cylinder_grasp();
+    let (t, world, plan) = task(scene, state);
+    // The rollout stage's own simulation of the same plan, sampled at the end of the reach.
+    let p = RolloutParams::default();
+    let protocol = multigrasp::sim::Protocol {
+        record_every: 1,
+        ..p.protocol
+    };
+    let out = simulate(&world, &plan.start, &protocol, &mut plan.controller.clone());
+    let reach = (p.protocol.reach_s / world.model.opt().timestep).round() as usize;
+    let at = &out.trajectory[reach];
+    assert_eq!(at.step, reach);
+    for k in 0..6 {
+        assert_eq!(t.pregrasp.qpos[world.base_qpos[k]], at.base[k], "base {k}");
+    }
+    for (i, &a) in world.dof_qpos.iter().enumerate() {
+        assert_eq!(t.pregrasp.qpos[a], at.q[i], "dof {i}");
+    }
+    // (Samples record object heights from MuJoCo's body positions, computed before the
+    // step's integration: one 5 ms step behind qpos.)
+    let dz = (t.pregrasp.qpos[world.object_qpos[0] + 2] - at.objects_z[0]).abs();
+    assert!(dz < 1e-4, "object height differs by {dz} m");
+
+    // Reset: that state, finite observations; the whole scene turned about the vertical
+    // axis gives the same observations (hand coordinates), up to the reach's rounding.
+    let diverged = Arc::new(AtomicU64::new(0));
+    let pregrasp = t.pregrasp.clone();
+    let mut env = LiftEnv::new(Arc::new(vec![t]), LiftConfig::default(), diverged.clone());
+    let mut obs = vec![0.0; env.obs_len()];
+    env.reset_to(0, &mut obs);
+    assert_eq!(env.state().unwrap().qpos, pregrasp.qpos);
+    assert_eq!(env.state().unwrap().qvel, pregrasp.qvel);
+    assert!(obs.iter().all(|v| v.is_finite()));
+    let (scene2, state2) = turned(scene, state, 0.9);
+    let (t2, _, _) = task(&scene2, &state2);
+    let mut env2 = LiftEnv::new(Arc::new(vec![t2]), LiftConfig::default(), diverged);
+    let mut obs2 = vec![0.0; env2.obs_len()];
+    env2.reset_to(0, &mut obs2);
+    let worst = obs
+        .iter()
+        .zip(&obs2)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    eprintln!("turned scene: largest observation difference {worst:.2e}");
+    assert!(
+        worst < 2e-3,
+        "observations change with a turn of the scene: {worst}"
+    );
+    // ... while the world state did turn: the hand's world position is another.
+    let (a, b) = (env.state().unwrap().qpos, env2.state().unwrap().qpos);
+    let moved = (0..2).map(|k| (a[k] - b[k]).abs()).fold(0.0, f64::max);
+    assert!(moved > 0.01, "the turned scene is not turned ({moved} m)");
+}
+
+#[test]
+fn a_scripted_lift_earns_more_than_a_hand_that_grasps_air() {
+    let (scene, state) = cylinder_grasp();
+    let episode = |state: &[f64]| {
+        let (t, _, _) = task(scene, state);
+        let diverged = Arc::new(AtomicU64::new(0));
+        let mut env = LiftEnv::new(Arc::new(vec![t]), LiftConfig::default(), diverged.clone());
+        let mut obs = vec![0.0; env.obs_len()];
+        env.reset_to(0, &mut obs);
+        let zero = vec![0.0; env.act_len()];
+        let mut ret = 0.0;
+        loop {
+            let out = env.step(&zero, &mut obs);
+            assert!(obs.iter().all(|v| v.is_finite()));
+            ret += f64::from(out.reward);
+            if out.done {
+                return (
+                    ret,
+                    out.success,
+                    diverged.load(std::sync::atomic::Ordering::Relaxed),
+                );
+            }
+        }
+    };
+    // A zero action is the scripted baseline: it lifts this grasp.
+    let (lift, ok, d) = episode(state);
+    let mut far = state.clone();
+    far[2] += 0.10;
+    let (air, air_ok, _) = episode(&far);
+    eprintln!("return: scripted lift {lift:.2} (success {ok}), hand 10 cm above {air:.2}");
+    assert_eq!(d, 0);
+    assert!(ok, "the scripted baseline lifts this grasp");
+    assert!(!air_ok);
+    assert!(lift > air + 5.0, "{lift} vs {air}");
+}

@@ -181,7 +181,7 @@ fn a_thousand_random_rollouts_stay_finite_and_an_unstable_one_is_a_recorded_fail
 }
 
 /// The best of a few synthesized grasps for a scene, by energy, among the accepted.
-fn good_grasp(scene: &Scene, n: u64) -> Vec<f64> {
+pub fn good_grasp(scene: &Scene, n: u64) -> Vec<f64> {
     let params = SynthParams {
         steps: 3000,
         mala_steps: 2400,

@@ -1,0 +1,591 @@
+//! The lifting environment of the paper's Sec. III-A: one episode is one pre-grasp. The
+//! rollout stage's scene and scripted reach bring the hand to the pre-grasp (computed once
+//! per task and kept as a MuJoCo state); from there the policy acts at `control_hz` for the
+//! squeeze, the lift and the hold, with MuJoCo substeps in between.
+//!
+//! Actions (all in [-1, 1]) are residuals on the scripted baseline, so that a zero action
+//! is the baseline: base position offsets (times `move_m`), base hinge offsets (times
+//! `turn_rad`) and joint target offsets (times `q_rad`) from the scripted targets of the
+//! same instant.
+//!
+//! Observations are in the hand frame (the wrist body's position and rotation), so turning
+//! the whole scene about the vertical axis leaves them unchanged:
+//!
+//! ```text
+//! [0..3)    hand position relative to the pre-grasp, hand frame
+//! [3..6)    hand rotation relative to the pre-grasp (axis-angle, hand frame)
+//! [6..9)    hand linear velocity, hand frame       [9..12) base hinge velocities
+//! then      q, q velocity, q - q_goal (one value per hand dof each), time left (fraction)
+//! then per object slot (5; zeros and mask 0 when absent), 20 values each:
+//!           mask, position, position - goal position, velocity (hand frame, 3 each),
+//!           height gain since the start (m), half extents (object frame, 3),
+//!           rotation relative to the hand (6-D: first two columns)
+//! ```
+//!
+//! Reward of a control step (Eq. 4):
+//!
+//! ```text
+//! w_lift * min_j h_j + w_succ * [all h_j > bonus_m]
+//!   - w_rot * |rotation residue| - w_q * mean |q - q_goal| - w_obj * mean_j |p_j - goal_j|
+//! ```
+//!
+//! with h_j the height gain of object j since the start of the rollout and p_j its position
+//! in the hand frame. Success exactly as the rollout stage: every object more than
+//! `success_m` above its start at the end. A diverging simulation ends the episode as a
+//! failure and is counted; it never reaches the update as a NaN.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use mujoco_rs::prelude::*;
+use mujoco_rs::wrappers::mj_data::MjtWarning;
+use nalgebra::{Matrix3, Rotation3, Vector3};
+use serde::{Deserialize, Serialize};
+
+use super::env::{Env, Outcome};
+use crate::math::Rng;
+use crate::scene::PlacedBody;
+use crate::sim::{Action, Controller, Observation, Plan, Protocol, Scripted, World};
+
+/// The simulation state of one environment, on a model shared by all of them.
+type Data = MjData<Arc<MjModel>>;
+
+/// Object slots of the observation.
+pub const OBJECT_SLOTS: usize = 5;
+/// Values per object slot.
+pub const OBJECT_VALUES: usize = 20;
+
+/// The environment's settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LiftConfig {
+    /// Policy steps per second.
+    pub control_hz: f64,
+    /// Base position offset at full action (m).
+    pub move_m: f64,
+    /// Base hinge offset at full action (rad).
+    pub turn_rad: f64,
+    /// Joint target offset at full action (rad).
+    pub q_rad: f64,
+    /// Weight of the smallest height gain (per m).
+    pub w_lift: f64,
+    /// Bonus while every object is above `bonus_m`.
+    pub w_succ: f64,
+    /// Weight of the hand's rotation residue (per rad).
+    pub w_rot: f64,
+    /// Weight of the mean joint residue (per rad).
+    pub w_q: f64,
+    /// Weight of the mean object-in-hand residue (per m).
+    pub w_obj: f64,
+    /// Height gain that earns the bonus (m).
+    pub bonus_m: f64,
+}
+
+impl Default for LiftConfig {
+    fn default() -> Self {
+        LiftConfig {
+            control_hz: 25.0,
+            move_m: 0.03,
+            turn_rad: 0.2,
+            q_rad: 0.3,
+            w_lift: 10.0,
+            w_succ: 1.0,
+            w_rot: 0.1,
+            w_q: 0.1,
+            w_obj: 2.0,
+            bonus_m: 0.15,
+        }
+    }
+}
+
+/// A saved MuJoCo state.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Snapshot {
+    /// Positions.
+    pub qpos: Vec<f64>,
+    /// Velocities.
+    pub qvel: Vec<f64>,
+    /// Controls.
+    pub ctrl: Vec<f64>,
+}
+
+/// One pre-grasp to learn on: its world, its scripted plan, and the state after the reach.
+pub struct LiftTask {
+    world: Arc<World>,
+    controller: Scripted,
+    protocol: Protocol,
+    /// The state at the end of the reach: where episodes start.
+    pub pregrasp: Snapshot,
+    /// Object centre-of-mass heights at the start of the rollout (before the reach).
+    pub start_z: Vec<f64>,
+    /// Hand position and rotation at the pre-grasp (world).
+    pub goal_pose: (Vector3<f64>, Matrix3<f64>),
+    /// Hand dofs at the pre-grasp (the scripted reach's last targets).
+    pub goal_q: Vec<f64>,
+    /// Object positions in the hand frame at the pre-grasp.
+    pub goal_objects: Vec<Vector3<f64>>,
+    /// Object half extents in their own frames.
+    pub extents: Vec<[f64; 3]>,
+}
+
+fn hand_frame(data: &Data, world: &World) -> (Vector3<f64>, Matrix3<f64>) {
+    let p = data.xpos()[world.base_body];
+    let m = data.xmat()[world.base_body];
+    (
+        Vector3::new(p[0], p[1], p[2]),
+        Matrix3::new(m[0], m[1], m[2], m[3], m[4], m[5], m[6], m[7], m[8]),
+    )
+}
+
+fn diverged(data: &Data) -> bool {
+    let w = data.warning();
+    let bad = [
+        MjtWarning::mjWARN_BADQPOS,
+        MjtWarning::mjWARN_BADQVEL,
+        MjtWarning::mjWARN_BADQACC,
+    ]
+    .iter()
+    .any(|k| w[*k as usize].number > 0);
+    bad || !data.qpos().iter().all(|v| v.is_finite() && v.abs() < 1e3)
+}
+
+/// Reads the controller's view of a state.
+fn observe_for(
+    data: &Data,
+    world: &World,
+    base: &mut [f64; 6],
+    q: &mut [f64],
+    objects: &mut [[f64; 3]],
+) {
+    let qpos = data.qpos();
+    for k in 0..6 {
+        base[k] = qpos[world.base_qpos[k]];
+    }
+    for (v, a) in q.iter_mut().zip(&world.dof_qpos) {
+        *v = qpos[*a];
+    }
+    for (o, &b) in objects.iter_mut().zip(&world.object_body) {
+        *o = data.xpos()[b];
+    }
+}
+
+fn apply(data: &mut Data, action: &Action) {
+    let ctrl = data.ctrl_mut();
+    ctrl[..6].copy_from_slice(&action.base);
+    for (c, v) in ctrl[6..6 + action.q.len()].iter_mut().zip(&action.q) {
+        *c = *v;
+    }
+}
+
+impl LiftTask {
+    /// Runs the scripted reach of `plan` in `world` (exactly as the rollout stage's first
+    /// `protocol.reach_s` seconds) and keeps the state at its end. `bodies`: the placed
+    /// objects (for their extents). Fails when the reach diverges.
+    pub fn new(
+        world: Arc<World>,
+        plan: &Plan,
+        protocol: &Protocol,
+        bodies: &[PlacedBody],
+    ) -> Result<LiftTask, String> {
+        let mut data = MjData::new(world.model.clone());
+        let start = &plan.start;
+        {
+            let qpos = data.qpos_mut();
+            for k in 0..3 {
+                qpos[world.base_qpos[k]] = start.base[k];
+                qpos[world.base_qpos[3 + k]] = start.base_rot[k];
+            }
+            for (a, v) in world.dof_qpos.iter().zip(&start.q) {
+                qpos[*a] = *v;
+            }
+            for (j, (p, q)) in start.objects.iter().enumerate() {
+                let a = world.object_qpos[j];
+                qpos[a..a + 3].copy_from_slice(p);
+                qpos[a + 3..a + 7].copy_from_slice(q);
+            }
+        }
+        data.forward();
+        let start_z: Vec<f64> = world
+            .object_body
+            .iter()
+            .map(|&b| data.xipos()[b][2])
+            .collect();
+        let dt = world.model.opt().timestep;
+        let reach_steps = (protocol.reach_s / dt).round() as usize;
+        let mut controller = plan.controller.clone();
+        let n_dof = world.dof_qpos.len();
+        let mut action = Action {
+            base: [
+                start.base[0],
+                start.base[1],
+                start.base[2],
+                start.base_rot[0],
+                start.base_rot[1],
+                start.base_rot[2],
+            ],
+            q: start.q.clone(),
+        };
+        let (mut base, mut q) = ([0.0; 6], vec![0.0; n_dof]);
+        let mut objects = vec![[0.0; 3]; world.object_body.len()];
+        for step in 0..reach_steps {
+            observe_for(&data, &world, &mut base, &mut q, &mut objects);
+            let obs = Observation {
+                time: step as f64 * dt,
+                base,
+                q: &q,
+                objects: &objects,
+            };
+            controller.act(&obs, &mut action);
+            apply(&mut data, &action);
+            data.step();
+            if diverged(&data) {
+                return Err(format!(
+                    "the reach diverged at t = {:.3} s",
+                    (step + 1) as f64 * dt
+                ));
+            }
+        }
+        let pregrasp = Snapshot {
+            qpos: data.qpos().to_vec(),
+            qvel: data.qvel().to_vec(),
+            ctrl: data.ctrl().to_vec(),
+        };
+        // The goal: where the scripted reach ends (its last waypoint), with the hinges at
+        // the plan's turn, in the world.
+        let (p_now, r_now) = hand_frame(&data, &world);
+        let goal_q = controller
+            .waypoints
+            .last()
+            .map_or(q.clone(), |w| w.1.clone());
+        let goal_objects = world
+            .object_body
+            .iter()
+            .map(|&b| {
+                let x = data.xipos()[b];
+                r_now.transpose() * (Vector3::new(x[0], x[1], x[2]) - p_now)
+            })
+            .collect();
+        let extents = bodies
+            .iter()
+            .map(|b| {
+                let r = b.rot.to_rotation_matrix();
+                let mut lo = [f64::INFINITY; 3];
+                let mut hi = [f64::NEG_INFINITY; 3];
+                for s in &b.surface {
+                    let l = r.transpose() * (Vector3::new(s[0], s[1], s[2]) - b.pos);
+                    for k in 0..3 {
+                        lo[k] = lo[k].min(l[k]);
+                        hi[k] = hi[k].max(l[k]);
+                    }
+                }
+                [0, 1, 2].map(|k| {
+                    if hi[k] >= lo[k] {
+                        0.5 * (hi[k] - lo[k])
+                    } else {
+                        0.0
+                    }
+                })
+            })
+            .collect();
+        Ok(LiftTask {
+            world,
+            controller,
+            protocol: *protocol,
+            pregrasp,
+            start_z,
+            goal_pose: (p_now, r_now),
+            goal_q,
+            goal_objects,
+            extents,
+        })
+    }
+
+    /// The hand's degrees of freedom.
+    pub fn dofs(&self) -> usize {
+        self.world.dof_qpos.len()
+    }
+}
+
+/// The velocity (dof) address of the joint whose position starts at qpos address `qadr`.
+fn dof_of(model: &MjModel, qadr: usize) -> usize {
+    let q = model.jnt_qposadr();
+    let j = (0..q.len())
+        .find(|&j| q[j] as usize == qadr)
+        .expect("a joint at this qpos address");
+    model.jnt_dofadr()[j] as usize
+}
+
+/// Observation length for a hand with `dofs` degrees of freedom.
+pub fn obs_len(dofs: usize) -> usize {
+    12 + 3 * dofs + 1 + OBJECT_SLOTS * OBJECT_VALUES
+}
+
+/// The lifting environment over a set of tasks (pre-grasps) of one hand.
+pub struct LiftEnv {
+    tasks: Arc<Vec<LiftTask>>,
+    cfg: LiftConfig,
+    task: usize,
+    data: Option<Data>,
+    step: usize,
+    steps: usize,
+    substeps: usize,
+    dofs: usize,
+    diverged: Arc<AtomicU64>,
+}
+
+impl LiftEnv {
+    /// An environment drawing its episodes from `tasks` (all of one hand). `diverged`
+    /// counts episodes that ended because the simulation diverged.
+    pub fn new(tasks: Arc<Vec<LiftTask>>, cfg: LiftConfig, diverged: Arc<AtomicU64>) -> LiftEnv {
+        assert!(!tasks.is_empty(), "at least one task");
+        let dofs = tasks[0].dofs();
+        assert!(tasks.iter().all(|t| t.dofs() == dofs), "tasks of one hand");
+        LiftEnv {
+            tasks,
+            cfg,
+            task: 0,
+            data: None,
+            step: 0,
+            steps: 1,
+            substeps: 1,
+            dofs,
+            diverged,
+        }
+    }
+
+    /// The task of the current episode.
+    pub fn task(&self) -> usize {
+        self.task
+    }
+
+    /// The simulation state of the current episode.
+    pub fn state(&self) -> Option<Snapshot> {
+        let d = self.data.as_ref()?;
+        Some(Snapshot {
+            qpos: d.qpos().to_vec(),
+            qvel: d.qvel().to_vec(),
+            ctrl: d.ctrl().to_vec(),
+        })
+    }
+
+    /// Starts an episode on task `task` (what [`Env::reset`] does after drawing it).
+    pub fn reset_to(&mut self, task: usize, obs: &mut [f32]) {
+        self.task = task;
+        let t = &self.tasks[task];
+        let mut data = MjData::new(t.world.model.clone());
+        data.qpos_mut().copy_from_slice(&t.pregrasp.qpos);
+        data.qvel_mut().copy_from_slice(&t.pregrasp.qvel);
+        data.ctrl_mut().copy_from_slice(&t.pregrasp.ctrl);
+        data.forward();
+        let dt = t.world.model.opt().timestep;
+        self.substeps = ((1.0 / self.cfg.control_hz) / dt).round().max(1.0) as usize;
+        let episode_s = t.protocol.squeeze_s + t.protocol.lift_s + t.protocol.hold_s;
+        self.steps = ((episode_s / dt).round() as usize / self.substeps).max(1);
+        self.step = 0;
+        self.data = Some(data);
+        self.observe(obs);
+    }
+
+    /// Object height gains since the rollout's start.
+    fn heights(&self) -> Vec<f64> {
+        let t = &self.tasks[self.task];
+        let d = self.data.as_ref().expect("an episode");
+        t.world
+            .object_body
+            .iter()
+            .zip(&t.start_z)
+            .map(|(&b, z0)| d.xipos()[b][2] - z0)
+            .collect()
+    }
+
+    fn observe(&self, obs: &mut [f32]) {
+        let t = &self.tasks[self.task];
+        let w = &t.world;
+        let d = self.data.as_ref().expect("an episode");
+        let (p, r) = hand_frame(d, w);
+        let rt = r.transpose();
+        let (gp, gr) = &t.goal_pose;
+        let mut out: Vec<f64> = Vec::with_capacity(obs.len());
+        out.extend((rt * (p - gp)).iter());
+        let rel = Rotation3::from_matrix_unchecked(gr.transpose() * r);
+        out.extend(rel.scaled_axis().iter());
+        let qvel = d.qvel();
+        let qpos = d.qpos();
+        // Slides' velocities are world velocities; the hinges' are already about hand axes.
+        let dof = |qadr: usize| dof_of(&w.model, qadr);
+        let v = Vector3::new(
+            qvel[dof(w.base_qpos[0])],
+            qvel[dof(w.base_qpos[1])],
+            qvel[dof(w.base_qpos[2])],
+        );
+        out.extend((rt * v).iter());
+        for k in 3..6 {
+            out.push(qvel[dof(w.base_qpos[k])]);
+        }
+        for &a in &w.dof_qpos {
+            out.push(qpos[a]);
+        }
+        for &a in &w.dof_qpos {
+            out.push(qvel[dof(a)]);
+        }
+        for (i, &a) in w.dof_qpos.iter().enumerate() {
+            out.push(qpos[a] - t.goal_q[i]);
+        }
+        out.push(1.0 - self.step as f64 / self.steps as f64);
+        let heights = self.heights();
+        for j in 0..OBJECT_SLOTS {
+            if j >= w.object_body.len() {
+                out.extend([0.0; OBJECT_VALUES]);
+                continue;
+            }
+            let b = w.object_body[j];
+            let x = d.xipos()[b];
+            let local = rt * (Vector3::new(x[0], x[1], x[2]) - p);
+            out.push(1.0);
+            out.extend(local.iter());
+            out.extend((local - t.goal_objects[j]).iter());
+            // The object's free joint: linear velocity first (world frame).
+            let a = w.object_qpos[j];
+            let vel = self.object_velocity(a);
+            out.extend((rt * vel).iter());
+            out.push(heights[j]);
+            out.extend(t.extents[j]);
+            let m = d.xmat()[b];
+            let ro = Matrix3::new(m[0], m[1], m[2], m[3], m[4], m[5], m[6], m[7], m[8]);
+            let rel = rt * ro;
+            for c in 0..2 {
+                for k in 0..3 {
+                    out.push(rel[(k, c)]);
+                }
+            }
+        }
+        debug_assert_eq!(out.len(), obs.len());
+        for (o, v) in obs.iter_mut().zip(out) {
+            *o = if v.is_finite() { v as f32 } else { 0.0 };
+        }
+    }
+
+    /// Linear velocity of the object whose free joint starts at qpos address `qadr`.
+    fn object_velocity(&self, qadr: usize) -> Vector3<f64> {
+        let t = &self.tasks[self.task];
+        let d = self.data.as_ref().expect("an episode");
+        let v = dof_of(&t.world.model, qadr);
+        let qvel = d.qvel();
+        Vector3::new(qvel[v], qvel[v + 1], qvel[v + 2])
+    }
+
+    /// The reward terms of the current state (Eq. 4), and whether every object is above
+    /// the bonus height.
+    fn reward(&self) -> f64 {
+        let c = &self.cfg;
+        let t = &self.tasks[self.task];
+        let w = &t.world;
+        let d = self.data.as_ref().expect("an episode");
+        let h = self.heights();
+        let min_h = h.iter().cloned().fold(f64::INFINITY, f64::min).max(0.0);
+        let bonus = h.iter().all(|&x| x > c.bonus_m);
+        let (p, r) = hand_frame(d, w);
+        let rot = Rotation3::from_matrix_unchecked(t.goal_pose.1.transpose() * r).angle();
+        let qpos = d.qpos();
+        let q_res = w
+            .dof_qpos
+            .iter()
+            .zip(&t.goal_q)
+            .map(|(&a, g)| (qpos[a] - g).abs())
+            .sum::<f64>()
+            / w.dof_qpos.len().max(1) as f64;
+        let obj_res = w
+            .object_body
+            .iter()
+            .zip(&t.goal_objects)
+            .map(|(&b, g)| {
+                let x = d.xipos()[b];
+                (r.transpose() * (Vector3::new(x[0], x[1], x[2]) - p) - g).norm()
+            })
+            .sum::<f64>()
+            / w.object_body.len().max(1) as f64;
+        c.w_lift * min_h + if bonus { c.w_succ } else { 0.0 }
+            - c.w_rot * rot
+            - c.w_q * q_res
+            - c.w_obj * obj_res
+    }
+}
+
+impl Env for LiftEnv {
+    fn obs_len(&self) -> usize {
+        obs_len(self.dofs)
+    }
+
+    fn act_len(&self) -> usize {
+        6 + self.dofs
+    }
+
+    fn reset(&mut self, rng: &mut Rng, obs: &mut [f32]) {
+        let task = (rng.next_u64() % self.tasks.len() as u64) as usize;
+        self.reset_to(task, obs);
+    }
+
+    fn step(&mut self, a: &[f32], obs: &mut [f32]) -> Outcome {
+        let tasks = self.tasks.clone();
+        let t = &tasks[self.task];
+        let cfg = self.cfg;
+        let dt = t.world.model.opt().timestep;
+        let mut controller = t.controller.clone();
+        let n_dof = self.dofs;
+        let (mut base, mut q) = ([0.0; 6], vec![0.0; n_dof]);
+        let mut objects = vec![[0.0; 3]; t.world.object_body.len()];
+        let mut action = Action {
+            base: [0.0; 6],
+            q: vec![0.0; n_dof],
+        };
+        let mut bad = false;
+        {
+            let data = self.data.as_mut().expect("an episode");
+            for sub in 0..self.substeps {
+                let time = t.protocol.reach_s + (self.step * self.substeps + sub) as f64 * dt;
+                observe_for(data, &t.world, &mut base, &mut q, &mut objects);
+                let obs_c = Observation {
+                    time,
+                    base,
+                    q: &q,
+                    objects: &objects,
+                };
+                controller.act(&obs_c, &mut action);
+                for k in 0..3 {
+                    action.base[k] += cfg.move_m * f64::from(a[k]);
+                    action.base[3 + k] += cfg.turn_rad * f64::from(a[3 + k]);
+                }
+                for (i, v) in action.q.iter_mut().enumerate() {
+                    *v += cfg.q_rad * f64::from(a[6 + i]);
+                }
+                apply(data, &action);
+                data.step();
+                if diverged(data) {
+                    bad = true;
+                    break;
+                }
+            }
+        }
+        self.step += 1;
+        if bad {
+            self.diverged.fetch_add(1, Ordering::Relaxed);
+            // The state is garbage: report a neutral observation of the start instead.
+            let task = self.task;
+            self.reset_to(task, obs);
+            return Outcome {
+                reward: 0.0,
+                done: true,
+                success: false,
+            };
+        }
+        let reward = self.reward();
+        let done = self.step >= self.steps;
+        let success = done && self.heights().iter().all(|&h| h > t.protocol.success_m);
+        self.observe(obs);
+        Outcome {
+            reward: reward as f32,
+            done,
+            success,
+        }
+    }
+}
