@@ -65,10 +65,13 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         let rate = (n * cfg.horizon) as f64 / it.rollout_s;
         if opts.verbose {
             eprintln!(
-                "iteration {}: {rate:.0} control steps/s, update {:.2} s, {} episodes ended",
+                "iteration {}: {rate:.0} control steps/s, update {:.2} s, {} episodes ended, \
+                 success {:.3}, mean return {:.2}",
                 run + 1,
                 it.update_s,
-                it.episodes.len()
+                it.episodes.len(),
+                it.episodes.success_rate(),
+                it.episodes.mean_return()
             );
         }
         rates.push(rate);

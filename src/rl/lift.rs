@@ -38,14 +38,16 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use mujoco_rs::prelude::*;
-use mujoco_rs::wrappers::mj_data::MjtWarning;
 use nalgebra::{Matrix3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::env::{Env, Outcome};
 use crate::math::Rng;
 use crate::scene::PlacedBody;
-use crate::sim::{Action, Controller, Observation, Plan, Protocol, Scripted, World};
+use crate::sim::{
+    Action, Controller, Observation, Plan, Protocol, Scripted, World, divergence, read_view,
+    write_targets,
+};
 
 /// The simulation state of one environment, on a model shared by all of them.
 type Data = MjData<Arc<MjModel>>;
@@ -138,43 +140,7 @@ fn hand_frame(data: &Data, world: &World) -> (Vector3<f64>, Matrix3<f64>) {
 }
 
 fn diverged(data: &Data) -> bool {
-    let w = data.warning();
-    let bad = [
-        MjtWarning::mjWARN_BADQPOS,
-        MjtWarning::mjWARN_BADQVEL,
-        MjtWarning::mjWARN_BADQACC,
-    ]
-    .iter()
-    .any(|k| w[*k as usize].number > 0);
-    bad || !data.qpos().iter().all(|v| v.is_finite() && v.abs() < 1e3)
-}
-
-/// Reads the controller's view of a state.
-fn observe_for(
-    data: &Data,
-    world: &World,
-    base: &mut [f64; 6],
-    q: &mut [f64],
-    objects: &mut [[f64; 3]],
-) {
-    let qpos = data.qpos();
-    for k in 0..6 {
-        base[k] = qpos[world.base_qpos[k]];
-    }
-    for (v, a) in q.iter_mut().zip(&world.dof_qpos) {
-        *v = qpos[*a];
-    }
-    for (o, &b) in objects.iter_mut().zip(&world.object_body) {
-        *o = data.xpos()[b];
-    }
-}
-
-fn apply(data: &mut Data, action: &Action) {
-    let ctrl = data.ctrl_mut();
-    ctrl[..6].copy_from_slice(&action.base);
-    for (c, v) in ctrl[6..6 + action.q.len()].iter_mut().zip(&action.q) {
-        *c = *v;
-    }
+    divergence(data).is_some() || !data.qpos().iter().all(|v| v.is_finite() && v.abs() < 1e3)
 }
 
 impl LiftTask {
@@ -189,21 +155,7 @@ impl LiftTask {
     ) -> Result<LiftTask, String> {
         let mut data = MjData::new(world.model.clone());
         let start = &plan.start;
-        {
-            let qpos = data.qpos_mut();
-            for k in 0..3 {
-                qpos[world.base_qpos[k]] = start.base[k];
-                qpos[world.base_qpos[3 + k]] = start.base_rot[k];
-            }
-            for (a, v) in world.dof_qpos.iter().zip(&start.q) {
-                qpos[*a] = *v;
-            }
-            for (j, (p, q)) in start.objects.iter().enumerate() {
-                let a = world.object_qpos[j];
-                qpos[a..a + 3].copy_from_slice(p);
-                qpos[a + 3..a + 7].copy_from_slice(q);
-            }
-        }
+        start.pose(&world, data.qpos_mut());
         data.forward();
         let start_z: Vec<f64> = world
             .object_body
@@ -214,21 +166,11 @@ impl LiftTask {
         let reach_steps = (protocol.reach_s / dt).round() as usize;
         let mut controller = plan.controller.clone();
         let n_dof = world.dof_qpos.len();
-        let mut action = Action {
-            base: [
-                start.base[0],
-                start.base[1],
-                start.base[2],
-                start.base_rot[0],
-                start.base_rot[1],
-                start.base_rot[2],
-            ],
-            q: start.q.clone(),
-        };
+        let mut action = start.action();
         let (mut base, mut q) = ([0.0; 6], vec![0.0; n_dof]);
         let mut objects = vec![[0.0; 3]; world.object_body.len()];
         for step in 0..reach_steps {
-            observe_for(&data, &world, &mut base, &mut q, &mut objects);
+            read_view(&data, &world, &mut base, &mut q, &mut objects);
             let obs = Observation {
                 time: step as f64 * dt,
                 base,
@@ -236,7 +178,7 @@ impl LiftTask {
                 objects: &objects,
             };
             controller.act(&obs, &mut action);
-            apply(&mut data, &action);
+            write_targets(&mut data, &action);
             data.step();
             if diverged(&data) {
                 return Err(format!(
@@ -543,7 +485,7 @@ impl Env for LiftEnv {
             let data = self.data.as_mut().expect("an episode");
             for sub in 0..self.substeps {
                 let time = t.protocol.reach_s + (self.step * self.substeps + sub) as f64 * dt;
-                observe_for(data, &t.world, &mut base, &mut q, &mut objects);
+                read_view(data, &t.world, &mut base, &mut q, &mut objects);
                 let obs_c = Observation {
                     time,
                     base,
@@ -558,7 +500,7 @@ impl Env for LiftEnv {
                 for (i, v) in action.q.iter_mut().enumerate() {
                     *v += cfg.q_rad * f64::from(a[6 + i]);
                 }
-                apply(data, &action);
+                write_targets(data, &action);
                 data.step();
                 if diverged(data) {
                     bad = true;

@@ -17,7 +17,8 @@ mod world;
 pub use mjcf::{SimOptions, joint_name, scene_xml};
 pub use plan::{Plan, PlanOptions, plan, to_execution};
 pub use rollout::{
-    Action, Controller, Observation, Outcome, Protocol, Sample, Scripted, Start, simulate,
+    Action, Controller, Observation, Outcome, Protocol, Sample, Scripted, Start, divergence,
+    read_view, simulate, write_targets,
 };
 pub use stages::{AttemptRow, RolloutParams, RolloutStage, register, rollout_grasp, rollout_setup};
 pub use world::{SimError, World};

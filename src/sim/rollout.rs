@@ -6,6 +6,7 @@
 
 use mujoco_rs::prelude::*;
 use mujoco_rs::wrappers::mj_data::MjtWarning;
+use mujoco_rs::wrappers::mj_model::traits::ModelType;
 use serde::{Deserialize, Serialize};
 
 use super::world::World;
@@ -97,6 +98,37 @@ pub struct Start {
 }
 
 impl Start {
+    /// Writes this start into a state's positions (`qpos` of `world`'s model).
+    pub fn pose(&self, world: &World, qpos: &mut [f64]) {
+        for k in 0..3 {
+            qpos[world.base_qpos[k]] = self.base[k];
+            qpos[world.base_qpos[3 + k]] = self.base_rot[k];
+        }
+        for (a, v) in world.dof_qpos.iter().zip(&self.q) {
+            qpos[*a] = *v;
+        }
+        for (j, (p, q)) in self.objects.iter().enumerate() {
+            let a = world.object_qpos[j];
+            qpos[a..a + 3].copy_from_slice(p);
+            qpos[a + 3..a + 7].copy_from_slice(q);
+        }
+    }
+
+    /// Targets that hold this start.
+    pub fn action(&self) -> Action {
+        Action {
+            base: [
+                self.base[0],
+                self.base[1],
+                self.base[2],
+                self.base_rot[0],
+                self.base_rot[1],
+                self.base_rot[2],
+            ],
+            q: self.q.clone(),
+        }
+    }
+
     /// The poses of placed objects, as `objects` holds them.
     pub fn poses_of(bodies: &[PlacedBody]) -> Vec<([f64; 3], [f64; 4])> {
         bodies
@@ -145,6 +177,47 @@ pub struct Outcome {
     pub trajectory: Vec<Sample>,
 }
 
+/// The divergence warning MuJoCo raised for a state (it resets such a state itself), if any.
+pub fn divergence<M: ModelType>(data: &MjData<M>) -> Option<MjtWarning> {
+    let w = data.warning();
+    [
+        MjtWarning::mjWARN_BADQPOS,
+        MjtWarning::mjWARN_BADQVEL,
+        MjtWarning::mjWARN_BADQACC,
+    ]
+    .into_iter()
+    .find(|k| w[*k as usize].number > 0)
+}
+
+/// A controller's view of a state: base joints, hand dofs, object positions.
+pub fn read_view<M: ModelType>(
+    data: &MjData<M>,
+    world: &World,
+    base: &mut [f64; 6],
+    q: &mut [f64],
+    objects: &mut [[f64; 3]],
+) {
+    let qpos = data.qpos();
+    for k in 0..6 {
+        base[k] = qpos[world.base_qpos[k]];
+    }
+    for (v, a) in q.iter_mut().zip(&world.dof_qpos) {
+        *v = qpos[*a];
+    }
+    for (o, &b) in objects.iter_mut().zip(&world.object_body) {
+        *o = data.xpos()[b];
+    }
+}
+
+/// Writes a controller's targets into the actuator controls (base first, then the dofs).
+pub fn write_targets<M: ModelType>(data: &mut MjData<M>, action: &Action) {
+    let ctrl = data.ctrl_mut();
+    ctrl[..6].copy_from_slice(&action.base);
+    for (c, v) in ctrl[6..6 + action.q.len()].iter_mut().zip(&action.q) {
+        *c = *v;
+    }
+}
+
 /// Simulates one rollout.
 pub fn simulate(
     world: &World,
@@ -153,21 +226,7 @@ pub fn simulate(
     controller: &mut dyn Controller,
 ) -> Outcome {
     let mut data = MjData::new(&*world.model);
-    {
-        let qpos = data.qpos_mut();
-        for k in 0..3 {
-            qpos[world.base_qpos[k]] = start.base[k];
-            qpos[world.base_qpos[3 + k]] = start.base_rot[k];
-        }
-        for (a, v) in world.dof_qpos.iter().zip(&start.q) {
-            qpos[*a] = *v;
-        }
-        for (j, (p, q)) in start.objects.iter().enumerate() {
-            let a = world.object_qpos[j];
-            qpos[a..a + 3].copy_from_slice(p);
-            qpos[a + 3..a + 7].copy_from_slice(q);
-        }
-    }
+    start.pose(world, data.qpos_mut());
     data.forward();
     let start_z: Vec<f64> = world
         .object_body
@@ -177,17 +236,7 @@ pub fn simulate(
     let dt = world.model.opt().timestep;
     let steps = (protocol.duration() / dt).round() as usize;
     let n_dof = world.dof_qpos.len();
-    let mut action = Action {
-        base: [
-            start.base[0],
-            start.base[1],
-            start.base[2],
-            start.base_rot[0],
-            start.base_rot[1],
-            start.base_rot[2],
-        ],
-        q: start.q.clone(),
-    };
+    let mut action = start.action();
     let mut q = vec![0.0; n_dof];
     let mut objects = vec![[0.0; 3]; world.object_body.len()];
     let mut trajectory = Vec::with_capacity(steps / protocol.record_every.max(1) + 2);
@@ -196,19 +245,12 @@ pub fn simulate(
     let mut max_z = start_z.clone();
     let mut done = 0;
     for step in 0..steps {
-        let qpos = data.qpos();
         let mut base = [0.0; 6];
-        for k in 0..6 {
-            base[k] = qpos[world.base_qpos[k]];
-        }
-        for (v, a) in q.iter_mut().zip(&world.dof_qpos) {
-            *v = qpos[*a];
-        }
-        for ((o, &b), m) in objects.iter_mut().zip(&world.object_body).zip(&mut max_z) {
-            *o = data.xpos()[b];
+        read_view(&data, world, &mut base, &mut q, &mut objects);
+        for (&b, m) in world.object_body.iter().zip(&mut max_z) {
             *m = m.max(data.xipos()[b][2]);
         }
-        if !qpos.iter().all(|v| v.is_finite() && v.abs() < 1e3) {
+        if !data.qpos().iter().all(|v| v.is_finite() && v.abs() < 1e3) {
             failure = "unstable".into();
             detail = format!(
                 "the state left the finite range at t = {:.3} s",
@@ -232,25 +274,11 @@ pub fn simulate(
             objects: &objects,
         };
         controller.act(&obs, &mut action);
-        {
-            let ctrl = data.ctrl_mut();
-            ctrl[..6].copy_from_slice(&action.base);
-            for (c, v) in ctrl[6..6 + n_dof].iter_mut().zip(&action.q) {
-                *c = *v;
-            }
-        }
+        write_targets(&mut data, &action);
         data.step();
         done = step + 1;
         // MuJoCo resets a diverging state itself and counts a warning: that is a failure too.
-        let w = data.warning();
-        let bad = [
-            MjtWarning::mjWARN_BADQPOS,
-            MjtWarning::mjWARN_BADQVEL,
-            MjtWarning::mjWARN_BADQACC,
-        ]
-        .iter()
-        .find(|k| w[**k as usize].number > 0);
-        if let Some(k) = bad {
+        if let Some(k) = divergence(&data) {
             failure = "unstable".into();
             detail = format!(
                 "MuJoCo reset a diverging state ({k:?}) at t = {:.3} s",
