@@ -4,8 +4,9 @@
 //!   reached once by the scripted reach and kept as the episodes' start;
 //! - `--size` environments (default 512, the paper's count) cycling over the tasks, PPO
 //!   with a horizon of 16 control steps (25 Hz, 8 MuJoCo steps of 5 ms each);
-//! - per iteration: control steps per second of environments + policy inference (the
-//!   rollout), and the update time (4 epochs x 4 minibatches); peak resident memory;
+//! - control steps per second of environments + policy inference (the rollouts of at least
+//!   7 iterations, two whole episodes: total steps over total time), and the update time
+//!   (4 epochs x 4 minibatches, median); peak resident memory;
 //!   environments reset after a diverging simulation (counted).
 
 use std::sync::Arc;
@@ -17,7 +18,7 @@ use rayon::prelude::*;
 use super::sim::{PreGrasps, pregrasps};
 use super::synth::{peak_rss_mb, reset_peak_rss};
 use super::{BenchOptions, Figure, median};
-use crate::rl::{Envs, LiftConfig, LiftEnv, LiftTask, Ppo, PpoConfig};
+use crate::rl::{Env, Envs, LiftConfig, LiftEnv, LiftTask, Ppo, PpoConfig};
 use crate::sim::rollout_setup;
 
 pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
@@ -50,19 +51,56 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
     let n = opts.size.unwrap_or(512) as usize;
     let tasks = Arc::new(tasks);
     let diverged = Arc::new(AtomicU64::new(0));
+    // The baseline on the same tasks: a zero action is the scripted controller.
+    let baseline: Vec<(f64, bool)> = (0..tasks.len())
+        .into_par_iter()
+        .map(|i| {
+            let mut env = LiftEnv::new(tasks.clone(), LiftConfig::default(), diverged.clone());
+            let mut obs = vec![0.0; env.obs_len()];
+            env.reset_to(i, &mut obs);
+            let zero = vec![0.0; env.act_len()];
+            let mut ret = 0.0;
+            loop {
+                let out = env.step(&zero, &mut obs);
+                ret += f64::from(out.reward);
+                if out.done {
+                    return (ret, out.success);
+                }
+            }
+        })
+        .collect();
+    let scripted = baseline.iter().filter(|b| b.1).count() as f64 / baseline.len() as f64;
+    if opts.verbose {
+        eprintln!(
+            "scripted (zero action) on the tasks: success {scripted:.3}, returns {:?}",
+            baseline
+                .iter()
+                .map(|b| format!("{:.1}", b.0))
+                .collect::<Vec<_>>()
+        );
+    }
     let _ = reset_peak_rss();
     let envs: Vec<LiftEnv> = (0..n)
         .map(|_| LiftEnv::new(tasks.clone(), LiftConfig::default(), diverged.clone()))
         .collect();
+    // Exploration near the baseline: std e^-1.6 = 0.2 of the residuals' range (e^-0.5 = 0.6,
+    // PPO's usual start, shakes the objects out of the hand: returns fell from -7 to -100).
     let cfg = PpoConfig {
         horizon: 16,
+        init_log_std: -1.6,
         ..PpoConfig::default()
     };
     let mut ppo = Ppo::new(Envs::new(envs, 1), cfg);
+    // Iterations see different phases of the 50-step episodes (the squeeze's contacts cost
+    // more than the hold): the rate is taken over at least two whole episodes (7 iterations
+    // of 16 steps), as total steps over total rollout time.
     let (mut rates, mut updates) = (Vec::new(), Vec::new());
-    for run in 0..opts.runs.max(1) {
+    let (mut steps, mut rollout_s) = (0usize, 0.0f64);
+    for run in 0..opts.runs.max(7) {
         let it = ppo.iterate();
         let rate = (n * cfg.horizon) as f64 / it.rollout_s;
+        steps += n * cfg.horizon;
+        rollout_s += it.rollout_s;
         if opts.verbose {
             eprintln!(
                 "iteration {}: {rate:.0} control steps/s, update {:.2} s, {} episodes ended, \
@@ -80,7 +118,14 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
     let mut figures = vec![
         Figure::new("rl", "tasks", tasks.len() as f64, "pre-grasps"),
         Figure::new("rl", "environments", n as f64, "envs"),
-        Figure::new("rl", "control_steps_per_s", median(&mut rates), "1/s"),
+        Figure::new("rl", "scripted_success", scripted, "fraction"),
+        Figure::new("rl", "control_steps_per_s", steps as f64 / rollout_s, "1/s"),
+        Figure::new(
+            "rl",
+            "control_steps_per_s_median_iteration",
+            median(&mut rates),
+            "1/s",
+        ),
         Figure::new("rl", "update_s_per_iteration", median(&mut updates), "s"),
         Figure::new(
             "rl",
