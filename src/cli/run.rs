@@ -241,7 +241,8 @@ fn submit(
     Ok(ExitCode::SUCCESS)
 }
 
-fn list(shards: &[u32]) -> String {
+/// Shard indices as `0,1,5`.
+pub(super) fn list(shards: &[u32]) -> String {
     shards
         .iter()
         .map(u32::to_string)

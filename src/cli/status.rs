@@ -93,45 +93,37 @@ pub(super) fn status(a: StatusArgs) -> anyhow::Result<ExitCode> {
     }
     if let Some(ds) = &dataset {
         // The latest submission, while it runs or when it failed.
-        if let Some((path, sub)) = executor::submissions(ds.root())?.pop() {
-            let show = matches!(
-                sub.state,
-                SubmissionState::Running | SubmissionState::Failed
-            );
-            if show {
+        let latest = executor::submissions(ds.root())?
+            .pop()
+            .filter(|(_, s)| matches!(s.state, SubmissionState::Running | SubmissionState::Failed));
+        if let Some((path, sub)) = latest {
+            writeln!(
+                out,
+                "submission {} (slurm, {}): {}",
+                sub.id,
+                path.display(),
+                match sub.state {
+                    SubmissionState::Running => "running".to_string(),
+                    _ => format!("failed: {}", sub.error.as_deref().unwrap_or("?")),
+                }
+            )?;
+            for st in &sub.stages {
+                let submitted = super::run::list(&st.submitted);
                 writeln!(
                     out,
-                    "submission {} (slurm, {}): {}",
-                    sub.id,
-                    path.display(),
-                    match sub.state {
-                        SubmissionState::Running => "running".to_string(),
-                        _ => format!("failed: {}", sub.error.as_deref().unwrap_or("?")),
-                    }
+                    "  {}: submitted shards {} of {} (array job {}), commit job {}{}",
+                    st.stage,
+                    if submitted.is_empty() {
+                        "none"
+                    } else {
+                        &submitted
+                    },
+                    st.shards,
+                    st.array_job.as_deref().unwrap_or("-"),
+                    st.commit_job.as_deref().unwrap_or("-"),
+                    st.committed_in
+                        .map_or(String::new(), |c| format!(", committed in snapshot {c}"))
                 )?;
-                for st in &sub.stages {
-                    let submitted = st
-                        .submitted
-                        .iter()
-                        .map(u32::to_string)
-                        .collect::<Vec<_>>()
-                        .join(",");
-                    writeln!(
-                        out,
-                        "  {}: submitted shards {} of {} (array job {}), commit job {}{}",
-                        st.stage,
-                        if submitted.is_empty() {
-                            "none"
-                        } else {
-                            &submitted
-                        },
-                        st.shards,
-                        st.array_job.as_deref().unwrap_or("-"),
-                        st.commit_job.as_deref().unwrap_or("-"),
-                        st.committed_in
-                            .map_or(String::new(), |c| format!(", committed in snapshot {c}"))
-                    )?;
-                }
             }
         }
     }

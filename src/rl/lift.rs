@@ -128,6 +128,26 @@ pub struct LiftTask {
     pub goal_objects: Vec<Vector3<f64>>,
     /// Object half extents in their own frames.
     pub extents: Vec<[f64; 3]>,
+    /// Velocity (dof) addresses: base joints, hand dofs, objects' free joints.
+    vel: Velocities,
+}
+
+/// Where the velocities of the joints an observation reads live in `qvel`.
+struct Velocities {
+    base: [usize; 6],
+    dofs: Vec<usize>,
+    objects: Vec<usize>,
+}
+
+impl Velocities {
+    fn of(world: &World) -> Velocities {
+        let m = &world.model;
+        Velocities {
+            base: world.base_qpos.map(|a| dof_of(m, a)),
+            dofs: world.dof_qpos.iter().map(|&a| dof_of(m, a)).collect(),
+            objects: world.object_qpos.iter().map(|&a| dof_of(m, a)).collect(),
+        }
+    }
 }
 
 fn hand_frame(data: &Data, world: &World) -> (Vector3<f64>, Matrix3<f64>) {
@@ -230,6 +250,7 @@ impl LiftTask {
             })
             .collect();
         Ok(LiftTask {
+            vel: Velocities::of(&world),
             world,
             controller,
             protocol: *protocol,
@@ -273,6 +294,33 @@ pub struct LiftEnv {
     substeps: usize,
     dofs: usize,
     diverged: Arc<AtomicU64>,
+    drive: Drive,
+}
+
+/// The scripted controller of the current episode's task and the buffers its view and
+/// targets live in (set at each reset, reused by every step).
+struct Drive {
+    controller: Scripted,
+    base: [f64; 6],
+    q: Vec<f64>,
+    objects: Vec<[f64; 3]>,
+    action: Action,
+}
+
+impl Drive {
+    fn new(t: &LiftTask) -> Drive {
+        let n = t.dofs();
+        Drive {
+            controller: t.controller.clone(),
+            base: [0.0; 6],
+            q: vec![0.0; n],
+            objects: vec![[0.0; 3]; t.world.object_body.len()],
+            action: Action {
+                base: [0.0; 6],
+                q: vec![0.0; n],
+            },
+        }
+    }
 }
 
 impl LiftEnv {
@@ -282,6 +330,7 @@ impl LiftEnv {
         assert!(!tasks.is_empty(), "at least one task");
         let dofs = tasks[0].dofs();
         assert!(tasks.iter().all(|t| t.dofs() == dofs), "tasks of one hand");
+        let drive = Drive::new(&tasks[0]);
         LiftEnv {
             tasks,
             cfg,
@@ -292,6 +341,7 @@ impl LiftEnv {
             substeps: 1,
             dofs,
             diverged,
+            drive,
         }
     }
 
@@ -325,7 +375,9 @@ impl LiftEnv {
         self.steps = ((episode_s / dt).round() as usize / self.substeps).max(1);
         self.step = 0;
         self.data = Some(data);
-        self.observe(obs);
+        self.drive = Drive::new(t);
+        let h = self.heights();
+        self.observe(obs, &h);
     }
 
     /// Object height gains since the rollout's start.
@@ -340,7 +392,7 @@ impl LiftEnv {
             .collect()
     }
 
-    fn observe(&self, obs: &mut [f32]) {
+    fn observe(&self, obs: &mut [f32], heights: &[f64]) {
         let t = &self.tasks[self.task];
         let w = &t.world;
         let d = self.data.as_ref().expect("an episode");
@@ -354,27 +406,22 @@ impl LiftEnv {
         let qvel = d.qvel();
         let qpos = d.qpos();
         // Slides' velocities are world velocities; the hinges' are already about hand axes.
-        let dof = |qadr: usize| dof_of(&w.model, qadr);
-        let v = Vector3::new(
-            qvel[dof(w.base_qpos[0])],
-            qvel[dof(w.base_qpos[1])],
-            qvel[dof(w.base_qpos[2])],
-        );
+        let vb = &t.vel.base;
+        let v = Vector3::new(qvel[vb[0]], qvel[vb[1]], qvel[vb[2]]);
         out.extend((rt * v).iter());
-        for k in 3..6 {
-            out.push(qvel[dof(w.base_qpos[k])]);
+        for &k in &vb[3..] {
+            out.push(qvel[k]);
         }
         for &a in &w.dof_qpos {
             out.push(qpos[a]);
         }
-        for &a in &w.dof_qpos {
-            out.push(qvel[dof(a)]);
+        for &k in &t.vel.dofs {
+            out.push(qvel[k]);
         }
         for (i, &a) in w.dof_qpos.iter().enumerate() {
             out.push(qpos[a] - t.goal_q[i]);
         }
         out.push(1.0 - self.step as f64 / self.steps as f64);
-        let heights = self.heights();
         for j in 0..OBJECT_SLOTS {
             if j >= w.object_body.len() {
                 out.extend([0.0; OBJECT_VALUES]);
@@ -387,8 +434,8 @@ impl LiftEnv {
             out.extend(local.iter());
             out.extend((local - t.goal_objects[j]).iter());
             // The object's free joint: linear velocity first (world frame).
-            let a = w.object_qpos[j];
-            let vel = self.object_velocity(a);
+            let k = t.vel.objects[j];
+            let vel = Vector3::new(qvel[k], qvel[k + 1], qvel[k + 2]);
             out.extend((rt * vel).iter());
             out.push(heights[j]);
             out.extend(t.extents[j]);
@@ -407,23 +454,13 @@ impl LiftEnv {
         }
     }
 
-    /// Linear velocity of the object whose free joint starts at qpos address `qadr`.
-    fn object_velocity(&self, qadr: usize) -> Vector3<f64> {
-        let t = &self.tasks[self.task];
-        let d = self.data.as_ref().expect("an episode");
-        let v = dof_of(&t.world.model, qadr);
-        let qvel = d.qvel();
-        Vector3::new(qvel[v], qvel[v + 1], qvel[v + 2])
-    }
-
     /// The reward terms of the current state (Eq. 4), and whether every object is above
     /// the bonus height.
-    fn reward(&self) -> f64 {
+    fn reward(&self, h: &[f64]) -> f64 {
         let c = &self.cfg;
         let t = &self.tasks[self.task];
         let w = &t.world;
         let d = self.data.as_ref().expect("an episode");
-        let h = self.heights();
         let min_h = h.iter().cloned().fold(f64::INFINITY, f64::min).max(0.0);
         let bonus = h.iter().all(|&x| x > c.bonus_m);
         let (p, r) = hand_frame(d, w);
@@ -472,27 +509,26 @@ impl Env for LiftEnv {
         let t = &tasks[self.task];
         let cfg = self.cfg;
         let dt = t.world.model.opt().timestep;
-        let mut controller = t.controller.clone();
-        let n_dof = self.dofs;
-        let (mut base, mut q) = ([0.0; 6], vec![0.0; n_dof]);
-        let mut objects = vec![[0.0; 3]; t.world.object_body.len()];
-        let mut action = Action {
-            base: [0.0; 6],
-            q: vec![0.0; n_dof],
-        };
         let mut bad = false;
         {
             let data = self.data.as_mut().expect("an episode");
+            let Drive {
+                controller,
+                base,
+                q,
+                objects,
+                action,
+            } = &mut self.drive;
             for sub in 0..self.substeps {
                 let time = t.protocol.reach_s + (self.step * self.substeps + sub) as f64 * dt;
-                read_view(data, &t.world, &mut base, &mut q, &mut objects);
+                read_view(data, &t.world, base, q, objects);
                 let obs_c = Observation {
                     time,
-                    base,
-                    q: &q,
-                    objects: &objects,
+                    base: *base,
+                    q,
+                    objects,
                 };
-                controller.act(&obs_c, &mut action);
+                controller.act(&obs_c, action);
                 for k in 0..3 {
                     action.base[k] += cfg.move_m * f64::from(a[k]);
                     action.base[3 + k] += cfg.turn_rad * f64::from(a[3 + k]);
@@ -500,7 +536,7 @@ impl Env for LiftEnv {
                 for (i, v) in action.q.iter_mut().enumerate() {
                     *v += cfg.q_rad * f64::from(a[6 + i]);
                 }
-                write_targets(data, &action);
+                write_targets(data, action);
                 data.step();
                 if diverged(data) {
                     bad = true;
@@ -520,10 +556,11 @@ impl Env for LiftEnv {
                 success: false,
             };
         }
-        let reward = self.reward();
+        let h = self.heights();
+        let reward = self.reward(&h);
         let done = self.step >= self.steps;
-        let success = done && self.heights().iter().all(|&h| h > t.protocol.success_m);
-        self.observe(obs);
+        let success = done && h.iter().all(|&h| h > t.protocol.success_m);
+        self.observe(obs, &h);
         Outcome {
             reward: reward as f32,
             done,
