@@ -21,6 +21,7 @@
 //!   execution (it knows no stage kind);
 //! - [`store`]: the dataset directory, Parquet tables checked against `schemas/`,
 //!   snapshots, the writer lock, crash recovery, verification and SQL queries;
+//! - [`viz`]: pictures (rasterised grasps, contact sheets, rollout strips, glTF, plots);
 //! - [`math`], [`text`]: shared building blocks (random streams, seeds, ids; line numbers).
 //!
 //! Modules depend downward only: `cli -> stages -> areas -> scene -> hand, object -> math`,
@@ -47,3 +48,4 @@ pub mod store;
 pub mod synth;
 pub mod synthetic;
 pub mod text;
+pub mod viz;

@@ -4,7 +4,7 @@
 //! Files: `store` (write + commit throughput, query latency), `kinematics` (hand FK and
 //! gradient), `sdf` (object distance queries), `ik` (keypoint inverse kinematics), `refine` (grasp refinement), `generate` (the diffusion generator), `synth` (grasp synthesis), `defaults` (the synthesis defaults
 //! against their alternatives), `metrics` (Q1), `alloc`
-//! (allocation counting), `sim` (MuJoCo rollouts). Later areas add theirs here.
+//! (allocation counting), `sim` (MuJoCo rollouts), `rl` (the lifting environment and PPO), `render` (pictures). Later areas add theirs here.
 
 pub mod alloc;
 mod defaults;
@@ -13,6 +13,7 @@ mod ik;
 mod kinematics;
 mod metrics;
 mod refine;
+mod render;
 mod rl;
 mod sdf;
 mod sim;
@@ -102,6 +103,10 @@ pub const BENCHES: &[(&str, &str)] = &[
         "MuJoCo rollouts: steps/s per core (hand + 2 objects, 200 Hz); 512 grasps x 5 attempts",
     ),
     (
+        "render",
+        "pictures: a 640x480 render of a two-object grasp; a 4x4 contact sheet of 320x240 tiles",
+    ),
+    (
         "rl",
         "lifting environment + PPO: control steps/s of 512 environments, update time, memory",
     ),
@@ -121,6 +126,7 @@ pub fn run(name: &str, opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         "generate" => generate::bench(opts),
         "sim" => sim::bench(opts),
         "rl" => rl::bench(opts),
+        "render" => render::bench(opts),
         _ => anyhow::bail!(
             "unknown benchmark {name:?} (benchmarks: {})",
             BENCHES.iter().map(|b| b.0).collect::<Vec<_>>().join(", ")

@@ -8,7 +8,9 @@ mod bench;
 mod hand;
 mod lineage;
 mod query;
+mod render;
 mod report;
+mod report_html;
 mod run;
 mod show;
 mod stages;
@@ -54,6 +56,8 @@ pub enum Command {
     Verify(verify::VerifyArgs),
     /// Print the paper's Table I columns (Q1, PN, Div, time) per source and split.
     Report(report::ReportArgs),
+    /// Draw a grasp (PNG, glTF), a contact sheet of grasps, or a rollout (strip, GIF).
+    Render(render::RenderArgs),
     /// List the stage kinds and table schemas this program knows.
     Stages(stages::StagesArgs),
     /// Inspect a hand (URDF): joints, limits, points, forward kinematics.
@@ -102,6 +106,7 @@ pub fn execute(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Show(a) => show::show(a),
         Command::Verify(a) => verify::verify(a),
         Command::Report(a) => report::report(a),
+        Command::Render(a) => render::render_cmd(a),
         Command::Stages(a) => stages::stages(a),
         Command::Hand(a) => hand::hand(a),
         Command::Bench(a) => bench::bench(a),

@@ -23,6 +23,10 @@ pub struct ReportArgs {
     /// Include rejected grasps (default: accepted only, as in Table I).
     #[arg(long)]
     all: bool,
+    /// Also write the report as a self-contained HTML folder (index.html, plots, contact
+    /// sheets) into this directory.
+    #[arg(long, value_name = "DIR")]
+    html: Option<PathBuf>,
 }
 
 #[derive(Default)]
@@ -50,7 +54,7 @@ fn column_of<T: Clone + 'static>(b: &RecordBatch, name: &str) -> Option<T> {
 }
 
 /// Every batch of a committed table, after a quick check of its files.
-fn read_table(ds: &Dataset, t: &TableEntry) -> anyhow::Result<Vec<RecordBatch>> {
+pub(crate) fn read_table(ds: &Dataset, t: &TableEntry) -> anyhow::Result<Vec<RecordBatch>> {
     ds.check_files_quick([t])?;
     let files: Vec<(PathBuf, u64)> = t
         .files
@@ -63,20 +67,7 @@ fn read_table(ds: &Dataset, t: &TableEntry) -> anyhow::Result<Vec<RecordBatch>> 
 pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
     let ds = Dataset::open(&a.dataset)?;
     let snap = ds.latest()?;
-    let metric_tables: Vec<&TableEntry> = snap
-        .tables
-        .values()
-        .filter(|t| t.schema == "metrics")
-        .collect();
-    if metric_tables.is_empty() {
-        return Err(StoreError::UnknownTable {
-            dataset: a.dataset.clone(),
-            table: "metrics".into(),
-            known: snap.table_names().join(", "),
-        }
-        .into());
-    }
-    ds.check_files_quick(metric_tables.iter().copied())?;
+    let table = table_one(&ds, &snap, a.all)?;
     let mut out = std::io::stdout().lock();
     writeln!(
         out,
@@ -85,24 +76,84 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
         snap.id,
         if a.all { "" } else { ", accepted grasps" }
     )?;
-    writeln!(
-        out,
-        "{:<12} {:<17} {:>8} {:>8} {:>8} {:>8} {:>8} {:>10} {:>10} {:>8}",
-        "source",
-        "split",
-        "grasps",
-        "used",
-        "Q1",
-        "PN mm",
-        "Div deg",
-        "CPU s/prop",
-        "CPU s/acc",
-        "success"
-    )?;
-    let rollouts = rollout_outcomes(&ds, &snap)?;
+    let line = |c: &[String]| {
+        format!(
+            "{:<12} {:<17} {:>8} {:>8} {:>8} {:>8} {:>8} {:>10} {:>10} {:>8}",
+            c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9]
+        )
+    };
+    let header: Vec<String> = TABLE_ONE_COLUMNS.iter().map(|c| c.to_string()).collect();
+    writeln!(out, "{}", line(&header))?;
+    for row in &table.rows {
+        writeln!(out, "{}", line(row))?;
+    }
+    if table.unjudged {
+        writeln!(out, "{UNJUDGED_NOTE}")?;
+    }
+    writeln!(out, "{TABLE_ONE_NOTE}")?;
+    if let Some(dir) = &a.html {
+        let index = super::report_html::write_report(&ds, &snap, &a.dataset, &table, dir)?;
+        writeln!(out, "wrote {}", index.display())?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The columns of Table I as the report prints them.
+pub(crate) const TABLE_ONE_COLUMNS: [&str; 10] = [
+    "source",
+    "split",
+    "grasps",
+    "used",
+    "Q1",
+    "PN mm",
+    "Div deg",
+    "CPU s/prop",
+    "CPU s/acc",
+    "success",
+];
+
+/// The note under Table I when some grasps were never judged by a filter.
+pub(crate) const UNJUDGED_NOTE: &str =
+    "(* grasps no filter judged (accepted is null): every one of them is used)";
+
+/// What the columns of Table I mean.
+pub(crate) const TABLE_ONE_NOTE: &str = "(Q1 and PN: means over the grasps used, Q1 over those whose wrench hull did not fail; Div: mean per-joint standard deviation; CPU s/prop and s/acc: process CPU time of the stage that made the grasps, per proposal and per accepted grasp, - where not recorded; success: successful rollout attempts of the grasps used, - without rollouts)";
+
+/// Table I of a snapshot: one row of [`TABLE_ONE_COLUMNS`] cells per (metrics table,
+/// source, split).
+pub(crate) struct TableOne {
+    /// The rows, formatted as printed.
+    pub rows: Vec<[String; 10]>,
+    /// Some grasps had no filter verdict (their source is marked `*`).
+    pub unjudged: bool,
+    /// The metrics tables the rows come from, in row order (one per row).
+    pub tables: Vec<String>,
+}
+
+/// Computes Table I over every metrics table of `snap`.
+pub(crate) fn table_one(ds: &Dataset, snap: &Snapshot, all: bool) -> anyhow::Result<TableOne> {
+    let metric_tables: Vec<(&String, &TableEntry)> = snap
+        .tables
+        .iter()
+        .filter(|(_, t)| t.schema == "metrics")
+        .collect();
+    if metric_tables.is_empty() {
+        return Err(StoreError::UnknownTable {
+            dataset: ds.root().to_path_buf(),
+            table: "metrics".into(),
+            known: snap.table_names().join(", "),
+        }
+        .into());
+    }
+    ds.check_files_quick(metric_tables.iter().map(|(_, t)| *t))?;
+    let rollouts = rollout_outcomes(ds, snap)?;
     let no_rollouts = BTreeMap::new();
-    let mut unjudged = false;
-    for entry in metric_tables {
+    let mut table = TableOne {
+        rows: Vec::new(),
+        unjudged: false,
+        tables: Vec::new(),
+    };
+    for (dir, entry) in metric_tables {
         let Some(stage) = snap.stages.get(&entry.stage) else {
             continue;
         };
@@ -110,18 +161,18 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
         // the rollouts of the same grasps only (those whose input descends from the same
         // producing table: a sweep of two synthesize stages keeps its rows apart).
         let grasps = stage.inputs.get("grasps").and_then(|i| {
-            let origin = grasps_origin(&snap, &i.table);
+            let origin = grasps_origin(snap, &i.table);
             snap.tables.get(&i.table).map(|g| (g, origin))
         });
         let (q_by_id, cpu_s, rollouts) = match &grasps {
             Some((g, origin)) => (
-                grasp_joints(&ds, g)?,
-                producing_cpu_s(&snap, origin),
+                grasp_joints(ds, g)?,
+                producing_cpu_s(snap, origin),
                 rollouts.get(origin).unwrap_or(&no_rollouts),
             ),
             None => (BTreeMap::new(), None, &no_rollouts),
         };
-        let groups = metric_groups(&ds, entry, a.all, rollouts, &q_by_id)?;
+        let groups = metric_groups(ds, entry, all, rollouts, &q_by_id)?;
         let n_dof = q_by_id.values().next().map_or(0, Vec::len);
         // CPU seconds of the producing stage per proposal (every row it made) and per
         // grasp the filter accepted (over the whole table: a stage's time is not split).
@@ -130,25 +181,16 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
         let per = |n: usize| cpu_s.filter(|_| n > 0).map(|c| c / n as f64);
         let times = (per(proposals), per(accepted));
         for ((source, split), g) in &groups {
-            unjudged |= g.unjudged > 0;
-            write_row(&mut out, source, split, g, n_dof, times)?;
+            table.unjudged |= g.unjudged > 0;
+            table.rows.push(row_cells(source, split, g, n_dof, times));
+            table.tables.push(dir.clone());
         }
     }
-    if unjudged {
-        writeln!(
-            out,
-            "(* grasps no filter judged (accepted is null): every one of them is used)"
-        )?;
-    }
-    writeln!(
-        out,
-        "(Q1 and PN: means over the grasps used, Q1 over those whose wrench hull did not fail; Div: mean per-joint standard deviation; CPU s/prop and s/acc: process CPU time of the stage that made the grasps, per proposal and per accepted grasp, - where not recorded; success: successful rollout attempts of the grasps used, - without rollouts)"
-    )?;
-    Ok(ExitCode::SUCCESS)
+    Ok(table)
 }
 
 /// The table a grasps table's rows were made in: itself, or what a filter read.
-fn grasps_origin(snap: &Snapshot, table: &str) -> String {
+pub(crate) fn grasps_origin(snap: &Snapshot, table: &str) -> String {
     let mut dir = table.to_string();
     for _ in 0..snap.tables.len() {
         let up = snap
@@ -166,11 +208,14 @@ fn grasps_origin(snap: &Snapshot, table: &str) -> String {
 }
 
 /// Rollout attempts and successes by grasp id.
-type Outcomes = BTreeMap<u64, (usize, usize)>;
+pub(crate) type Outcomes = BTreeMap<u64, (usize, usize)>;
 
 /// The outcomes of every rollouts table (each read once), grouped by the origin of the
 /// grasps it rolled out (see [`grasps_origin`]).
-fn rollout_outcomes(ds: &Dataset, snap: &Snapshot) -> anyhow::Result<BTreeMap<String, Outcomes>> {
+pub(crate) fn rollout_outcomes(
+    ds: &Dataset,
+    snap: &Snapshot,
+) -> anyhow::Result<BTreeMap<String, Outcomes>> {
     let mut by_origin: BTreeMap<String, Outcomes> = BTreeMap::new();
     for t in snap.tables.values().filter(|t| t.schema == "rollouts") {
         let Some(input) = snap
@@ -278,15 +323,14 @@ fn metric_groups(
     Ok(groups)
 }
 
-/// One line of the table: a group's counts and means.
-fn write_row(
-    out: &mut impl Write,
+/// The cells of one line of the table: a group's counts and means.
+fn row_cells(
     source: &str,
     split: &str,
     g: &Group,
     n_dof: usize,
     (per_proposal, per_accepted): (Option<f64>, Option<f64>),
-) -> std::io::Result<()> {
+) -> [String; 10] {
     let mean = |v: f64, digits: usize| {
         if g.used > 0 {
             format!("{:.*}", digits, v / g.used as f64)
@@ -299,13 +343,11 @@ fn write_row(
     } else {
         source.to_string()
     };
-    writeln!(
-        out,
-        "{:<12} {:<17} {:>8} {:>8} {:>8} {:>8} {:>8} {:>10} {:>10} {:>8}",
+    [
         source,
-        split,
-        g.grasps,
-        g.used,
+        split.to_string(),
+        g.grasps.to_string(),
+        g.used.to_string(),
         if g.q1_known > 0 {
             format!("{:.4}", g.q1 / g.q1_known as f64)
         } else {
@@ -323,6 +365,6 @@ fn write_row(
             format!("{:.1}%", 100.0 * g.successes as f64 / g.attempts as f64)
         } else {
             "-".into()
-        }
-    )
+        },
+    ]
 }

@@ -367,6 +367,10 @@ const EMBEDDED: &[(&str, &str)] = &[
         include_str!("../../schemas/synthetic_grasps.toml"),
     ),
     (
+        "synthesis_log",
+        include_str!("../../schemas/synthesis_log.toml"),
+    ),
+    (
         "table_summary",
         include_str!("../../schemas/table_summary.toml"),
     ),

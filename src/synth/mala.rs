@@ -94,6 +94,8 @@ pub struct Proposal {
     pub steps: usize,
     /// Accepted MALA steps.
     pub accepted: usize,
+    /// Per step taken: the energy after it and whether it was accepted.
+    pub trace: Vec<(f32, bool)>,
 }
 
 impl Proposal {
@@ -110,6 +112,7 @@ impl Proposal {
             ema,
             steps: 0,
             accepted: 0,
+            trace: Vec::new(),
         }
     }
 }
@@ -173,6 +176,7 @@ pub fn optimize(
             p.terms = terms;
             p.accepted += 1;
         }
+        p.trace.push((p.terms.total as f32, accept));
         p.steps += 1;
         if sched.select_every > 0 && (t + 1) % sched.select_every == 0 {
             select_contacts(eval, p, n_objects, n_candidates);
@@ -202,7 +206,8 @@ pub fn optimize(
         clamp(&mut new_state);
         new_grad.iter_mut().for_each(|g| *g = 0.0);
         let terms = eval.evaluate(&new_state, &p.contacts, Some(&mut new_grad));
-        if terms.total.is_finite() && terms.total <= p.terms.total {
+        let accept = terms.total.is_finite() && terms.total <= p.terms.total;
+        if accept {
             p.state.copy_from_slice(&new_state);
             p.grad.copy_from_slice(&new_grad);
             p.terms = terms;
@@ -210,6 +215,7 @@ pub fn optimize(
         } else {
             lr *= 0.5;
         }
+        p.trace.push((p.terms.total as f32, accept));
         p.steps += 1;
     }
     select_contacts(eval, p, n_objects, n_candidates);

@@ -83,6 +83,16 @@ pub struct SynthParams {
     pub combos: Vec<String>,
     /// Only the first this many placements of each combination.
     pub max_per_combo: Option<usize>,
+    /// Also write the output `synthesis_log` (table of that name unless renamed): per shard
+    /// and step, the proposals' mean and median energy and the share of accepted steps.
+    /// Off by default, so several synthesize stages in one pipeline need no renaming, and
+    /// left out of the stage key when off.
+    #[serde(skip_serializing_if = "is_false")]
+    pub log: bool,
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
 }
 
 impl Default for SynthParams {
@@ -106,6 +116,7 @@ impl Default for SynthParams {
             splits: Vec::new(),
             combos: Vec::new(),
             max_per_combo: None,
+            log: false,
         }
     }
 }
@@ -339,8 +350,12 @@ impl Stage for SynthesizeStage {
         ]
     }
 
-    fn outputs(&self, _: &SynthParams) -> Vec<OutputDecl> {
-        vec![OutputDecl::new("grasps", "grasps")]
+    fn outputs(&self, p: &SynthParams) -> Vec<OutputDecl> {
+        let mut out = vec![OutputDecl::new("grasps", "grasps")];
+        if p.log {
+            out.push(OutputDecl::new("synthesis_log", "synthesis_log"));
+        }
+        out
     }
 
     fn check(&self, p: &SynthParams) -> Result<(), ParamError> {
@@ -380,17 +395,18 @@ impl Stage for SynthesizeStage {
                 (id, seed)
             })
             .collect();
-        let rows: Vec<GraspRow> = jobs
+        let (rows, traces): (Vec<GraspRow>, Vec<Vec<(f32, bool)>>) = jobs
             .par_iter()
             .zip(seeds.par_iter())
             .with_max_len(1)
             .map(|(&(i, k), &(id, seed))| {
-                let (prop, kp) = synthesize_one(&hand, &scenes[i], p, seed);
+                let (mut prop, kp) = synthesize_one(&hand, &scenes[i], p, seed);
+                let trace = std::mem::take(&mut prop.trace);
                 let mut contacts = vec![-1i32; MAX_OBJECTS * p.contacts_per_object];
                 for (c, v) in prop.contacts.iter().enumerate() {
                     contacts[c] = i32::from(*v);
                 }
-                GraspRow {
+                let row = GraspRow {
                     grasp_id: id,
                     placement: i,
                     proposal: k,
@@ -401,9 +417,10 @@ impl Stage for SynthesizeStage {
                     terms: prop.terms,
                     steps: prop.steps,
                     accepted_steps: prop.accepted,
-                }
+                };
+                (row, trace)
             })
-            .collect();
+            .unzip();
         let n_dof = hand.model.dofs.len();
         let n_kp = 3 * hand.keypoints.len();
         let cpo = MAX_OBJECTS * p.contacts_per_object;
@@ -414,8 +431,63 @@ impl Stage for SynthesizeStage {
             w.set_vector_len("keypoints", n_kp);
             w.set_vector_len("contacts", cpo);
         }
-        ctx.write("grasps", &batch)
+        ctx.write("grasps", &batch)?;
+        if p.log {
+            let log = synthesis_log(&traces, p.mala_steps, ctx.shard.index)?;
+            ctx.write("synthesis_log", &log)?;
+        }
+        Ok(())
     }
+}
+
+/// The synthesis log of one shard: per step, the mean and median energy of the proposals
+/// that took it and the fraction whose step was accepted.
+fn synthesis_log(
+    traces: &[Vec<(f32, bool)>],
+    mala_steps: usize,
+    shard: u32,
+) -> Result<RecordBatch, StageError> {
+    let steps = traces.iter().map(Vec::len).max().unwrap_or(0);
+    let mut cols: (Vec<i32>, Vec<&str>, Vec<i32>, Vec<f32>, Vec<f32>, Vec<f32>) =
+        Default::default();
+    let mut energies = Vec::with_capacity(traces.len());
+    for t in 0..steps {
+        energies.clear();
+        let mut accepted = 0usize;
+        for tr in traces.iter().filter(|tr| tr.len() > t) {
+            energies.push(tr[t].0);
+            accepted += usize::from(tr[t].1);
+        }
+        let n = energies.len();
+        let mean = energies.iter().map(|e| f64::from(*e)).sum::<f64>() / n as f64;
+        energies.sort_by(f32::total_cmp);
+        let median = if n % 2 == 1 {
+            energies[n / 2]
+        } else {
+            (energies[n / 2 - 1] + energies[n / 2]) / 2.0
+        };
+        cols.0.push(t as i32);
+        cols.1
+            .push(if t < mala_steps { "langevin" } else { "adam" });
+        cols.2.push(n as i32);
+        cols.3.push(mean as f32);
+        cols.4.push(median);
+        cols.5.push(accepted as f32 / n as f32);
+    }
+    let rows = cols.0.len();
+    RecordBatch::try_new(
+        SchemaSet::shipped_arrow("synthesis_log", &[]),
+        vec![
+            Arc::new(arrow::array::Int32Array::from(vec![shard as i32; rows])),
+            Arc::new(arrow::array::Int32Array::from(cols.0)),
+            Arc::new(arrow::array::StringArray::from(cols.1)),
+            Arc::new(arrow::array::Int32Array::from(cols.2)),
+            Arc::new(Float32Array::from(cols.3)),
+            Arc::new(Float32Array::from(cols.4)),
+            Arc::new(Float32Array::from(cols.5)),
+        ],
+    )
+    .map_err(StageError::batch("synthesis_log"))
 }
 
 fn grasp_batch(

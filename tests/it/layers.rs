@@ -72,6 +72,7 @@ fn allowed(module: &str) -> &'static [&'static str] {
         "refine" => &["synth", "scene", "hand", "object", "math"],
         "generate" => &["refine", "synth", "ik", "scene", "hand", "object", "math"],
         "rl" => &["sim", "scene", "hand", "object", "math"],
+        "viz" => &["sim", "scene", "hand", "object", "math"],
         "synthetic" => &["math", "pipeline", "store"],
         "stages" => &[
             "pipeline",
@@ -95,6 +96,7 @@ fn allowed(module: &str) -> &'static [&'static str] {
             "refine",
             "generate",
             "rl",
+            "viz",
             "scene",
             "hand",
             "ik",

@@ -22,6 +22,7 @@ mod rl;
 mod sim;
 mod store;
 mod synth;
+mod viz;
 
 /// The library's per-thread allocation counter, so that tests can check allocation-free loops.
 #[global_allocator]
