@@ -205,7 +205,7 @@ pub(crate) fn sheet_of(
         let state = &grasps.row(*id)?.state;
         let cam = camera_for(&picture, view, approach_of(&grasps.hand, state), opts);
         let caption = match (label, text) {
-            (Some(l), Some(t)) => format!("{id} {l} {t}"),
+            (Some(l), Some(t)) => format!("{id}\n{l} {t}"),
             _ => id.to_string(),
         };
         tiles.push((render(&picture, &cam, opts), caption));

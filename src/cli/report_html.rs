@@ -316,7 +316,6 @@ pub(super) fn write_report(
             format!("Mean training loss per logging interval. Table {t}, {snap_note}."),
         )?;
     }
-    drop(svg);
 
     // Contact sheets: best and worst grasps by Q1 and by lift.
     let tile = RenderOptions {
@@ -437,7 +436,6 @@ pub(super) fn write_report(
             break;
         }
     }
-    drop(png);
 
     let html = page(dataset, snap, table_one, &tables, &figures);
     let index = dir.join("index.html");
@@ -534,9 +532,9 @@ fn page(
         env!("CARGO_PKG_VERSION")
     );
     h.push_str("<h2>Table I</h2>\n");
-    let _ = write!(
+    let _ = writeln!(
         h,
-        "<p class=\"caption\">Per source and split, accepted grasps. Tables {}, snapshot {}.</p>\n",
+        "<p class=\"caption\">Per source and split, accepted grasps. Tables {}, snapshot {}.</p>",
         esc(&{
             let mut t = table_one.tables.clone();
             t.dedup();

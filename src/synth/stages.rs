@@ -448,8 +448,8 @@ fn synthesis_log(
     shard: u32,
 ) -> Result<RecordBatch, StageError> {
     let steps = traces.iter().map(Vec::len).max().unwrap_or(0);
-    let mut cols: (Vec<i32>, Vec<&str>, Vec<i32>, Vec<f32>, Vec<f32>, Vec<f32>) =
-        Default::default();
+    let (mut step, mut phase, mut proposals) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut mean_e, mut median_e, mut rate) = (Vec::new(), Vec::new(), Vec::new());
     let mut energies = Vec::with_capacity(traces.len());
     for t in 0..steps {
         energies.clear();
@@ -466,25 +466,24 @@ fn synthesis_log(
         } else {
             (energies[n / 2 - 1] + energies[n / 2]) / 2.0
         };
-        cols.0.push(t as i32);
-        cols.1
-            .push(if t < mala_steps { "langevin" } else { "adam" });
-        cols.2.push(n as i32);
-        cols.3.push(mean as f32);
-        cols.4.push(median);
-        cols.5.push(accepted as f32 / n as f32);
+        step.push(t as i32);
+        phase.push(if t < mala_steps { "langevin" } else { "adam" });
+        proposals.push(n as i32);
+        mean_e.push(mean as f32);
+        median_e.push(median);
+        rate.push(accepted as f32 / n as f32);
     }
-    let rows = cols.0.len();
+    let rows = step.len();
     RecordBatch::try_new(
         SchemaSet::shipped_arrow("synthesis_log", &[]),
         vec![
             Arc::new(arrow::array::Int32Array::from(vec![shard as i32; rows])),
-            Arc::new(arrow::array::Int32Array::from(cols.0)),
-            Arc::new(arrow::array::StringArray::from(cols.1)),
-            Arc::new(arrow::array::Int32Array::from(cols.2)),
-            Arc::new(Float32Array::from(cols.3)),
-            Arc::new(Float32Array::from(cols.4)),
-            Arc::new(Float32Array::from(cols.5)),
+            Arc::new(arrow::array::Int32Array::from(step)),
+            Arc::new(arrow::array::StringArray::from(phase)),
+            Arc::new(arrow::array::Int32Array::from(proposals)),
+            Arc::new(Float32Array::from(mean_e)),
+            Arc::new(Float32Array::from(median_e)),
+            Arc::new(Float32Array::from(rate)),
         ],
     )
     .map_err(StageError::batch("synthesis_log"))

@@ -25,7 +25,7 @@ pub fn glb(picture: &Picture) -> Vec<u8> {
     let mut nodes = vec![json!({})]; // the root, filled in below
     let mut children = Vec::new();
     let mut view = |bin: &mut Vec<u8>, bytes: &[u8], target: u32| -> usize {
-        while bin.len() % 4 != 0 {
+        while !bin.len().is_multiple_of(4) {
             bin.push(0);
         }
         views.push(json!({
@@ -90,7 +90,7 @@ pub fn glb(picture: &Picture) -> Vec<u8> {
         nodes.push(json!({"name": part.name, "mesh": meshes.len() - 1}));
         children.push(nodes.len() - 1);
     }
-    while bin.len() % 4 != 0 {
+    while !bin.len().is_multiple_of(4) {
         bin.push(0);
     }
     nodes[0] = json!({"name": "multigrasp", "rotation": Z_UP_TO_Y_UP, "children": children});
@@ -108,7 +108,7 @@ pub fn glb(picture: &Picture) -> Vec<u8> {
         doc["buffers"] = json!([{"byteLength": bin.len()}]);
     }
     let mut text = serde_json::to_vec(&doc).expect("json");
-    while text.len() % 4 != 0 {
+    while !text.len().is_multiple_of(4) {
         text.push(b' ');
     }
     let total = 12 + 8 + text.len() + if bin.is_empty() { 0 } else { 8 + bin.len() };

@@ -205,15 +205,13 @@ fn cuboid(half: [f64; 3]) -> Mesh {
     m
 }
 
+/// A signed distance with its gradient at a point.
+pub type DistanceFn<'a> = dyn Fn(&Vector3<f64>) -> (f64, Vector3<f64>) + Sync + 'a;
+
 /// The zero level set of `sdf` (negative inside) over the box `lo..hi`, sampled with cubic
 /// cells of side `cell`, by surface nets. `sdf` returns the distance and its gradient.
 /// Triangles face the increasing distance (outwards).
-pub fn sdf_mesh(
-    sdf: &(dyn Fn(&Vector3<f64>) -> (f64, Vector3<f64>) + Sync),
-    lo: Vector3<f64>,
-    hi: Vector3<f64>,
-    cell: f64,
-) -> Mesh {
+pub fn sdf_mesh(sdf: &DistanceFn, lo: Vector3<f64>, hi: Vector3<f64>, cell: f64) -> Mesh {
     let n: [usize; 3] = std::array::from_fn(|a| ((hi[a] - lo[a]) / cell).ceil() as usize + 1);
     let node =
         |i: usize, j: usize, k: usize| lo + Vector3::new(i as f64, j as f64, k as f64) * cell;

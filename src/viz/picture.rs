@@ -193,7 +193,8 @@ const OBJECT_CELLS: f64 = 56.0;
 
 /// The surface of an object in its own frame, extracted once per process per object.
 pub fn object_mesh(model: &Arc<ObjectModel>) -> Arc<Mesh> {
-    static CACHE: OnceLock<Mutex<HashMap<usize, (Arc<ObjectModel>, Arc<Mesh>)>>> = OnceLock::new();
+    type Cache = Mutex<HashMap<usize, (Arc<ObjectModel>, Arc<Mesh>)>>;
+    static CACHE: OnceLock<Cache> = OnceLock::new();
     let cache = CACHE.get_or_init(|| Mutex::new(HashMap::new()));
     let key = Arc::as_ptr(model) as usize;
     if let Some((_, m)) = cache.lock().expect("not poisoned").get(&key) {

@@ -260,7 +260,9 @@ pub fn rollout_frames(
         .execution_hand(&grasps.hand)
         .with_context(|| format!("the execution hand of {table:?}"))?;
     let pre = rot6d_to_matrix(&row.state[3..9]);
-    let mut samples: Vec<(i32, f64, [f64; 6], Vec<f64>, Vec<f64>)> = Vec::new();
+    // (step, time, base joints, joint positions, object heights) of each sample.
+    type Sample = (i32, f64, [f64; 6], Vec<f64>, Vec<f64>);
+    let mut samples: Vec<Sample> = Vec::new();
     for b in read_table(ds, snap, table)? {
         let ids = u64_column(&b, table, "grasp_id")?;
         let att = b

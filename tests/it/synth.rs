@@ -335,6 +335,47 @@ fn any_urdf_hand_and_mesh_objects_work_without_code_change() {
         q.frame.column("keypoints").unwrap().dtype(),
         &polars::prelude::DataType::Array(Box::new(polars::prelude::DataType::Float32), 21)
     );
+    // The same hand and mesh draw without code changes: one part per link with geometry,
+    // the mesh object among the parts, and a picture with hand pixels in it.
+    let snap = d.latest().unwrap();
+    let grasps = multigrasp::viz::Grasps::load(&d, &snap, "grasps").unwrap();
+    assert_eq!(grasps.hand.name, "tri");
+    let id = *grasps.rows.keys().next().unwrap();
+    let picture = grasps.picture(id).unwrap();
+    let links = grasps
+        .hand
+        .links
+        .iter()
+        .filter(|l| !l.geometry.is_empty())
+        .count();
+    let hand_parts = picture
+        .parts
+        .iter()
+        .filter(|p| matches!(p.kind, multigrasp::viz::PartKind::Hand(_)))
+        .count();
+    assert_eq!(hand_parts, links);
+    assert!(
+        picture
+            .parts
+            .iter()
+            .any(|p| p.name == "ball" && p.mesh.triangles.len() > 500)
+    );
+    let png = s.join("tri.png");
+    let out = cli(
+        &s.path,
+        &[
+            "render",
+            ds.to_str().unwrap(),
+            "--table",
+            "grasps",
+            "--size",
+            "160x120",
+            "-o",
+            png.to_str().unwrap(),
+        ],
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(std::fs::metadata(&png).unwrap().len() > 1000);
     // Editing the URDF makes synthesis stale, naming the file.
     std::fs::write(
         &urdf,

@@ -115,7 +115,8 @@ fn a_render_shows_each_part_inside_its_projected_box_and_the_hand_exactly_where_
         "the table shows"
     );
     // Every pixel of a part lies in the projection of that part's bounding box.
-    let groups: Vec<(&str, Box<dyn Fn(PartKind) -> bool>)> = vec![
+    type Keep = Box<dyn Fn(PartKind) -> bool>;
+    let groups: Vec<(&str, Keep)> = vec![
         ("hand", Box::new(|k| matches!(k, PartKind::Hand(_)))),
         ("object 0", Box::new(|k| k == PartKind::Object(0))),
         ("object 1", Box::new(|k| k == PartKind::Object(1))),
@@ -284,7 +285,7 @@ fn the_render_command_writes_pngs_sheets_strips_gifs_and_gltf_that_read_back() {
     );
     assert!(o.status.success(), "{}", stderr(&o));
     let (w, h, _) = png_size(&sheet);
-    let label = 13; // 7 font pixels and 6 of padding
+    let label = 2 * (7 + 3) + 3; // two lines (id, then q1) of 7 font pixels, padded
     assert_eq!(
         (w, h),
         (2 * 120 + 3 * 4, 2 * (90 + label) + 3 * 4),
