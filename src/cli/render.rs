@@ -127,14 +127,7 @@ fn single(a: &RenderArgs, ds: &Dataset, snap: &Snapshot) -> anyhow::Result<PathB
     if a.grid.is_some() {
         bail!("--grid with --id: a contact sheet draws the rows --where picks, not one grasp");
     }
-    // The grasp: --id, or the first row in --order-by order.
-    let id = match a.id {
-        Some(id) => id,
-        None => stages::select(ds, &a.table, None, a.order_by.as_deref(), None, 1)?
-            .first()
-            .map(|r| r.0)
-            .with_context(|| format!("table {:?} has no rows", a.table))?,
-    };
+    let id = chosen_id(a, ds)?;
     let table = stages::grasps_table_of(snap, &a.table)?;
     let grasps = Grasps::load(ds, snap, &table)?;
     let picture = grasps.picture(id)?;
@@ -158,6 +151,17 @@ fn single(a: &RenderArgs, ds: &Dataset, snap: &Snapshot) -> anyhow::Result<PathB
     Ok(out)
 }
 
+/// The grasp to draw: --id, or the first row of the table in --order-by order.
+fn chosen_id(a: &RenderArgs, ds: &Dataset) -> anyhow::Result<u64> {
+    match a.id {
+        Some(id) => Ok(id),
+        None => stages::select(ds, &a.table, None, a.order_by.as_deref(), None, 1)?
+            .first()
+            .map(|r| r.0)
+            .with_context(|| format!("table {:?} has no rows", a.table)),
+    }
+}
+
 fn file_stem(table: &str) -> String {
     table.replace(['/', '='], "_")
 }
@@ -170,18 +174,6 @@ fn default_label(snap: &Snapshot, table: &str) -> Option<String> {
         .into_iter()
         .find(|c| schema.column(c).is_some())
         .map(str::to_string)
-}
-
-/// The grasp ids (and label texts) of the rows of `table` the predicate picks, in order.
-pub(crate) fn sheet_select(
-    ds: &Dataset,
-    table: &str,
-    predicate: Option<&str>,
-    order: Option<&str>,
-    label: Option<&str>,
-    limit: usize,
-) -> anyhow::Result<Vec<(u64, Option<String>)>> {
-    stages::select(ds, table, predicate, order, label, limit)
 }
 
 /// A contact sheet `cols` tiles wide of the grasps `rows` names (ids of `table`'s rows,
@@ -228,7 +220,7 @@ fn sheet(a: &RenderArgs, ds: &Dataset, snap: &Snapshot) -> anyhow::Result<PathBu
     }
     let default = default_label(snap, &a.table);
     let label = a.label.as_deref().or(default.as_deref());
-    let rows = sheet_select(
+    let rows = stages::select(
         ds,
         &a.table,
         a.predicate.as_deref(),
@@ -252,13 +244,7 @@ fn sheet(a: &RenderArgs, ds: &Dataset, snap: &Snapshot) -> anyhow::Result<PathBu
 }
 
 fn rollout(a: &RenderArgs, ds: &Dataset, snap: &Snapshot) -> anyhow::Result<PathBuf> {
-    let id = match a.id {
-        Some(id) => id,
-        None => stages::select(ds, &a.table, None, a.order_by.as_deref(), None, 1)?
-            .first()
-            .map(|r| r.0)
-            .with_context(|| format!("table {:?} has no rows", a.table))?,
-    };
+    let id = chosen_id(a, ds)?;
     let frames = rollout_frames(ds, snap, &a.table, id, a.attempt)?;
     let out = a
         .output

@@ -12,7 +12,7 @@ use anyhow::Context;
 use arrow::array::{Array, FixedSizeListArray, Float32Array, Int32Array, UInt64Array};
 use polars::prelude::{AnyValue, DataFrame};
 
-use super::render::{sheet_of, sheet_select};
+use super::render::sheet_of;
 use super::report::{TABLE_ONE_COLUMNS, TABLE_ONE_NOTE, TableOne, UNJUDGED_NOTE, read_table};
 use crate::store::{Dataset, Snapshot, query_dataset};
 use crate::viz::encode::{write_file, write_png};
@@ -334,7 +334,7 @@ pub(super) fn write_report(
     };
     for m in &metrics {
         for (order, word) in [("q1 DESC", "best"), ("q1 ASC", "worst")] {
-            let rows = sheet_select(
+            let rows = crate::viz::stages::select(
                 ds,
                 m,
                 Some("(accepted IS NULL OR accepted) AND q1 IS NOT NULL"),
