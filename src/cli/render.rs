@@ -11,8 +11,8 @@ use crate::store::{Dataset, Snapshot};
 use crate::viz::encode::{write_file, write_gif, write_png};
 use crate::viz::sheet::{contact_sheet, strip};
 use crate::viz::{
-    Grasps, Image, RenderOptions, View, approach_of, camera_for, gltf, render, rollout_frames,
-    stages,
+    Frame, Grasps, Image, RenderOptions, View, approach_of, camera_for, gltf, render,
+    rollout_frames, stages,
 };
 
 /// Arguments of `multigrasp render`.
@@ -243,6 +243,33 @@ fn sheet(a: &RenderArgs, ds: &Dataset, snap: &Snapshot) -> anyhow::Result<PathBu
     Ok(out)
 }
 
+/// `count` frames of a rollout spread evenly over its samples (all of them when `count` is
+/// at least their number), each labelled with its time, under one camera fitted to the first
+/// and last frames together (fitted to the first alone, the hand would rise out of the
+/// picture as it lifts).
+pub(crate) fn rollout_images(
+    frames: &[Frame],
+    count: usize,
+    view: View,
+    opts: &RenderOptions,
+) -> Vec<(Image, String)> {
+    let mut both = frames[0].picture.clone();
+    both.parts
+        .extend(frames[frames.len() - 1].picture.parts.iter().cloned());
+    let cam = camera_for(&both, view, frames[0].approach, opts);
+    let n = count.clamp(1, frames.len());
+    (0..n)
+        .map(|k| {
+            let f = &frames[if n == 1 {
+                0
+            } else {
+                k * (frames.len() - 1) / (n - 1)
+            }];
+            (render(&f.picture, &cam, opts), format!("t {:.2} s", f.time))
+        })
+        .collect()
+}
+
 fn rollout(a: &RenderArgs, ds: &Dataset, snap: &Snapshot) -> anyhow::Result<PathBuf> {
     let id = chosen_id(a, ds)?;
     let frames = rollout_frames(ds, snap, &a.table, id, a.attempt)?;
@@ -259,36 +286,8 @@ fn rollout(a: &RenderArgs, ds: &Dataset, snap: &Snapshot) -> anyhow::Result<Path
         ),
     };
     let opts = options(a, (320, 240))?;
-    // One camera for every frame, fitted to the first and last frames together (fitted to
-    // the first alone, the hand would rise out of the picture as it lifts).
-    let mut both = frames[0].picture.clone();
-    both.parts
-        .extend(frames[frames.len() - 1].picture.parts.iter().cloned());
-    let cam = camera_for(&both, a.view, frames[0].approach, &opts);
-    let chosen: Vec<usize> = if gif {
-        (0..frames.len()).collect()
-    } else {
-        let n = a.frames.min(frames.len());
-        (0..n)
-            .map(|k| {
-                if n == 1 {
-                    0
-                } else {
-                    k * (frames.len() - 1) / (n - 1)
-                }
-            })
-            .collect()
-    };
-    let images: Vec<(Image, String)> = chosen
-        .iter()
-        .map(|&k| {
-            let f = &frames[k];
-            (
-                render(&f.picture, &cam, &opts),
-                format!("t {:.2} s", f.time),
-            )
-        })
-        .collect();
+    let count = if gif { frames.len() } else { a.frames };
+    let images = rollout_images(&frames, count, a.view, &opts);
     if gif {
         let step = if frames.len() > 1 {
             (frames[1].time - frames[0].time).max(0.01)

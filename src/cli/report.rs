@@ -54,7 +54,7 @@ fn column_of<T: Clone + 'static>(b: &RecordBatch, name: &str) -> Option<T> {
 }
 
 /// Every batch of a committed table, after a quick check of its files.
-pub(crate) fn read_table(ds: &Dataset, t: &TableEntry) -> anyhow::Result<Vec<RecordBatch>> {
+fn read_table(ds: &Dataset, t: &TableEntry) -> anyhow::Result<Vec<RecordBatch>> {
     ds.check_files_quick([t])?;
     let files: Vec<(PathBuf, u64)> = t
         .files

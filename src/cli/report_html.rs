@@ -12,13 +12,13 @@ use anyhow::Context;
 use arrow::array::{Array, FixedSizeListArray, Float32Array, Int32Array, UInt64Array};
 use polars::prelude::{AnyValue, DataFrame};
 
-use super::render::sheet_of;
-use super::report::{TABLE_ONE_COLUMNS, TABLE_ONE_NOTE, TableOne, UNJUDGED_NOTE, read_table};
+use super::render::{rollout_images, sheet_of};
+use super::report::{TABLE_ONE_COLUMNS, TABLE_ONE_NOTE, TableOne, UNJUDGED_NOTE};
 use crate::store::{Dataset, Snapshot, query_dataset};
 use crate::viz::encode::{write_file, write_png};
 use crate::viz::plot::{histogram_svg, lines_svg, rate_bars_svg};
 use crate::viz::sheet::strip;
-use crate::viz::{RenderOptions, View, camera_for, render, rollout_frames};
+use crate::viz::{RenderOptions, View, rollout_frames};
 
 /// A figure of the report.
 struct Figure {
@@ -406,24 +406,7 @@ pub(super) fn write_report(
                 height: 150,
                 ..RenderOptions::default()
             };
-            let mut both = frames[0].picture.clone();
-            both.parts
-                .extend(frames[frames.len() - 1].picture.parts.iter().cloned());
-            let cam = camera_for(&both, View::Front, frames[0].approach, &opts);
-            let n = frames.len().min(6);
-            let images: Vec<(crate::viz::Image, String)> = (0..n)
-                .map(|k| {
-                    let f = &frames[if n == 1 {
-                        0
-                    } else {
-                        k * (frames.len() - 1) / (n - 1)
-                    }];
-                    (
-                        render(&f.picture, &cam, &opts),
-                        format!("t {:.2} s", f.time),
-                    )
-                })
-                .collect();
+            let images = rollout_images(&frames, 6, View::Front, &opts);
             png(
                 &format!("{t}-strip.png"),
                 &strip(&images),
@@ -446,8 +429,8 @@ pub(super) fn write_report(
 /// The mean over attempts of each grasp's lowest object lift, from a rollouts table.
 fn grasp_lifts(ds: &Dataset, snap: &Snapshot, table: &str) -> anyhow::Result<BTreeMap<u64, f64>> {
     let mut sums: BTreeMap<u64, (f64, usize)> = BTreeMap::new();
-    for t in crate::viz::stages::table_entries(snap, table)? {
-        for b in read_table(ds, t)? {
+    {
+        for b in crate::viz::stages::read_table(ds, snap, table)? {
             let ids = b
                 .column_by_name("grasp_id")
                 .and_then(|c| c.as_any().downcast_ref::<UInt64Array>().cloned());
