@@ -37,6 +37,7 @@ pub mod hand;
 pub mod ik;
 pub mod math;
 pub mod metrics;
+pub mod nn;
 pub mod object;
 pub mod pipeline;
 pub mod refine;

@@ -11,7 +11,8 @@ pub fn builtin() -> Registry {
     crate::object::register(&mut r);
     crate::synth::register(&mut r);
     crate::metrics::register(&mut r);
-    crate::sim::register(&mut r);
+    crate::sim::register(&mut r, Some(crate::rl::load_policy));
+    crate::rl::register(&mut r);
     crate::refine::register(&mut r);
     crate::generate::register(&mut r);
     r

@@ -83,13 +83,10 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
     let envs: Vec<LiftEnv> = (0..n)
         .map(|_| LiftEnv::new(tasks.clone(), LiftConfig::default(), diverged.clone()))
         .collect();
-    // Exploration near the baseline: std e^-1.6 = 0.2 of the residuals' range (e^-0.5 = 0.6,
-    // PPO's usual start, shakes the objects out of the hand: returns fell from -7 to -100).
-    let cfg = PpoConfig {
-        horizon: 16,
-        init_log_std: -1.6,
-        ..PpoConfig::default()
-    };
+    // PPO's defaults are the lifting task's: horizon 16, exploration near the baseline (std
+    // e^-1.6 = 0.2 of the residuals' range; e^-0.5 = 0.6, PPO's usual start, shakes the
+    // objects out of the hand: returns fell from -7 to -100), scaled rewards.
+    let cfg = PpoConfig::default();
     let mut ppo = Ppo::new(Envs::new(envs, 1), cfg);
     // Iterations see different phases of the 50-step episodes (the squeeze's contacts cost
     // more than the hold): the rate is taken over at least two whole episodes (7 iterations

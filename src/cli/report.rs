@@ -91,6 +91,22 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
         writeln!(out, "{UNJUDGED_NOTE}")?;
     }
     writeln!(out, "{TABLE_ONE_NOTE}")?;
+    let controllers = controller_rows(&ds, &snap)?;
+    if !controllers.is_empty() {
+        writeln!(out, "\nrollouts by controller")?;
+        let line = |c: &[String]| {
+            format!(
+                "{:<16} {:<17} {:<10} {:<22} {:>7} {:>9} {:>8}",
+                c[0], c[1], c[2], c[3], c[4], c[5], c[6]
+            )
+        };
+        let header: Vec<String> = CONTROLLER_COLUMNS.iter().map(|c| c.to_string()).collect();
+        writeln!(out, "{}", line(&header))?;
+        for row in &controllers {
+            writeln!(out, "{}", line(row))?;
+        }
+        writeln!(out, "{CONTROLLER_NOTE}")?;
+    }
     if let Some(dir) = &a.html {
         let index = super::report_html::write_report(&ds, &snap, &a.dataset, &table, dir)?;
         writeln!(out, "wrote {}", index.display())?;
@@ -118,6 +134,9 @@ pub(crate) const UNJUDGED_NOTE: &str =
 
 /// What the columns of Table I mean.
 pub(crate) const TABLE_ONE_NOTE: &str = "(Q1 and PN: means over the grasps used, Q1 over those whose wrench hull did not fail; Div: mean per-joint standard deviation; CPU s/prop and s/acc: process CPU time of the stage that made the grasps, per proposal and per accepted grasp, - where not recorded; success: successful rollout attempts of the grasps used, - without rollouts)";
+
+/// What the controllers table means.
+pub(crate) const CONTROLLER_NOTE: &str = "(one row per grasps table, split, controller and rollouts table: grasps rolled out, attempts, share of attempts that lifted every object above success_m; Table I's success column counts the scripted controller only)";
 
 /// Table I of a snapshot: one row of [`TABLE_ONE_COLUMNS`] cells per (metrics table,
 /// source, split).
@@ -210,8 +229,9 @@ pub(crate) fn grasps_origin(snap: &Snapshot, table: &str) -> String {
 /// Rollout attempts and successes by grasp id.
 pub(crate) type Outcomes = BTreeMap<u64, (usize, usize)>;
 
-/// The outcomes of every rollouts table (each read once), grouped by the origin of the
-/// grasps it rolled out (see [`grasps_origin`]).
+/// The outcomes of the scripted baseline's rollouts (each rollouts table read once),
+/// grouped by the origin of the grasps rolled out (see [`grasps_origin`]); Table I's success
+/// column. Other controllers get rows of their own ([`controller_rows`]).
 pub(crate) fn rollout_outcomes(
     ds: &Dataset,
     snap: &Snapshot,
@@ -231,8 +251,12 @@ pub(crate) fn rollout_outcomes(
         for b in read_table(ds, t)? {
             let ids = column_of::<UInt64Array>(&b, "grasp_id");
             let ok = column_of::<BooleanArray>(&b, "success");
+            let ctrl = column_of::<StringArray>(&b, "controller");
             if let (Some(ids), Some(ok)) = (ids, ok) {
                 for i in 0..b.num_rows() {
+                    if ctrl.as_ref().is_some_and(|c| c.value(i) != "scripted") {
+                        continue;
+                    }
                     let e = rollouts.entry(ids.value(i)).or_default();
                     e.0 += 1;
                     e.1 += usize::from(ok.value(i));
@@ -241,6 +265,71 @@ pub(crate) fn rollout_outcomes(
         }
     }
     Ok(by_origin)
+}
+
+/// The columns of the controllers table.
+pub(crate) const CONTROLLER_COLUMNS: [&str; 7] = [
+    "grasps of",
+    "split",
+    "controller",
+    "rollouts",
+    "grasps",
+    "attempts",
+    "success",
+];
+
+/// One row per (grasps origin, split, controller, rollouts table): the grasps rolled out,
+/// attempts and success rate, so that a learned controller and the scripted baseline on the
+/// same grasps stand side by side.
+pub(crate) fn controller_rows(ds: &Dataset, snap: &Snapshot) -> anyhow::Result<Vec<[String; 7]>> {
+    // (origin, split, controller, table) -> (grasp ids, attempts, successes)
+    type Key = (String, String, String, String);
+    let mut acc: BTreeMap<Key, (std::collections::BTreeSet<u64>, usize, usize)> = BTreeMap::new();
+    for (dir, t) in snap.tables.iter().filter(|(_, t)| t.schema == "rollouts") {
+        let Some(input) = snap
+            .stages
+            .get(&t.stage)
+            .and_then(|rec| rec.inputs.get("grasps"))
+        else {
+            continue;
+        };
+        let origin = grasps_origin(snap, &input.table);
+        for b in read_table(ds, t)? {
+            let ids = column_of::<UInt64Array>(&b, "grasp_id");
+            let ok = column_of::<BooleanArray>(&b, "success");
+            let ctrl = column_of::<StringArray>(&b, "controller");
+            let split = column_of::<StringArray>(&b, "split");
+            let (Some(ids), Some(ok), Some(ctrl), Some(split)) = (ids, ok, ctrl, split) else {
+                continue;
+            };
+            for i in 0..b.num_rows() {
+                let key = (
+                    origin.clone(),
+                    split.value(i).to_string(),
+                    ctrl.value(i).to_string(),
+                    dir.clone(),
+                );
+                let e = acc.entry(key).or_default();
+                e.0.insert(ids.value(i));
+                e.1 += 1;
+                e.2 += usize::from(ok.value(i));
+            }
+        }
+    }
+    Ok(acc
+        .into_iter()
+        .map(|((origin, split, ctrl, table), (ids, n, k))| {
+            [
+                origin,
+                split,
+                ctrl,
+                table,
+                ids.len().to_string(),
+                n.to_string(),
+                format!("{:.1}%", 100.0 * k as f64 / n.max(1) as f64),
+            ]
+        })
+        .collect())
 }
 
 /// The joint values of a grasps table by grasp id.

@@ -317,6 +317,63 @@ pub(super) fn write_report(
         )?;
     }
 
+    // Each controller on its grasps, side by side.
+    let controllers = super::report::controller_rows(ds, snap)?;
+    if !controllers.is_empty() {
+        tables.push(HtmlTable {
+            id: "controllers".into(),
+            title: "Rollouts by controller".into(),
+            caption: format!("{} {snap_note}.", super::report::CONTROLLER_NOTE),
+            columns: super::report::CONTROLLER_COLUMNS.map(String::from).to_vec(),
+            rows: controllers.iter().map(|r| r.to_vec()).collect(),
+        });
+    }
+
+    // The lifting policy's training: success of the episodes that ended (with exploration
+    // noise) and their mean return against environment steps.
+    for t in tables_of(snap, "policy_log") {
+        let f = sql(
+            ds,
+            &format!(
+                "SELECT env_steps, success_rate, mean_return FROM {t} WHERE episodes > 0 ORDER BY iteration"
+            ),
+        )?;
+        let series = |col: &str| -> Vec<(f64, f64)> {
+            (0..f.height())
+                .filter_map(|i| Some((num_at(&f, "env_steps", i)?, num_at(&f, col, i)?)))
+                .filter(|(_, v)| v.is_finite())
+                .collect()
+        };
+        svg(
+            &format!("{t}-success.svg"),
+            lines_svg(
+                &format!("Lifting policy: training success ({t})"),
+                "environment steps",
+                "success rate",
+                &[("success".into(), series("success_rate"))],
+                false,
+            )?,
+            format!("Lifting policy: training success ({t})"),
+            format!(
+                "Success of the training episodes (exploration noise on) that ended in each PPO iteration, against control steps of all environments. Table {t}, {snap_note}."
+            ),
+        )?;
+        svg(
+            &format!("{t}-return.svg"),
+            lines_svg(
+                &format!("Lifting policy: mean return ({t})"),
+                "environment steps",
+                "return",
+                &[("return".into(), series("mean_return"))],
+                false,
+            )?,
+            format!("Lifting policy: mean return ({t})"),
+            format!(
+                "Mean undiscounted Eq. (4) return of the episodes that ended. Table {t}, {snap_note}."
+            ),
+        )?;
+    }
+
     // Contact sheets: best and worst grasps by Q1 and by lift.
     let tile = RenderOptions {
         width: 240,

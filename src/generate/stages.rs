@@ -29,8 +29,8 @@ use super::train::{
 use crate::math::{content_id, mix_seed};
 use crate::object::{MAX_OBJECTS, PlacementRow, load_placements};
 use crate::pipeline::{
-    InputSlot, OutputDecl, ParamError, Registry, ShardContext, Stage, StageError, column,
-    f32_vectors,
+    InputSlot, OutputDecl, ParamError, Registry, ShardContext, Stage, StageError, TensorMap,
+    column, f32_vectors, read_tensor_table, tensor_batch,
 };
 use crate::refine::HandParams;
 use crate::store::{SchemaSet, uint64_vector_column, vector_column};
@@ -471,146 +471,34 @@ pub enum GeneratorError {
     Train(#[from] TrainError),
 }
 
-/// Chunk length of `generator_model.values`.
-const CHUNK: usize = 1024;
-
-/// The rows of a model table for `tensors` at `step`.
-fn model_batch(
-    tensors: &[(String, Vec<usize>, Vec<f32>)],
-    step: usize,
-    config: &str,
-) -> Result<RecordBatch, StageError> {
-    let (mut name, mut shape, mut chunk, mut values) =
-        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-    for (n, s, v) in tensors {
-        let mut dims = [0i32; 4];
-        for (i, d) in s.iter().enumerate().take(4) {
-            dims[i] = *d as i32;
-        }
-        for (c, piece) in v.chunks(CHUNK).enumerate() {
-            name.push(n.clone());
-            shape.extend(dims);
-            chunk.push(c as i32);
-            values.extend_from_slice(piece);
-            values.resize(values.len() + CHUNK - piece.len(), 0.0);
-        }
-    }
-    let rows = name.len();
-    RecordBatch::try_new(
-        SchemaSet::shipped_arrow("generator_model", &[]),
-        vec![
-            Arc::new(StringArray::from(name)),
-            Arc::new(crate::store::int32_vector_column(shape, 4)),
-            Arc::new(arrow::array::Int32Array::from(chunk)),
-            Arc::new(vector_column(values, CHUNK)),
-            Arc::new(arrow::array::Int64Array::from(vec![step as i64; rows])),
-            Arc::new(StringArray::from(vec![config; rows])),
-        ],
-    )
-    .map_err(StageError::batch("generator_model"))
-}
-
-/// Tensors by path (shape, values).
-type Tensors = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
-
-/// One stored chunk of a tensor: its index and values.
-type Chunk = (i32, Vec<f32>);
-
 /// A model table read back: its configuration, step and tensors; truncated or inconsistent
 /// tensors are refused naming the tensor.
 pub fn read_model_table(
     batches: &[RecordBatch],
     table: &str,
-) -> Result<(ModelConfig, usize, Tensors), StageError> {
+) -> Result<(ModelConfig, usize, TensorMap), StageError> {
     let bad = |message: String| {
         StageError::area(GeneratorError::ModelTable {
             table: table.to_string(),
             message,
         })
     };
-    let mut config: Option<String> = None;
-    let mut step = 0usize;
-    let mut parts: BTreeMap<String, (Vec<usize>, Vec<Chunk>)> = BTreeMap::new();
-    for b in batches {
-        let names = column::<StringArray>(b, "tensor")?;
-        let (shape, _) = i32_vectors(b, table, "shape")?;
-        let chunks = column::<arrow::array::Int32Array>(b, "chunk")?;
-        let (values, len) = f32_vectors(b, table, "values")?;
-        let steps = column::<arrow::array::Int64Array>(b, "step")?;
-        let configs = column::<StringArray>(b, "config")?;
-        if b.num_rows() > 0 && len != CHUNK {
-            return Err(bad(format!(
-                "values hold {len} numbers per row, expected {CHUNK}"
-            )));
-        }
-        for i in 0..b.num_rows() {
-            let c = configs.value(i);
-            match &config {
-                None => config = Some(c.to_string()),
-                Some(k) if k != c => return Err(bad("rows disagree on the model config".into())),
-                _ => {}
-            }
-            step = steps.value(i).max(0) as usize;
-            let dims: Vec<usize> = shape[4 * i..4 * i + 4]
-                .iter()
-                .take_while(|d| **d > 0)
-                .map(|d| *d as usize)
-                .collect();
-            let e = parts
-                .entry(names.value(i).to_string())
-                .or_insert_with(|| (dims.clone(), Vec::new()));
-            if e.0 != dims {
-                return Err(bad(format!(
-                    "tensor {}: rows disagree on its shape",
-                    names.value(i)
-                )));
-            }
-            e.1.push((chunks.value(i), values[len * i..len * (i + 1)].to_vec()));
-        }
-    }
-    let config = config.ok_or_else(|| bad("the table has no rows (no model)".into()))?;
+    let (config, step, tensors) = read_tensor_table(batches, table, bad)?;
     let cfg: ModelConfig = serde_json::from_str(&config).map_err(|e| {
         bad(format!(
             "the config column is not a model configuration: {e}"
         ))
     })?;
-    let mut tensors = BTreeMap::new();
-    for (name, (dims, mut pieces)) in parts {
-        pieces.sort_by_key(|(c, _)| *c);
-        let numel: usize = dims.iter().product();
-        let want = numel.div_ceil(CHUNK);
-        let ok = pieces.len() == want
-            && pieces
-                .iter()
-                .enumerate()
-                .all(|(i, (c, _))| *c as usize == i);
-        if !ok {
-            return Err(bad(format!(
-                "tensor {name} is truncated or has duplicate chunks: {} of {want} chunks",
-                pieces.len()
-            )));
-        }
-        let mut v: Vec<f32> = pieces.into_iter().flat_map(|(_, p)| p).collect();
-        v.truncate(numel);
-        if v.iter().any(|x| !x.is_finite()) {
-            return Err(bad(format!(
-                "tensor {name} holds values that are not finite"
-            )));
-        }
-        tensors.insert(name, (dims, v));
-    }
     Ok((cfg, step, tensors))
 }
 
-/// An `int32[N]` column's values and N.
-fn i32_vectors(b: &RecordBatch, table: &str, name: &str) -> Result<(Vec<i32>, usize), StageError> {
-    let c = column::<FixedSizeListArray>(b, name)?;
-    let v = c
-        .values()
-        .as_any()
-        .downcast_ref::<arrow::array::Int32Array>()
-        .ok_or_else(|| StageError::column(table, name, "FixedSizeList<Int32>"))?;
-    Ok((v.values().to_vec(), c.value_length() as usize))
+/// The rows of a generator model table.
+fn model_batch(
+    tensors: &[(String, Vec<usize>, Vec<f32>)],
+    step: usize,
+    config: &str,
+) -> Result<RecordBatch, StageError> {
+    tensor_batch("generator_model", tensors, step, config)
 }
 
 /// Parameters of `train_generator`.

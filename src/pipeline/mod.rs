@@ -19,6 +19,7 @@ mod plan;
 pub mod shards;
 mod spec;
 mod stage;
+mod tensors;
 
 pub use events::{Collect, Event, EventLog, Fanout, Observer, Progress};
 pub use exec::{
@@ -34,6 +35,7 @@ pub use stage::{
     DynStage, InputSlot, InputTable, OutputDecl, ParamError, ParamsError, Prepared, Registry,
     ShardContext, ShardInfo, Stage, StageError, column, f32_vectors,
 };
+pub use tensors::{TENSOR_CHUNK, TensorMap, read_tensor_table, tensor_batch};
 
 use std::path::Path;
 

@@ -42,11 +42,12 @@ use nalgebra::{Matrix3, Rotation3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::env::{Env, Outcome};
+use super::policy::Policy;
 use crate::math::Rng;
 use crate::scene::PlacedBody;
 use crate::sim::{
-    Action, Controller, Observation, Plan, Protocol, Scripted, World, divergence, read_view,
-    write_targets,
+    Action, Controller, Ended, Observation, Outcome as Rollout, Plan, Protocol, Sample, Scripted,
+    World, divergence, judge, read_view, write_targets,
 };
 
 /// The simulation state of one environment, on a model shared by all of them.
@@ -109,6 +110,9 @@ pub struct Snapshot {
     pub qvel: Vec<f64>,
     /// Controls.
     pub ctrl: Vec<f64>,
+    /// The constraint solver's warm start (without it a resumed state steps differently
+    /// in the last bits).
+    pub warmstart: Vec<f64>,
 }
 
 /// One pre-grasp to learn on: its world, its scripted plan, and the state after the reach.
@@ -211,6 +215,7 @@ impl LiftTask {
             qpos: data.qpos().to_vec(),
             qvel: data.qvel().to_vec(),
             ctrl: data.ctrl().to_vec(),
+            warmstart: data.qacc_warmstart().to_vec(),
         };
         // The goal: where the scripted reach ends (its last waypoint), with the hinges at
         // the plan's turn, in the world.
@@ -357,6 +362,7 @@ impl LiftEnv {
             qpos: d.qpos().to_vec(),
             qvel: d.qvel().to_vec(),
             ctrl: d.ctrl().to_vec(),
+            warmstart: d.qacc_warmstart().to_vec(),
         })
     }
 
@@ -369,6 +375,8 @@ impl LiftEnv {
         data.qvel_mut().copy_from_slice(&t.pregrasp.qvel);
         data.ctrl_mut().copy_from_slice(&t.pregrasp.ctrl);
         data.forward();
+        data.qacc_warmstart_mut()
+            .copy_from_slice(&t.pregrasp.warmstart);
         let dt = t.world.model.opt().timestep;
         self.substeps = ((1.0 / self.cfg.control_hz) / dt).round().max(1.0) as usize;
         let episode_s = t.protocol.squeeze_s + t.protocol.lift_s + t.protocol.hold_s;
@@ -380,8 +388,8 @@ impl LiftEnv {
         self.observe(obs, &h);
     }
 
-    /// Object height gains since the rollout's start.
-    fn heights(&self) -> Vec<f64> {
+    /// Object height gains since the rollout's start (m).
+    pub fn heights(&self) -> Vec<f64> {
         let t = &self.tasks[self.task];
         let d = self.data.as_ref().expect("an episode");
         t.world
@@ -390,6 +398,24 @@ impl LiftEnv {
             .zip(&t.start_z)
             .map(|(&b, z0)| d.xipos()[b][2] - z0)
             .collect()
+    }
+
+    /// A trajectory sample of the current state (as the rollout stage records them).
+    pub fn sample(&self) -> Sample {
+        let t = &self.tasks[self.task];
+        let d = self.data.as_ref().expect("an episode");
+        let (mut base, mut q) = ([0.0; 6], vec![0.0; self.dofs]);
+        let mut objects = vec![[0.0; 3]; t.world.object_body.len()];
+        read_view(d, &t.world, &mut base, &mut q, &mut objects);
+        let dt = t.world.model.opt().timestep;
+        let step = (t.protocol.reach_s / dt).round() as usize + self.step * self.substeps;
+        Sample {
+            step,
+            time: step as f64 * dt,
+            base,
+            q,
+            objects_z: objects.iter().map(|o| o[2]).collect(),
+        }
     }
 
     fn observe(&self, obs: &mut [f32], heights: &[f64]) {
@@ -520,7 +546,9 @@ impl Env for LiftEnv {
                 action,
             } = &mut self.drive;
             for sub in 0..self.substeps {
-                let time = t.protocol.reach_s + (self.step * self.substeps + sub) as f64 * dt;
+                // The same instants as the rollout stage's (step index times dt).
+                let reach = (t.protocol.reach_s / dt).round() as usize;
+                let time = (reach + self.step * self.substeps + sub) as f64 * dt;
                 read_view(data, &t.world, base, q, objects);
                 let obs_c = Observation {
                     time,
@@ -567,4 +595,89 @@ impl Env for LiftEnv {
             success,
         }
     }
+}
+
+/// One rollout attempt of the rollout stage with the learned controller: the scripted
+/// reach of `plan` (as [`LiftTask::new`]), then `policy`'s mean actions at its control rate
+/// for the squeeze, lift and hold; judged like every rollout ([`judge`]). Trajectory samples
+/// are taken at each control step after the reach (when the protocol records any).
+pub fn policy_attempt(
+    world: &Arc<World>,
+    plan: &Plan,
+    protocol: &Protocol,
+    bodies: &[PlacedBody],
+    policy: &Policy,
+) -> Rollout {
+    let n = world.object_body.len();
+    let unstable = |detail: String, steps: usize, trajectory: Vec<Sample>| {
+        judge(
+            Ended {
+                lifts: vec![f64::NAN; n],
+                max_lifts: vec![f64::NAN; n],
+                failure: "unstable".into(),
+                detail,
+                finite: false,
+                steps,
+            },
+            trajectory,
+            protocol,
+        )
+    };
+    let task = match LiftTask::new(world.clone(), plan, protocol, bodies) {
+        Ok(t) => t,
+        Err(e) => return unstable(e, 0, Vec::new()),
+    };
+    let diverged = Arc::new(AtomicU64::new(0));
+    let mut env = LiftEnv::new(Arc::new(vec![task]), policy.config.lift, diverged.clone());
+    let mut obs = vec![0.0; env.obs_len()];
+    env.reset_to(0, &mut obs);
+    let mut action = vec![0.0; env.act_len()];
+    let mut max_lifts = env.heights();
+    let mut trajectory = Vec::new();
+    let record = protocol.record_every > 0;
+    let dt = world.model.opt().timestep;
+    let reach = (protocol.reach_s / dt).round() as usize;
+    for k in 1.. {
+        if record {
+            trajectory.push(env.sample());
+        }
+        policy.act(&obs, &mut action);
+        let out = env.step(&action, &mut obs);
+        if diverged.load(Ordering::Relaxed) > 0 {
+            return unstable(
+                format!(
+                    "the simulation diverged under the policy at t = {:.3} s",
+                    (reach + k * env.substeps) as f64 * dt
+                ),
+                reach + k * env.substeps,
+                trajectory,
+            );
+        }
+        let h = env.heights();
+        for (m, x) in max_lifts.iter_mut().zip(&h) {
+            *m = m.max(*x);
+        }
+        if out.done {
+            if record {
+                trajectory.push(env.sample());
+            }
+            let finite = env
+                .data
+                .as_ref()
+                .is_some_and(|d| d.qpos().iter().all(|v| v.is_finite()));
+            return judge(
+                Ended {
+                    lifts: h,
+                    max_lifts,
+                    failure: String::new(),
+                    detail: String::new(),
+                    finite,
+                    steps: reach + env.step * env.substeps,
+                },
+                trajectory,
+                protocol,
+            );
+        }
+    }
+    unreachable!("an episode ends after its steps")
 }

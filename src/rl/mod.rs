@@ -5,8 +5,14 @@
 
 pub mod env;
 pub mod lift;
+pub mod policy;
 pub mod ppo;
+mod stages;
 
 pub use env::{Env, Envs, Episodes, Outcome, PointReach};
-pub use lift::{LiftConfig, LiftEnv, LiftTask, Snapshot};
-pub use ppo::{ActorCritic, Iteration, ObsNorm, Ppo, PpoConfig};
+pub use lift::{LiftConfig, LiftEnv, LiftTask, Snapshot, policy_attempt};
+pub use policy::{LAYOUT, Policy, PolicyConfig, PolicyError};
+pub use ppo::{ActorCritic, Iteration, ObsNorm, Ppo, PpoConfig, Restore};
+pub use stages::{
+    TrainPolicyError, TrainPolicyParams, TrainPolicyStage, load_policy, read_policy, register,
+};

@@ -51,14 +51,21 @@ pub struct PpoConfig {
     pub hidden: usize,
     /// Initial log standard deviation of the actions.
     pub init_log_std: f64,
+    /// Divide rewards by the running standard deviation of the discounted return (so the
+    /// value targets stay near unit scale whatever the reward weights; the actor's
+    /// gradient is then not drowned by the critic's under the shared norm clip).
+    pub scale_rewards: bool,
     /// Seed of the weights, the action noise and the minibatch order.
     pub seed: u64,
 }
 
 impl Default for PpoConfig {
     fn default() -> Self {
+        // The lifting task's settings (train_policy's defaults): short horizons over many
+        // environments, exploration close to the scripted baseline (std e^-1.6 = 0.2 of the
+        // residual ranges), scaled rewards.
         PpoConfig {
-            horizon: 32,
+            horizon: 16,
             epochs: 4,
             minibatches: 4,
             gamma: 0.99,
@@ -69,7 +76,8 @@ impl Default for PpoConfig {
             lr: 3e-4,
             max_grad_norm: 0.5,
             hidden: 64,
-            init_log_std: -0.5,
+            init_log_std: -1.6,
+            scale_rewards: true,
             seed: 0,
         }
     }
@@ -232,6 +240,20 @@ impl ModuleMapper for Init {
     }
 }
 
+/// What a checkpoint holds for [`Ppo::restore`].
+pub struct Restore<'a> {
+    /// The network's tensors by path.
+    pub tensors: &'a crate::nn::Tensors,
+    /// The observation normaliser.
+    pub obs_norm: &'a ObsNorm,
+    /// The return statistics.
+    pub return_norm: &'a ObsNorm,
+    /// Iterations done.
+    pub iteration: usize,
+    /// Environment steps taken.
+    pub env_steps: u64,
+}
+
 /// What one iteration did.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Iteration {
@@ -263,6 +285,10 @@ pub struct Ppo<E: Env> {
     model: Option<ActorCritic>,
     optim: ModuleOptimizer,
     norm: ObsNorm,
+    /// Running statistics of the discounted return (for `scale_rewards`).
+    ret_norm: ObsNorm,
+    /// Each environment's discounted return so far.
+    ret_acc: Vec<f64>,
     rng: Rng,
     iteration: usize,
     env_steps: u64,
@@ -281,6 +307,7 @@ impl<E: Env> Ppo<E> {
                 .with_grad_clipping(Some(GradientClippingConfig::Norm(cfg.max_grad_norm as f32)));
         }
         let norm = ObsNorm::new(envs.obs_len());
+        let ret_acc = vec![0.0; envs.len()];
         Ppo {
             envs,
             cfg,
@@ -288,6 +315,8 @@ impl<E: Env> Ppo<E> {
             model: Some(model),
             optim: adam.init(),
             norm,
+            ret_norm: ObsNorm::new(1),
+            ret_acc,
             rng: Rng::new(mix_seed(cfg.seed, 0x0070_706f)),
             iteration: 0,
             env_steps: 0,
@@ -297,6 +326,57 @@ impl<E: Env> Ppo<E> {
     /// The observation normaliser.
     pub fn obs_norm(&self) -> &ObsNorm {
         &self.norm
+    }
+
+    /// The running statistics of the discounted return (`scale_rewards`).
+    pub fn return_norm(&self) -> &ObsNorm {
+        &self.ret_norm
+    }
+
+    /// The hyper-parameters.
+    pub fn config(&self) -> &PpoConfig {
+        &self.cfg
+    }
+
+    /// Iterations done.
+    pub fn iterations(&self) -> usize {
+        self.iteration
+    }
+
+    /// Environment (control) steps taken.
+    pub fn env_steps(&self) -> u64 {
+        self.env_steps
+    }
+
+    /// Every tensor of the network: (path, shape, values).
+    pub fn parameters(&self) -> Vec<(String, Vec<usize>, Vec<f32>)> {
+        crate::nn::parameters(self.model())
+    }
+
+    /// Continues from a checkpoint: its weights (bit-exact), normalisers and counters. The
+    /// optimiser's moments and the environments start afresh, so a resumed run is not the
+    /// bit-for-bit continuation of the interrupted one.
+    pub fn restore(&mut self, from: Restore<'_>) -> Result<(), crate::nn::LoadError> {
+        let model = self.model.take().expect("a model between iterations");
+        match crate::nn::load_parameters(model, from.tensors) {
+            Ok(m) => self.model = Some(m),
+            Err(e) => {
+                // Keep a model in place (fresh weights) so the trainer stays usable.
+                self.model = Some(ActorCritic::new(
+                    self.envs.obs_len(),
+                    self.envs.act_len(),
+                    &self.cfg,
+                    &self.device,
+                ));
+                return Err(e);
+            }
+        }
+        self.norm = from.obs_norm.clone();
+        self.ret_norm = from.return_norm.clone();
+        self.iteration = from.iteration;
+        self.env_steps = from.env_steps;
+        self.rng = Rng::new(mix_seed(self.cfg.seed ^ from.iteration as u64, 0x0070_706f));
+        Ok(())
     }
 
     /// The network (for inference: `.valid()`).
@@ -360,7 +440,32 @@ impl<E: Env> Ppo<E> {
             act_buf.extend_from_slice(&actions);
             logp_buf.extend_from_slice(&logps);
             val_buf.extend_from_slice(&v);
-            rew_buf.extend(outcomes.iter().map(|out| out.reward));
+            if self.cfg.scale_rewards {
+                let gamma = self.cfg.gamma;
+                let rets: Vec<f32> = self
+                    .ret_acc
+                    .iter_mut()
+                    .zip(&outcomes)
+                    .map(|(r, out)| {
+                        *r = *r * gamma + f64::from(out.reward);
+                        *r as f32
+                    })
+                    .collect();
+                self.ret_norm.update(&rets);
+                let scale = 1.0 / (self.ret_norm.var[0] + 1e-8).sqrt().max(1e-4);
+                rew_buf.extend(
+                    outcomes
+                        .iter()
+                        .map(|out| (f64::from(out.reward) * scale) as f32),
+                );
+                for (r, out) in self.ret_acc.iter_mut().zip(&outcomes) {
+                    if out.done {
+                        *r = 0.0;
+                    }
+                }
+            } else {
+                rew_buf.extend(outcomes.iter().map(|out| out.reward));
+            }
             done_buf.extend(outcomes.iter().map(|out| out.done));
             episodes.returns.extend(ended.returns);
             episodes.successes.extend(ended.successes);

@@ -17,8 +17,11 @@ mod world;
 pub use mjcf::{SimOptions, joint_name, scene_xml};
 pub use plan::{Plan, PlanOptions, plan, to_execution};
 pub use rollout::{
-    Action, Controller, Observation, Outcome, Protocol, Sample, Scripted, Start, divergence,
-    read_view, simulate, write_targets,
+    Action, Controller, Ended, Observation, Outcome, Protocol, Sample, Scripted, Start, divergence,
+    judge, read_view, simulate, write_targets,
 };
-pub use stages::{AttemptRow, RolloutParams, RolloutStage, register, rollout_grasp, rollout_setup};
+pub use stages::{
+    AttemptRow, LiftPolicy, PolicyLoader, RolloutError, RolloutInputs, RolloutParams, RolloutStage,
+    perturbed, register, rollout_grasp, rollout_inputs, rollout_setup,
+};
 pub use world::{SimError, World};

@@ -296,11 +296,55 @@ pub fn simulate(
             if z.is_finite() { z - z0 } else { f64::NAN }
         })
         .collect();
-    if failure.is_empty() && !data.qpos().iter().all(|v| v.is_finite()) {
+    let max_lifts: Vec<f64> = max_z.iter().zip(&start_z).map(|(m, z0)| m - z0).collect();
+    let finite = data.qpos().iter().all(|v| v.is_finite());
+    judge(
+        Ended {
+            lifts,
+            max_lifts,
+            failure,
+            detail,
+            finite,
+            steps: done,
+        },
+        trajectory,
+        protocol,
+    )
+}
+
+/// How a rollout ended, before it is judged: height gains at the end and at their highest,
+/// an instability found on the way (empty when none), whether the final state is finite,
+/// and the steps simulated.
+pub struct Ended {
+    /// Height gain of each object at the end (m).
+    pub lifts: Vec<f64>,
+    /// Highest height gain of each object (m).
+    pub max_lifts: Vec<f64>,
+    /// `"unstable"` when the simulation diverged, else empty.
+    pub failure: String,
+    /// Its words.
+    pub detail: String,
+    /// Every position of the final state is finite.
+    pub finite: bool,
+    /// Steps simulated.
+    pub steps: usize,
+}
+
+/// The protocol's verdict on a rollout (success, or which failure and its numbers in
+/// words); every controller's rollouts are judged by this one function.
+pub fn judge(e: Ended, trajectory: Vec<Sample>, protocol: &Protocol) -> Outcome {
+    let Ended {
+        lifts,
+        max_lifts,
+        mut failure,
+        mut detail,
+        finite,
+        steps,
+    } = e;
+    if failure.is_empty() && !finite {
         failure = "unstable".into();
         detail = "non-finite state at the end".into();
     }
-    let max_lifts: Vec<f64> = max_z.iter().zip(&start_z).map(|(m, z0)| m - z0).collect();
     let success = failure.is_empty() && lifts.iter().all(|l| *l > protocol.success_m);
     if failure.is_empty() && !success {
         let short: Vec<usize> = (0..lifts.len())
@@ -332,7 +376,7 @@ pub fn simulate(
         failure,
         detail,
         max_lifts,
-        steps: done,
+        steps,
         trajectory,
     }
 }

@@ -15,7 +15,7 @@ use serde::{Deserialize, Serialize};
 
 use super::mjcf::{SimOptions, scene_xml};
 use super::plan::{Plan, PlanOptions, plan};
-use super::rollout::{Outcome, Protocol, simulate};
+use super::rollout::{Outcome, Protocol, Scripted, Start, simulate};
 use super::world::{SimError, World};
 use crate::hand::{HandError, HandModel, HandOptions};
 use crate::math::{Rng, content_id};
@@ -29,13 +29,17 @@ use crate::scene::{
 };
 use crate::store::{SchemaSet, vector_column};
 
-/// Adds this area's stage kinds.
-pub fn register(registry: &mut Registry) {
-    registry.register(RolloutStage);
+/// Adds this area's stage kinds; `policy` reads the learned lifting policy of `rollout`'s
+/// `controller = "policy"` (none: that controller is refused).
+pub fn register(registry: &mut Registry, policy: Option<PolicyLoader>) {
+    registry.register(RolloutStage { policy });
 }
 
 /// Stage kind `rollout`.
-pub struct RolloutStage;
+pub struct RolloutStage {
+    /// Reads a learned policy (see [`register`]).
+    pub policy: Option<PolicyLoader>,
+}
 
 /// Parameters of `rollout`.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -45,7 +49,8 @@ pub struct RolloutParams {
     pub hand: String,
     /// Attempts per pre-grasp.
     pub attempts: usize,
-    /// `"scripted"` (the baseline; the learned policy will be another).
+    /// `"scripted"` (the baseline) or `"policy"` (the learned lifting policy of the
+    /// `policy` input, trained by `train_policy`).
     pub controller: String,
     /// Only grasps the filter accepted (when the input has the column).
     pub accepted_only: bool,
@@ -122,7 +127,63 @@ pub struct AttemptRow {
     pub outcome: Outcome,
 }
 
-/// Runs the attempts of one grasp (the kernel of the stage and of the benchmark).
+/// A learned controller for the lift, as the `rollout` stage runs it with `controller =
+/// "policy"`: the `rl` area provides it (the engine's registry plugs it in through
+/// [`register`]), so that this area needs nothing of the trainer.
+pub trait LiftPolicy: Send + Sync {
+    /// One attempt: the scripted reach of `plan` in `world` (exactly as the scripted
+    /// rollout's first `protocol.reach_s`), then the policy for the squeeze, lift and hold;
+    /// judged by [`super::rollout::judge`] like every rollout.
+    fn attempt(
+        &self,
+        world: &Arc<World>,
+        plan: &Plan,
+        protocol: &Protocol,
+        bodies: &[crate::scene::PlacedBody],
+    ) -> Outcome;
+}
+
+/// Reads the policy of a `rollout` shard's `policy` input for the execution hand `exec`,
+/// refusing one trained for another hand or observation layout.
+pub type PolicyLoader =
+    fn(&ShardContext<'_>, &HandModel, &RolloutParams) -> Result<Arc<dyn LiftPolicy>, StageError>;
+
+/// One attempt's start and scripted controller: the plan perturbed by the attempt's seed
+/// (start and pre-grasp position, base rotation, pre-grasp joints), as every controller's
+/// attempts start.
+pub fn perturbed(base: &Plan, p: &RolloutParams, seed: u64) -> (Start, Scripted) {
+    let mut rng = Rng::new(seed);
+    let mut ctrl = base.controller.clone();
+    let mut start = base.start.clone();
+    let sp = p.perturb_mm / 1000.0;
+    let dp = [rng.normal() * sp, rng.normal() * sp, rng.normal() * sp];
+    for w in ctrl.waypoints.iter_mut() {
+        for k in 0..3 {
+            w.0[k] += dp[k];
+        }
+    }
+    for k in 0..3 {
+        start.base[k] += dp[k];
+    }
+    let dr = [
+        rng.normal() * p.perturb_rot_rad,
+        rng.normal() * p.perturb_rot_rad,
+        rng.normal() * p.perturb_rot_rad,
+    ];
+    start.base_rot = dr;
+    ctrl.base_rot = dr;
+    for (i, v) in ctrl.squeeze.iter_mut().enumerate() {
+        let d = rng.normal() * p.perturb_rad;
+        *v += d;
+        if let Some(last) = ctrl.waypoints.last_mut() {
+            last.1[i] += d;
+        }
+    }
+    (start, ctrl)
+}
+
+/// Runs the attempts of one grasp (the kernel of the stage and of the benchmark), with the
+/// scripted controller or, when given, a learned lifting policy.
 pub fn rollout_grasp(
     exec: &HandModel,
     syn: &HandSetup,
@@ -130,6 +191,7 @@ pub fn rollout_grasp(
     state: &[f64],
     p: &RolloutParams,
     seeds: &[u64],
+    policy: Option<&dyn LiftPolicy>,
 ) -> Vec<(u64, Outcome)> {
     let objects = &scene.bodies;
     let (world, base) = match rollout_setup(exec, syn, scene, state, p) {
@@ -154,37 +216,24 @@ pub fn rollout_grasp(
                 .collect();
         }
     };
+    let world = Arc::new(world);
     seeds
         .iter()
         .map(|&seed| {
-            let mut rng = Rng::new(seed);
-            let mut ctrl = base.controller.clone();
-            let mut start = base.start.clone();
-            let sp = p.perturb_mm / 1000.0;
-            let dp = [rng.normal() * sp, rng.normal() * sp, rng.normal() * sp];
-            for w in ctrl.waypoints.iter_mut() {
-                for k in 0..3 {
-                    w.0[k] += dp[k];
+            let (start, mut ctrl) = perturbed(&base, p, seed);
+            let outcome = match policy {
+                None => simulate(&world, &start, &p.protocol, &mut ctrl),
+                Some(pol) => {
+                    let plan = Plan {
+                        rotation: base.rotation,
+                        start,
+                        controller: ctrl,
+                        contact_links: base.contact_links,
+                    };
+                    pol.attempt(&world, &plan, &p.protocol, objects)
                 }
-            }
-            for k in 0..3 {
-                start.base[k] += dp[k];
-            }
-            let dr = [
-                rng.normal() * p.perturb_rot_rad,
-                rng.normal() * p.perturb_rot_rad,
-                rng.normal() * p.perturb_rot_rad,
-            ];
-            start.base_rot = dr;
-            ctrl.base_rot = dr;
-            for (i, v) in ctrl.squeeze.iter_mut().enumerate() {
-                let d = rng.normal() * p.perturb_rad;
-                *v += d;
-                if let Some(last) = ctrl.waypoints.last_mut() {
-                    last.1[i] += d;
-                }
-            }
-            (seed, simulate(&world, &start, &p.protocol, &mut ctrl))
+            };
+            (seed, outcome)
         })
         .collect()
 }
@@ -214,7 +263,9 @@ impl Stage for RolloutStage {
         "physics rollouts in MuJoCo: reach, squeeze, lift; success per attempt";
 
     fn inputs(&self) -> Vec<InputSlot> {
-        grasp_scene_inputs()
+        let mut slots = grasp_scene_inputs();
+        slots.push(InputSlot::optional("policy", "policy"));
+        slots
     }
 
     fn outputs(&self, _: &RolloutParams) -> Vec<OutputDecl> {
@@ -234,11 +285,11 @@ impl Stage for RolloutStage {
                 "must be at least 1 (leave it out for every grasp)",
             ));
         }
-        if p.controller != "scripted" {
+        if p.controller != "scripted" && p.controller != "policy" {
             return Err(ParamError::new(
                 "controller",
                 format!(
-                    "unknown controller {:?} (controllers: scripted)",
+                    "unknown controller {:?} (controllers: scripted, policy)",
                     p.controller
                 ),
             ));
@@ -312,60 +363,35 @@ impl Stage for RolloutStage {
     }
 
     fn run_shard(&self, p: &RolloutParams, ctx: &mut ShardContext<'_>) -> Result<(), StageError> {
-        let objects: BTreeMap<u64, StoredObject> =
-            load_object_defs(ctx, "objects")?.into_iter().collect();
-        let placements = load_placements(ctx, "placements")?;
         let syn = p.planning_hand()?;
         let exec = p.execution_hand(&syn.model)?;
-        let input = ctx.input("grasps")?;
-        let range = ctx
-            .shard
-            .rows
-            .clone()
-            .unwrap_or_else(|| ctx.shard.split(input.rows));
-        // The grasps to roll out: (grasp id, placement id, state).
-        let mut grasps: Vec<(u64, u64, Vec<f64>)> = Vec::new();
-        for b in input.read_rows(range)? {
-            let ids = column::<UInt64Array>(&b, "grasp_id")?;
-            let pids = column::<UInt64Array>(&b, "placement_id")?;
-            let acc = b
-                .column_by_name("accepted")
-                .and_then(|c| c.as_any().downcast_ref::<BooleanArray>().cloned());
-            let split = b
-                .column_by_name("split")
-                .and_then(|c| c.as_any().downcast_ref::<StringArray>().cloned());
-            let states = decode_grasp_states(&b, &syn.model, &input.table)?;
-            for (i, state) in states.into_iter().enumerate() {
-                if p.accepted_only && acc.as_ref().is_some_and(|a| !a.value(i)) {
-                    continue;
-                }
-                if !p.splits.is_empty()
-                    && !split
-                        .as_ref()
-                        .is_some_and(|s| p.splits.iter().any(|x| x == s.value(i)))
-                {
-                    continue;
-                }
-                grasps.push((ids.value(i), pids.value(i), state));
+        let policy = match (p.controller.as_str(), ctx.input("policy").is_ok()) {
+            ("policy", true) => {
+                let load = self.policy.ok_or_else(|| {
+                    StageError::area(RolloutError(
+                        "this build has no learned controller (controller = \"policy\")".into(),
+                    ))
+                })?;
+                Some(load(ctx, &exec, p)?)
             }
-        }
-        if let Some(m) = p.max_grasps {
-            grasps.truncate(m);
-        }
-        let mut scenes: HashMap<u64, Scene> = HashMap::new();
-        for (_, pid, _) in &grasps {
-            if scenes.contains_key(pid) {
-                continue;
+            ("policy", false) => {
+                return Err(StageError::area(RolloutError(
+                    "controller = \"policy\" needs a policy input (inputs.policy = \"<train_policy stage>.policy\")".into(),
+                )));
             }
-            let pl = placements.get(pid).ok_or_else(|| StageError::MissingRow {
-                referrer: "a grasp".into(),
-                what: "placement",
-                id: *pid,
-                table: "placements",
-            })?;
-            let scene = placement_scene(*pid, &pl.bodies, &objects, DEFAULT_OBJECT_POINTS)?;
-            scenes.insert(*pid, scene);
-        }
+            (_, true) => {
+                return Err(StageError::area(RolloutError(format!(
+                    "a policy input was given but controller = {:?}: set controller = \"policy\" or drop the input",
+                    p.controller
+                ))));
+            }
+            _ => None,
+        };
+        let RolloutInputs {
+            grasps,
+            scenes,
+            placements,
+        } = rollout_inputs(ctx, p, &syn)?;
         let seeds: Vec<Vec<u64>> = grasps
             .iter()
             .map(|(gid, _, _)| (0..p.attempts).map(|a| ctx_seed(ctx, *gid, a)).collect())
@@ -376,16 +402,24 @@ impl Stage for RolloutStage {
             .enumerate()
             .with_max_len(1)
             .map(|(gi, ((_, pid, state), seeds))| {
-                rollout_grasp(&exec, &syn, &scenes[pid], state, p, seeds)
-                    .into_iter()
-                    .enumerate()
-                    .map(|(a, (seed, outcome))| AttemptRow {
-                        grasp: gi,
-                        attempt: a,
-                        seed,
-                        outcome,
-                    })
-                    .collect()
+                rollout_grasp(
+                    &exec,
+                    &syn,
+                    &scenes[pid],
+                    state,
+                    p,
+                    seeds,
+                    policy.as_deref(),
+                )
+                .into_iter()
+                .enumerate()
+                .map(|(a, (seed, outcome))| AttemptRow {
+                    grasp: gi,
+                    attempt: a,
+                    seed,
+                    outcome,
+                })
+                .collect()
             })
             .collect();
         let rows: Vec<AttemptRow> = results.into_iter().flatten().collect();
@@ -397,6 +431,89 @@ impl Stage for RolloutStage {
         ctx.write("trajectories", &tb)
     }
 }
+
+/// What the rollout stage (and `train_policy`) read from their inputs: the grasps to roll
+/// out (grasp id, placement id, synthesis-model state) after `accepted_only`, `splits` and
+/// `max_grasps`, the scene of each of their placements, and the placements.
+pub struct RolloutInputs {
+    /// (grasp id, placement id, state), in table order.
+    pub grasps: Vec<(u64, u64, Vec<f64>)>,
+    /// Scenes by placement id.
+    pub scenes: HashMap<u64, Scene>,
+    /// The placements table's rows by id.
+    pub placements: HashMap<u64, crate::object::PlacementRow>,
+}
+
+/// Reads a shard's grasps (slot `grasps`, this shard's rows), placements and objects as
+/// [`RolloutInputs`].
+pub fn rollout_inputs(
+    ctx: &ShardContext<'_>,
+    p: &RolloutParams,
+    syn: &HandSetup,
+) -> Result<RolloutInputs, StageError> {
+    let objects: BTreeMap<u64, StoredObject> =
+        load_object_defs(ctx, "objects")?.into_iter().collect();
+    let placements = load_placements(ctx, "placements")?;
+    let input = ctx.input("grasps")?;
+    let range = ctx
+        .shard
+        .rows
+        .clone()
+        .unwrap_or_else(|| ctx.shard.split(input.rows));
+    // The grasps to roll out: (grasp id, placement id, state).
+    let mut grasps: Vec<(u64, u64, Vec<f64>)> = Vec::new();
+    for b in input.read_rows(range)? {
+        let ids = column::<UInt64Array>(&b, "grasp_id")?;
+        let pids = column::<UInt64Array>(&b, "placement_id")?;
+        let acc = b
+            .column_by_name("accepted")
+            .and_then(|c| c.as_any().downcast_ref::<BooleanArray>().cloned());
+        let split = b
+            .column_by_name("split")
+            .and_then(|c| c.as_any().downcast_ref::<StringArray>().cloned());
+        let states = decode_grasp_states(&b, &syn.model, &input.table)?;
+        for (i, state) in states.into_iter().enumerate() {
+            if p.accepted_only && acc.as_ref().is_some_and(|a| !a.value(i)) {
+                continue;
+            }
+            if !p.splits.is_empty()
+                && !split
+                    .as_ref()
+                    .is_some_and(|s| p.splits.iter().any(|x| x == s.value(i)))
+            {
+                continue;
+            }
+            grasps.push((ids.value(i), pids.value(i), state));
+        }
+    }
+    if let Some(m) = p.max_grasps {
+        grasps.truncate(m);
+    }
+    let mut scenes: HashMap<u64, Scene> = HashMap::new();
+    for (_, pid, _) in &grasps {
+        if scenes.contains_key(pid) {
+            continue;
+        }
+        let pl = placements.get(pid).ok_or_else(|| StageError::MissingRow {
+            referrer: "a grasp".into(),
+            what: "placement",
+            id: *pid,
+            table: "placements",
+        })?;
+        let scene = placement_scene(*pid, &pl.bodies, &objects, DEFAULT_OBJECT_POINTS)?;
+        scenes.insert(*pid, scene);
+    }
+    Ok(RolloutInputs {
+        grasps,
+        scenes,
+        placements,
+    })
+}
+
+/// What the rollout stage refuses about its controller.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{0}")]
+pub struct RolloutError(pub String);
 
 fn ctx_seed(ctx: &ShardContext<'_>, grasp: u64, attempt: usize) -> u64 {
     ctx.item_seed(content_id("rollout", &format!("{grasp}/{attempt}")))

@@ -360,6 +360,8 @@ const EMBEDDED: &[(&str, &str)] = &[
     ),
     ("objects", include_str!("../../schemas/objects.toml")),
     ("placements", include_str!("../../schemas/placements.toml")),
+    ("policy", include_str!("../../schemas/policy.toml")),
+    ("policy_log", include_str!("../../schemas/policy_log.toml")),
     ("rest_poses", include_str!("../../schemas/rest_poses.toml")),
     ("rollouts", include_str!("../../schemas/rollouts.toml")),
     (

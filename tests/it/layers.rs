@@ -59,7 +59,7 @@ fn sources(dir: &Path) -> Vec<PathBuf> {
 /// `pipeline` and `store`.
 fn allowed(module: &str) -> &'static [&'static str] {
     match module {
-        "math" | "text" => &[],
+        "math" | "text" | "nn" => &[],
         "store" => &["math"],
         "pipeline" => &["store", "math", "text"],
         "hand" => &["math", "text"],
@@ -70,8 +70,10 @@ fn allowed(module: &str) -> &'static [&'static str] {
         "metrics" => &["scene", "hand", "object", "math"],
         "sim" => &["synth", "scene", "hand", "object", "math"],
         "refine" => &["synth", "scene", "hand", "object", "math"],
-        "generate" => &["refine", "synth", "ik", "scene", "hand", "object", "math"],
-        "rl" => &["sim", "scene", "hand", "object", "math"],
+        "generate" => &[
+            "refine", "synth", "ik", "scene", "hand", "object", "math", "nn",
+        ],
+        "rl" => &["sim", "scene", "hand", "object", "math", "nn"],
         "viz" => &["sim", "scene", "hand", "object", "math"],
         "synthetic" => &["math", "pipeline", "store"],
         "stages" => &[
@@ -103,6 +105,7 @@ fn allowed(module: &str) -> &'static [&'static str] {
             "object",
             "math",
             "text",
+            "nn",
             "synthetic",
             "bench",
             "cli",

@@ -16,6 +16,7 @@ mod incremental;
 mod layers;
 mod metrics;
 mod objects;
+mod policy;
 mod readme;
 mod refine;
 mod rl;

@@ -12,6 +12,8 @@ fn config(seed: u64) -> PpoConfig {
     PpoConfig {
         horizon: 40,
         lr: 3e-3,
+        init_log_std: -0.5,
+        scale_rewards: false,
         seed,
         ..PpoConfig::default()
     }
@@ -266,4 +268,93 @@ fn a_scripted_lift_earns_more_than_a_hand_that_grasps_air() {
     assert!(ok, "the scripted baseline lifts this grasp");
     assert!(!air_ok);
     assert!(lift > air + 5.0, "{lift} vs {air}");
+}
+
+// ---------------------------------------------------------------------------------------
+// The learned controller in the rollout stage.
+
+use std::collections::BTreeMap;
+
+use multigrasp::rl::{ActorCritic, ObsNorm, Policy, PolicyConfig, policy_attempt};
+use multigrasp::sim::{LiftPolicy, Outcome as RolloutOutcome, Plan, Protocol, rollout_grasp};
+
+struct Learned(Policy);
+
+impl LiftPolicy for Learned {
+    fn attempt(
+        &self,
+        world: &Arc<World>,
+        plan: &Plan,
+        protocol: &Protocol,
+        bodies: &[multigrasp::scene::PlacedBody],
+    ) -> RolloutOutcome {
+        policy_attempt(world, plan, protocol, bodies, &self.0)
+    }
+}
+
+/// A policy of the real network's shapes whose action is always zero (the mean layer's
+/// weights and biases zeroed), or a constant `bias` on every action value.
+fn constant_policy(dofs: usize, bias: f32) -> Policy {
+    let (obs, act) = (multigrasp::rl::lift::obs_len(dofs), 6 + dofs);
+    let cfg = PpoConfig::default();
+    let device = burn::tensor::Device::flex();
+    let net = ActorCritic::new(obs, act, &cfg, &device);
+    let mut tensors = BTreeMap::new();
+    for (name, shape, mut values) in multigrasp::nn::parameters(&net) {
+        if name == "mean.weight" {
+            values.iter_mut().for_each(|v| *v = 0.0);
+        }
+        if name == "mean.bias" {
+            values.iter_mut().for_each(|v| *v = bias);
+        }
+        tensors.insert(name, (shape, values));
+    }
+    let config = PolicyConfig {
+        layout: multigrasp::rl::LAYOUT.into(),
+        hand: "shadow".into(),
+        hand_hash: String::new(),
+        dofs,
+        obs_len: obs,
+        act_len: act,
+        lift: LiftConfig::default(),
+        ppo: cfg,
+        obs_norm: ObsNorm::new(obs),
+        return_norm: ObsNorm::new(1),
+        iteration: 0,
+        env_steps: 0,
+    };
+    Policy::new(config, &tensors).unwrap()
+}
+
+#[test]
+fn a_zero_action_policy_is_the_scripted_rollout_and_a_constant_one_is_not() {
+    let (scene, state) = cylinder_grasp();
+    let p = RolloutParams::default();
+    let syn = SynthParams::default().hand_setup().unwrap();
+    let exec = p.execution_hand(&syn.model).unwrap();
+    let seeds = [11u64, 12, 13];
+    let scripted = rollout_grasp(&exec, &syn, scene, state, &p, &seeds, None);
+    let zero = Learned(constant_policy(exec.dofs.len(), 0.0));
+    let learned = rollout_grasp(&exec, &syn, scene, state, &p, &seeds, Some(&zero));
+    for ((s, a), (_, b)) in scripted.iter().zip(&learned) {
+        eprintln!(
+            "seed {s}: scripted {} {:?}, zero policy {} {:?}",
+            a.success, a.lifts, b.success, b.lifts
+        );
+        assert_eq!(a.success, b.success, "seed {s}");
+        assert_eq!(a.failure, b.failure, "seed {s}");
+        for (x, y) in a.lifts.iter().zip(&b.lifts) {
+            assert!((x - y).abs() < 1e-9, "seed {s}: lift {x} vs {y}");
+        }
+        assert_eq!(a.steps, b.steps, "the same number of MuJoCo steps");
+    }
+    assert!(scripted.iter().any(|(_, o)| o.success), "the grasp lifts");
+    // Fingers opened as far as the residuals go (all joint offsets -1): nothing is held.
+    let open = Learned(constant_policy(exec.dofs.len(), -1.0));
+    let opened = rollout_grasp(&exec, &syn, scene, state, &p, &seeds, Some(&open));
+    assert!(
+        opened.iter().all(|(_, o)| !o.success),
+        "{:?}",
+        opened.iter().map(|(_, o)| &o.detail).collect::<Vec<_>>()
+    );
 }

@@ -1,0 +1,266 @@
+//! Stage kind `train_policy` and the learned controller of `rollout`: the same seed and
+//! thread count give the same policy table; the policy drives rollouts that the report
+//! lists as their own controller; a policy of another hand or observation layout is
+//! refused naming the mismatch; a killed training resumes from its checkpoint.
+
+use std::path::Path;
+
+use arrow::array::RecordBatch;
+use multigrasp::pipeline::RunOptions;
+use multigrasp::rl::{LAYOUT, read_policy};
+use multigrasp::store::{Dataset, read_parquet_files};
+
+use crate::common::{
+    Scratch, cli, header, load, query_count, run_in_process, stderr, stdout, tree_digest,
+    write_pipeline,
+};
+
+/// Grasps of one cube+cylinder placement (4 short proposals), a tiny policy trained on
+/// them, and the policy's rollouts (`rollout` = the rollout stage's params).
+fn pipeline(ds: &Path, train: &str, rollout: &str) -> String {
+    format!(
+        "{}[[stage]]\nid = \"objects\"\nkind = \"objects\"\nparams = {{ names = [\"cube\", \"cylinder\"] }}\n\n\
+         [[stage]]\nid = \"placements\"\nkind = \"placements\"\ninputs = {{ objects = \"objects\" }}\n\
+         params = {{ combos = [[\"cube\", \"cylinder\"]], per_combo = 1 }}\n\n\
+         [[stage]]\nid = \"synth\"\nkind = \"synthesize\"\ninputs = {{ placements = \"placements\", objects = \"objects\" }}\n\
+         params = {{ proposals = 4, steps = 400, mala_steps = 300 }}\n\n\
+         [[stage]]\nid = \"policy\"\nkind = \"train_policy\"\n\
+         inputs = {{ grasps = \"synth\", placements = \"placements\", objects = \"objects\" }}\n\
+         params = {{ splits = [\"train\", \"test_placement\", \"test_combination\", \"test_geometry\"], \
+         variants = 1, envs = 4, checkpoint_every = 1, {train} }}\n\n\
+         [[stage]]\nid = \"policy_rollouts\"\nkind = \"rollout\"\n\
+         inputs = {{ grasps = \"synth\", placements = \"placements\", objects = \"objects\", policy = \"policy\" }}\n\
+         params = {{ attempts = 2, {rollout} }}\n\n\
+         [[stage]]\nid = \"metrics\"\nkind = \"metrics\"\ninputs = {{ grasps = \"synth\", placements = \"placements\", objects = \"objects\" }}\n",
+        header("pol", ds, 3)
+    )
+}
+
+fn read(ds: &Path, table: &str) -> Vec<RecordBatch> {
+    let d = Dataset::open(ds).unwrap();
+    let snap = d.latest().unwrap();
+    let t = &snap.tables[table];
+    let files: Vec<_> = t.files.iter().map(|f| (ds.join(&f.path), f.rows)).collect();
+    read_parquet_files(&files, None).unwrap()
+}
+
+fn hashes(ds: &Path, table: &str) -> Vec<String> {
+    let d = Dataset::open(ds).unwrap();
+    let snap = d.latest().unwrap();
+    snap.tables[table]
+        .files
+        .iter()
+        .map(|f| f.blake3.clone())
+        .collect()
+}
+
+#[test]
+fn the_same_seed_gives_the_same_policy_table_and_the_policy_drives_rollouts() {
+    let s = Scratch::new("policy_stage");
+    let mut tables = Vec::new();
+    for k in 0..2 {
+        let ds = s.join(&format!("ds{k}"));
+        let file = write_pipeline(
+            &s.path,
+            &format!("p{k}"),
+            &pipeline(
+                &ds,
+                "iterations = 3",
+                "controller = \"policy\", max_grasps = 2",
+            ),
+        );
+        run_in_process(
+            &load(&file, &multigrasp::stages::builtin()),
+            &RunOptions {
+                jobs: Some(2),
+                ..Default::default()
+            },
+        );
+        let d = Dataset::open(&ds).unwrap();
+        assert_eq!(
+            query_count(&d, "SELECT count(*) AS n FROM policy_log"),
+            3,
+            "one log row per iteration"
+        );
+        assert_eq!(
+            query_count(&d, "SELECT max(env_steps) AS n FROM policy_log"),
+            3 * 4 * 16,
+            "iterations x environments x horizon"
+        );
+        assert_eq!(
+            query_count(
+                &d,
+                "SELECT count(*) AS n FROM rollouts WHERE controller = 'policy'"
+            ),
+            4,
+            "2 grasps x 2 attempts, all with the policy"
+        );
+        tables.push((hashes(&ds, "policy"), hashes(&ds, "policy_log")));
+        // The table reads back: the hand, its layout, the iterations.
+        let (cfg, tensors) = read_policy(&read(&ds, "policy"), "policy").unwrap();
+        assert_eq!(cfg.iteration, 3);
+        assert_eq!(cfg.layout, LAYOUT);
+        assert_eq!(cfg.hand, "shadow_hand_right");
+        assert!(tensors.contains_key("actor1.weight") && tensors.contains_key("log_std"));
+    }
+    assert_eq!(tables[0].0, tables[1].0, "the same policy table");
+
+    // The report gives the policy its own row (next to nothing scripted here).
+    let ds = s.join("ds0");
+    let out = cli(&s.path, &["report", ds.to_str().unwrap(), "--all"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let text = stdout(&out);
+    let row = text
+        .lines()
+        .find(|l| l.contains(" policy ") && l.contains("rollouts"))
+        .unwrap_or_else(|| panic!("{text}"));
+    let cols: Vec<&str> = row.split_whitespace().collect();
+    assert_eq!(&cols[4..6], ["2", "4"], "{row}");
+}
+
+#[test]
+fn a_policy_for_another_hand_or_observation_layout_is_refused() {
+    let s = Scratch::new("policy_refused");
+    let ds = s.join("ds");
+    let file = write_pipeline(
+        &s.path,
+        "p",
+        &pipeline(
+            &ds,
+            "iterations = 1",
+            "controller = \"policy\", max_grasps = 1",
+        ),
+    );
+    let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let (cfg, _) = read_policy(&read(&ds, "policy"), "policy").unwrap();
+    let dofs = cfg.dofs;
+    // The table's own hand hash fits; another hash or another layout does not.
+    cfg.check_fits("policy", &cfg.hand, &cfg.hand_hash, dofs)
+        .unwrap();
+    let e = cfg
+        .check_fits("policy", "my_hand", "0123abcd", dofs)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("policy table policy") && e.contains("my_hand") && e.contains(&cfg.hand_hash),
+        "{e}"
+    );
+    let e = cfg
+        .check_fits("policy", &cfg.hand, &cfg.hand_hash, dofs + 2)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("observes") && e.contains(&cfg.obs_len.to_string()),
+        "{e}"
+    );
+    let mut other = cfg.clone();
+    other.layout = "lift-v0".into();
+    let e = other
+        .check_fits("policy", &cfg.hand, &cfg.hand_hash, dofs)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("lift-v0"), "{e}");
+
+    // A rollout asked for the policy without the input: refused, naming what is missing;
+    // the dataset keeps what it had.
+    let before = tree_digest(&ds);
+    let text = pipeline(
+        &ds,
+        "iterations = 1",
+        "controller = \"policy\", max_grasps = 1",
+    )
+    .replace(", policy = \"policy\" }", " }");
+    let file = write_pipeline(&s.path, "p2", &text);
+    let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+    assert_ne!(out.status.code(), Some(0));
+    let err = stderr(&out);
+    assert!(err.contains("needs a policy input"), "{err}");
+    let after = tree_digest(&ds);
+    let committed = |t: &std::collections::BTreeMap<String, String>| {
+        t.iter()
+            .filter(|(k, _)| !k.contains("_meta/runs") && !k.contains("_staging"))
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(
+        committed(&before).len(),
+        committed(&after).len(),
+        "nothing committed or lost"
+    );
+}
+
+/// The first file named `name` under `dir`.
+fn find(dir: &Path, name: &str) -> Option<std::path::PathBuf> {
+    for e in std::fs::read_dir(dir).ok()?.flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            if let Some(f) = find(&p, name) {
+                return Some(f);
+            }
+        } else if p.file_name().is_some_and(|n| n == name) {
+            return Some(p);
+        }
+    }
+    None
+}
+
+#[test]
+fn a_killed_training_resumes_from_its_checkpoint() {
+    use std::process::{Command, Stdio};
+    use std::time::{Duration, Instant};
+    let s = Scratch::new("policy_resume");
+    let ds = s.join("ds");
+    let text = pipeline(
+        &ds,
+        "iterations = 40, envs = 32",
+        "controller = \"policy\", max_grasps = 1",
+    )
+    .replace("envs = 4, checkpoint_every = 1, ", "checkpoint_every = 4, ");
+    let file = write_pipeline(&s.path, "p", &text);
+    let mut child = Command::new(crate::common::bin())
+        .args(["run", file.to_str().unwrap()])
+        .current_dir(&s.path)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let started = Instant::now();
+    loop {
+        if find(&ds, "checkpoint.json").is_some() {
+            break;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(300),
+            "no checkpoint written"
+        );
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the run ended before a checkpoint"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let err = stderr(&out);
+    let at: i64 = err
+        .split("resumed from the checkpoint of iteration ")
+        .nth(1)
+        .and_then(|t| t.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no resume message: {err}"));
+    assert!(at >= 4 && at % 4 == 0 && at < 40, "{at}");
+    let d = Dataset::open(&ds).unwrap();
+    // The log is whole: one row per iteration, from the first run up to the checkpoint.
+    assert_eq!(query_count(&d, "SELECT count(*) AS n FROM policy_log"), 40);
+    assert_eq!(
+        query_count(&d, "SELECT count(DISTINCT iteration) AS n FROM policy_log"),
+        40
+    );
+    assert_eq!(
+        query_count(&d, "SELECT max(env_steps) AS n FROM policy_log"),
+        40 * 32 * 16
+    );
+}
