@@ -237,17 +237,8 @@ pub(crate) fn rollout_outcomes(
     snap: &Snapshot,
 ) -> anyhow::Result<BTreeMap<String, Outcomes>> {
     let mut by_origin: BTreeMap<String, Outcomes> = BTreeMap::new();
-    for t in snap.tables.values().filter(|t| t.schema == "rollouts") {
-        let Some(input) = snap
-            .stages
-            .get(&t.stage)
-            .and_then(|rec| rec.inputs.get("grasps"))
-        else {
-            continue;
-        };
-        let rollouts = by_origin
-            .entry(grasps_origin(snap, &input.table))
-            .or_default();
+    for (_, t, origin) in rollout_tables(snap) {
+        let rollouts = by_origin.entry(origin).or_default();
         for b in read_table(ds, t)? {
             let ids = column_of::<UInt64Array>(&b, "grasp_id");
             let ok = column_of::<BooleanArray>(&b, "success");
@@ -265,6 +256,19 @@ pub(crate) fn rollout_outcomes(
         }
     }
     Ok(by_origin)
+}
+
+/// Every rollouts table of a snapshot (folder, entry) with the origin of the grasps it
+/// rolled out (see [`grasps_origin`]).
+fn rollout_tables(snap: &Snapshot) -> Vec<(&String, &TableEntry, String)> {
+    snap.tables
+        .iter()
+        .filter(|(_, t)| t.schema == "rollouts")
+        .filter_map(|(dir, t)| {
+            let input = snap.stages.get(&t.stage)?.inputs.get("grasps")?;
+            Some((dir, t, grasps_origin(snap, &input.table)))
+        })
+        .collect()
 }
 
 /// The columns of the controllers table.
@@ -285,15 +289,7 @@ pub(crate) fn controller_rows(ds: &Dataset, snap: &Snapshot) -> anyhow::Result<V
     // (origin, split, controller, table) -> (grasp ids, attempts, successes)
     type Key = (String, String, String, String);
     let mut acc: BTreeMap<Key, (std::collections::BTreeSet<u64>, usize, usize)> = BTreeMap::new();
-    for (dir, t) in snap.tables.iter().filter(|(_, t)| t.schema == "rollouts") {
-        let Some(input) = snap
-            .stages
-            .get(&t.stage)
-            .and_then(|rec| rec.inputs.get("grasps"))
-        else {
-            continue;
-        };
-        let origin = grasps_origin(snap, &input.table);
+    for (dir, t, origin) in rollout_tables(snap) {
         for b in read_table(ds, t)? {
             let ids = column_of::<UInt64Array>(&b, "grasp_id");
             let ok = column_of::<BooleanArray>(&b, "success");

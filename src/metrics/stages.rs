@@ -167,11 +167,7 @@ impl Stage for MetricsStage {
         let input = ctx.input("grasps")?;
         let table = input.table.clone();
         let source = p.source.clone().unwrap_or_else(|| table.clone());
-        let range = ctx
-            .shard
-            .rows
-            .clone()
-            .unwrap_or_else(|| ctx.shard.split(input.rows));
+        let range = ctx.shard.rows_of(input.rows);
         let batches = input.read_rows(range)?;
         let scenes = grasp_scenes(&batches, &placements, &objects, p.object_points)?;
         let threshold = p.contact_threshold_mm / 1000.0;

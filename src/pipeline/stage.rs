@@ -531,6 +531,12 @@ impl ShardInfo {
         let i = u64::from(self.index);
         (total * i / n)..(total * (i + 1) / n)
     }
+
+    /// The rows of an input of `total` rows this shard works on: the rows it was given
+    /// when sharded `over` that input, else its even part of them.
+    pub fn rows_of(&self, total: u64) -> Range<u64> {
+        self.rows.clone().unwrap_or_else(|| self.split(total))
+    }
 }
 
 /// A committed table connected to an input slot.

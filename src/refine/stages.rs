@@ -283,11 +283,7 @@ fn derive(
     let hand = HandSetup::shared(&hp.hand, hp.pen_points, hp.contacts_per_link)?;
     let input = ctx.input("grasps")?;
     let table = input.table.clone();
-    let range = ctx
-        .shard
-        .rows
-        .clone()
-        .unwrap_or_else(|| ctx.shard.split(input.rows));
+    let range = ctx.shard.rows_of(input.rows);
     let batches: Vec<RecordBatch> = input
         .read_rows(range)?
         .into_iter()

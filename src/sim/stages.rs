@@ -455,11 +455,7 @@ pub fn rollout_inputs(
         load_object_defs(ctx, "objects")?.into_iter().collect();
     let placements = load_placements(ctx, "placements")?;
     let input = ctx.input("grasps")?;
-    let range = ctx
-        .shard
-        .rows
-        .clone()
-        .unwrap_or_else(|| ctx.shard.split(input.rows));
+    let range = ctx.shard.rows_of(input.rows);
     // The grasps to roll out: (grasp id, placement id, state).
     let mut grasps: Vec<(u64, u64, Vec<f64>)> = Vec::new();
     for b in input.read_rows(range)? {

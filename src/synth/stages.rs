@@ -259,11 +259,7 @@ fn placements_in(ctx: &ShardContext<'_>, p: &SynthParams) -> Result<Vec<Placemen
             consequence: "nothing to synthesize",
         });
     }
-    let range = ctx
-        .shard
-        .rows
-        .clone()
-        .unwrap_or_else(|| ctx.shard.split(input.rows));
+    let range = ctx.shard.rows_of(input.rows);
     let mut out = Vec::new();
     for b in input.read_rows(range)? {
         out.extend(decode_placements(&b)?.into_iter().filter(|pl| {
@@ -637,11 +633,7 @@ impl Stage for FilterStage {
 
     fn run_shard(&self, p: &Thresholds, ctx: &mut ShardContext<'_>) -> Result<(), StageError> {
         let input = ctx.input("grasps")?;
-        let range = ctx
-            .shard
-            .rows
-            .clone()
-            .unwrap_or_else(|| ctx.shard.split(input.rows));
+        let range = ctx.shard.rows_of(input.rows);
         let schema = SchemaSet::builtin()
             .get("filtered_grasps")
             .expect("shipped schema")

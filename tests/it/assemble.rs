@@ -6,7 +6,7 @@ use std::path::Path;
 
 use arrow::array::{Array, FixedSizeListArray, Float32Array, RecordBatch, UInt64Array};
 use multigrasp::generate::{Candidate, keypoint_stats, select};
-use multigrasp::store::{Dataset, read_parquet_files};
+use multigrasp::store::Dataset;
 
 use crate::common::*;
 
@@ -58,14 +58,6 @@ fn near_duplicates_go_and_combinations_are_capped_round_robin() {
     assert!(st.std.iter().all(|s| *s > 0.0));
 }
 
-fn read(ds: &Path, table: &str) -> Vec<RecordBatch> {
-    let d = Dataset::open(ds).unwrap();
-    let snap = d.latest().unwrap();
-    let t = &snap.tables[table];
-    let files: Vec<_> = t.files.iter().map(|f| (ds.join(&f.path), f.rows)).collect();
-    read_parquet_files(&files, None).unwrap()
-}
-
 fn floats(b: &RecordBatch, name: &str) -> (Vec<f32>, usize) {
     let a = b
         .column_by_name(name)
@@ -80,7 +72,7 @@ fn floats(b: &RecordBatch, name: &str) -> (Vec<f32>, usize) {
 /// (grasp id, keypoints) of every row of a table.
 fn keypoints_by_id(ds: &Path, table: &str) -> Vec<(u64, Vec<f32>)> {
     let mut out = Vec::new();
-    for b in read(ds, table) {
+    for b in read_table(ds, table) {
         let ids = b
             .column_by_name("grasp_id")
             .unwrap()
@@ -152,7 +144,7 @@ fn the_trainset_tables_agree_with_their_inputs() {
         }
     }
     let rows = trainset.len();
-    let stats = read(&ds, "keypoint_stats");
+    let stats = read_table(&ds, "keypoint_stats");
     let (mean, _) = floats(&stats[0], "mean");
     for c in 0..93 {
         assert!(
@@ -166,7 +158,7 @@ fn the_trainset_tables_agree_with_their_inputs() {
         query_count(&d, "SELECT count(*) AS n FROM trainset_points"),
         4
     );
-    for b in read(&ds, "trainset_points") {
+    for b in read_table(&ds, "trainset_points") {
         let (p, n) = floats(&b, "points");
         let (nr, _) = floats(&b, "normals");
         assert_eq!(n, 64 * 3);

@@ -10,6 +10,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use multigrasp::object::{CompileOptions, ObjectModel, default_objects, place};
 use multigrasp::pipeline::{self, Collect, Event, Pipeline, Registry, RunOptions, RunSummary};
 use multigrasp::scene::Scene;
+use multigrasp::store::{Dataset, read_parquet_files};
 
 /// A scratch directory removed on drop.
 pub struct Scratch {
@@ -38,6 +39,26 @@ impl Drop for Scratch {
     fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.path);
     }
+}
+
+/// The rows of a table of the dataset's latest snapshot, read back from its Parquet files.
+pub fn read_table(ds: &Path, table: &str) -> Vec<arrow::array::RecordBatch> {
+    let d = Dataset::open(ds).unwrap();
+    let snap = d.latest().unwrap();
+    let t = &snap.tables[table];
+    let files: Vec<_> = t.files.iter().map(|f| (ds.join(&f.path), f.rows)).collect();
+    read_parquet_files(&files, None).unwrap()
+}
+
+/// The BLAKE3 hashes of a table's files in the dataset's latest snapshot.
+pub fn table_hashes(ds: &Path, table: &str) -> Vec<String> {
+    let d = Dataset::open(ds).unwrap();
+    let snap = d.latest().unwrap();
+    snap.tables[table]
+        .files
+        .iter()
+        .map(|f| f.blake3.clone())
+        .collect()
 }
 
 /// The `multigrasp` binary built with these tests.

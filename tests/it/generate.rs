@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use arrow::array::{Array, RecordBatch};
+use arrow::array::Array;
 use multigrasp::generate::{
     Condition, Diffusion, Example, Generator, LoadError, ModelConfig, NetConfig, Normalisation,
     SampleOptions, Schedule, TrainError, TrainOptions, TrainSet, Trainer, condition, parameters,
@@ -17,7 +17,7 @@ use multigrasp::generate::{
 };
 use multigrasp::hand::{HandModel, PointSet, matrix_to_rot6d};
 use multigrasp::math::Rng;
-use multigrasp::store::{Dataset, read_parquet_files};
+use multigrasp::store::Dataset;
 use nalgebra::UnitQuaternion;
 
 use crate::common::*;
@@ -467,24 +467,6 @@ fn pipeline(ds: &Path, train: &str, generate: &str) -> String {
     )
 }
 
-fn read(ds: &Path, table: &str) -> Vec<RecordBatch> {
-    let d = Dataset::open(ds).unwrap();
-    let snap = d.latest().unwrap();
-    let t = &snap.tables[table];
-    let files: Vec<_> = t.files.iter().map(|f| (ds.join(&f.path), f.rows)).collect();
-    read_parquet_files(&files, None).unwrap()
-}
-
-fn table_hashes(ds: &Path, table: &str) -> Vec<String> {
-    let d = Dataset::open(ds).unwrap();
-    let snap = d.latest().unwrap();
-    snap.tables[table]
-        .files
-        .iter()
-        .map(|f| f.blake3.clone())
-        .collect()
-}
-
 fn ran(stderr_text: &str) -> Vec<String> {
     stderr_text
         .lines()
@@ -520,12 +502,12 @@ fn the_stages_train_generate_and_recompute_only_what_changed() {
     );
     assert_eq!(query_count(&d, "SELECT count(*) AS n FROM metrics"), 6);
     // The model table reads back into the configured model.
-    let (cfg, step, tensors) = read_model_table(&read(&ds, "model"), "model").unwrap();
+    let (cfg, step, tensors) = read_model_table(&read_table(&ds, "model"), "model").unwrap();
     assert_eq!(step, 20);
     let g = Generator::load(cfg, &tensors).unwrap();
     assert_eq!(parameters(&g.model).len(), tensors.len());
     // A dropped chunk (the second of a tensor): refused naming the tensor.
-    let batches = read(&ds, "model");
+    let batches = read_table(&ds, "model");
     let b = &batches[0];
     let chunks = b
         .column_by_name("chunk")
@@ -600,8 +582,8 @@ fn the_stages_train_generate_and_recompute_only_what_changed() {
     );
     let out = cli(&s.path, &["run", file2.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
-    let (_, _, a) = read_model_table(&read(&ds, "model"), "model").unwrap();
-    let (_, _, b) = read_model_table(&read(&ds2, "model"), "model").unwrap();
+    let (_, _, a) = read_model_table(&read_table(&ds, "model"), "model").unwrap();
+    let (_, _, b) = read_model_table(&read_table(&ds2, "model"), "model").unwrap();
     assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
     for (name, (_, va)) in &a {
         let vb = &b[name].1;

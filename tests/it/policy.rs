@@ -5,14 +5,13 @@
 
 use std::path::Path;
 
-use arrow::array::RecordBatch;
 use multigrasp::pipeline::RunOptions;
 use multigrasp::rl::{LAYOUT, read_policy};
-use multigrasp::store::{Dataset, read_parquet_files};
+use multigrasp::store::Dataset;
 
 use crate::common::{
-    Scratch, cli, header, load, query_count, run_in_process, stderr, stdout, tree_digest,
-    write_pipeline,
+    Scratch, cli, header, load, query_count, read_table, run_in_process, stderr, stdout,
+    table_hashes, tree_digest, write_pipeline,
 };
 
 /// Grasps of one cube+cylinder placement (4 short proposals), a tiny policy trained on
@@ -34,24 +33,6 @@ fn pipeline(ds: &Path, train: &str, rollout: &str) -> String {
          [[stage]]\nid = \"metrics\"\nkind = \"metrics\"\ninputs = {{ grasps = \"synth\", placements = \"placements\", objects = \"objects\" }}\n",
         header("pol", ds, 3)
     )
-}
-
-fn read(ds: &Path, table: &str) -> Vec<RecordBatch> {
-    let d = Dataset::open(ds).unwrap();
-    let snap = d.latest().unwrap();
-    let t = &snap.tables[table];
-    let files: Vec<_> = t.files.iter().map(|f| (ds.join(&f.path), f.rows)).collect();
-    read_parquet_files(&files, None).unwrap()
-}
-
-fn hashes(ds: &Path, table: &str) -> Vec<String> {
-    let d = Dataset::open(ds).unwrap();
-    let snap = d.latest().unwrap();
-    snap.tables[table]
-        .files
-        .iter()
-        .map(|f| f.blake3.clone())
-        .collect()
 }
 
 #[test]
@@ -95,9 +76,9 @@ fn the_same_seed_gives_the_same_policy_table_and_the_policy_drives_rollouts() {
             4,
             "2 grasps x 2 attempts, all with the policy"
         );
-        tables.push((hashes(&ds, "policy"), hashes(&ds, "policy_log")));
+        tables.push((table_hashes(&ds, "policy"), table_hashes(&ds, "policy_log")));
         // The table reads back: the hand, its layout, the iterations.
-        let (cfg, tensors) = read_policy(&read(&ds, "policy"), "policy").unwrap();
+        let (cfg, tensors) = read_policy(&read_table(&ds, "policy"), "policy").unwrap();
         assert_eq!(cfg.iteration, 3);
         assert_eq!(cfg.layout, LAYOUT);
         assert_eq!(cfg.hand, "shadow_hand_right");
@@ -133,7 +114,7 @@ fn a_policy_for_another_hand_or_observation_layout_is_refused() {
     );
     let out = cli(&s.path, &["run", file.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
-    let (cfg, _) = read_policy(&read(&ds, "policy"), "policy").unwrap();
+    let (cfg, _) = read_policy(&read_table(&ds, "policy"), "policy").unwrap();
     let dofs = cfg.dofs;
     // The table's own hand hash fits; another hash or another layout does not.
     cfg.check_fits("policy", &cfg.hand, &cfg.hand_hash, dofs)
