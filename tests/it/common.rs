@@ -61,6 +61,21 @@ pub fn table_hashes(ds: &Path, table: &str) -> Vec<String> {
         .collect()
 }
 
+/// The first file named `name` under `dir`, at any depth.
+pub fn find_file(dir: &Path, name: &str) -> Option<PathBuf> {
+    for e in std::fs::read_dir(dir).ok()?.flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            if let Some(f) = find_file(&p, name) {
+                return Some(f);
+            }
+        } else if p.file_name().is_some_and(|n| n == name) {
+            return Some(p);
+        }
+    }
+    None
+}
+
 /// The `multigrasp` binary built with these tests.
 pub fn bin() -> &'static str {
     env!("CARGO_BIN_EXE_multigrasp")

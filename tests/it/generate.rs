@@ -5,7 +5,7 @@
 //! batch, and the stages: staleness, determinism, resuming an interrupted training.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
@@ -635,21 +635,6 @@ fn bad_generator_input_is_refused() {
     assert!(!d.latest().unwrap().tables.contains_key("model"));
 }
 
-/// A file named `name` under `dir`, at any depth.
-fn find(dir: &Path, name: &str) -> Option<PathBuf> {
-    for e in std::fs::read_dir(dir).ok()?.flatten() {
-        let p = e.path();
-        if p.is_dir() {
-            if let Some(f) = find(&p, name) {
-                return Some(f);
-            }
-        } else if p.file_name().is_some_and(|n| n == name) {
-            return Some(p);
-        }
-    }
-    None
-}
-
 #[test]
 fn an_interrupted_training_resumes_from_its_checkpoint() {
     let s = Scratch::new("generate_resume");
@@ -672,7 +657,7 @@ fn an_interrupted_training_resumes_from_its_checkpoint() {
         .unwrap();
     let started = Instant::now();
     let ckpt = loop {
-        if let Some(f) = find(&ds, "checkpoint.parquet") {
+        if let Some(f) = find_file(&ds, "checkpoint.parquet") {
             break f;
         }
         assert!(

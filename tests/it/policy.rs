@@ -10,7 +10,7 @@ use multigrasp::rl::{LAYOUT, read_policy};
 use multigrasp::store::Dataset;
 
 use crate::common::{
-    Scratch, cli, header, load, query_count, read_table, run_in_process, stderr, stdout,
+    Scratch, cli, find_file, header, load, query_count, read_table, run_in_process, stderr, stdout,
     table_hashes, tree_digest, write_pipeline,
 };
 
@@ -171,21 +171,6 @@ fn a_policy_for_another_hand_or_observation_layout_is_refused() {
     );
 }
 
-/// The first file named `name` under `dir`.
-fn find(dir: &Path, name: &str) -> Option<std::path::PathBuf> {
-    for e in std::fs::read_dir(dir).ok()?.flatten() {
-        let p = e.path();
-        if p.is_dir() {
-            if let Some(f) = find(&p, name) {
-                return Some(f);
-            }
-        } else if p.file_name().is_some_and(|n| n == name) {
-            return Some(p);
-        }
-    }
-    None
-}
-
 #[test]
 fn a_killed_training_resumes_from_its_checkpoint() {
     use std::process::{Command, Stdio};
@@ -208,7 +193,7 @@ fn a_killed_training_resumes_from_its_checkpoint() {
         .unwrap();
     let started = Instant::now();
     loop {
-        if find(&ds, "checkpoint.json").is_some() {
+        if find_file(&ds, "checkpoint.json").is_some() {
             break;
         }
         assert!(
