@@ -67,7 +67,8 @@ fn read_table(ds: &Dataset, t: &TableEntry) -> anyhow::Result<Vec<RecordBatch>> 
 pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
     let ds = Dataset::open(&a.dataset)?;
     let snap = ds.latest()?;
-    let table = table_one(&ds, &snap, a.all)?;
+    let rollouts = read_rollouts(&ds, &snap)?;
+    let table = table_one(&ds, &snap, a.all, &rollouts.scripted)?;
     let mut out = std::io::stdout().lock();
     writeln!(
         out,
@@ -91,7 +92,7 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
         writeln!(out, "{UNJUDGED_NOTE}")?;
     }
     writeln!(out, "{TABLE_ONE_NOTE}")?;
-    let controllers = controller_rows(&ds, &snap)?;
+    let controllers = &rollouts.controllers;
     if !controllers.is_empty() {
         writeln!(out, "\nrollouts by controller")?;
         let line = |c: &[String]| {
@@ -102,13 +103,14 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
         };
         let header: Vec<String> = CONTROLLER_COLUMNS.iter().map(|c| c.to_string()).collect();
         writeln!(out, "{}", line(&header))?;
-        for row in &controllers {
+        for row in controllers {
             writeln!(out, "{}", line(row))?;
         }
         writeln!(out, "{CONTROLLER_NOTE}")?;
     }
     if let Some(dir) = &a.html {
-        let index = super::report_html::write_report(&ds, &snap, &a.dataset, &table, dir)?;
+        let index =
+            super::report_html::write_report(&ds, &snap, &a.dataset, &table, controllers, dir)?;
         writeln!(out, "wrote {}", index.display())?;
     }
     Ok(ExitCode::SUCCESS)
@@ -149,8 +151,14 @@ pub(crate) struct TableOne {
     pub tables: Vec<String>,
 }
 
-/// Computes Table I over every metrics table of `snap`.
-pub(crate) fn table_one(ds: &Dataset, snap: &Snapshot, all: bool) -> anyhow::Result<TableOne> {
+/// Computes Table I over every metrics table of `snap`, its success column from the
+/// scripted rollouts of [`Rollouts::scripted`].
+pub(crate) fn table_one(
+    ds: &Dataset,
+    snap: &Snapshot,
+    all: bool,
+    rollouts: &BTreeMap<String, Outcomes>,
+) -> anyhow::Result<TableOne> {
     let metric_tables: Vec<(&String, &TableEntry)> = snap
         .tables
         .iter()
@@ -165,7 +173,6 @@ pub(crate) fn table_one(ds: &Dataset, snap: &Snapshot, all: bool) -> anyhow::Res
         .into());
     }
     ds.check_files_quick(metric_tables.iter().map(|(_, t)| *t))?;
-    let rollouts = rollout_outcomes(ds, snap)?;
     let no_rollouts = BTreeMap::new();
     let mut table = TableOne {
         rows: Vec::new(),
@@ -229,90 +236,64 @@ pub(crate) fn grasps_origin(snap: &Snapshot, table: &str) -> String {
 /// Rollout attempts and successes by grasp id.
 pub(crate) type Outcomes = BTreeMap<u64, (usize, usize)>;
 
-/// The outcomes of the scripted baseline's rollouts (each rollouts table read once),
-/// grouped by the origin of the grasps rolled out (see [`grasps_origin`]); Table I's success
-/// column. Other controllers get rows of their own ([`controller_rows`]).
-pub(crate) fn rollout_outcomes(
-    ds: &Dataset,
-    snap: &Snapshot,
-) -> anyhow::Result<BTreeMap<String, Outcomes>> {
-    let mut by_origin: BTreeMap<String, Outcomes> = BTreeMap::new();
-    for (_, t, origin) in rollout_tables(snap) {
-        let rollouts = by_origin.entry(origin).or_default();
+/// What the report shows of a snapshot's rollouts, from one read of each rollouts table.
+pub(crate) struct Rollouts {
+    /// The scripted baseline's outcomes, grouped by the origin of the grasps rolled out
+    /// (see [`grasps_origin`]): Table I's success column.
+    pub scripted: BTreeMap<String, Outcomes>,
+    /// The controllers table: one row of [`CONTROLLER_COLUMNS`] per (grasps origin, split,
+    /// controller, rollouts table), so that a learned controller and the scripted baseline on
+    /// the same grasps stand side by side.
+    pub controllers: Vec<[String; 7]>,
+}
+
+/// Reads every rollouts table of `snap` once into [`Rollouts`].
+pub(crate) fn read_rollouts(ds: &Dataset, snap: &Snapshot) -> anyhow::Result<Rollouts> {
+    let mut scripted: BTreeMap<String, Outcomes> = BTreeMap::new();
+    // (origin, split, controller, table) -> (grasp ids, attempts, successes)
+    type Key = (String, String, String, String);
+    let mut acc: BTreeMap<Key, (std::collections::BTreeSet<u64>, usize, usize)> = BTreeMap::new();
+    for (dir, t) in snap.tables.iter().filter(|(_, t)| t.schema == "rollouts") {
+        let Some(input) = snap
+            .stages
+            .get(&t.stage)
+            .and_then(|rec| rec.inputs.get("grasps"))
+        else {
+            continue;
+        };
+        let origin = grasps_origin(snap, &input.table);
+        let outcomes = scripted.entry(origin.clone()).or_default();
         for b in read_table(ds, t)? {
-            let ids = column_of::<UInt64Array>(&b, "grasp_id");
-            let ok = column_of::<BooleanArray>(&b, "success");
+            let (Some(ids), Some(ok)) = (
+                column_of::<UInt64Array>(&b, "grasp_id"),
+                column_of::<BooleanArray>(&b, "success"),
+            ) else {
+                continue;
+            };
             let ctrl = column_of::<StringArray>(&b, "controller");
-            if let (Some(ids), Some(ok)) = (ids, ok) {
-                for i in 0..b.num_rows() {
-                    if ctrl.as_ref().is_some_and(|c| c.value(i) != "scripted") {
-                        continue;
-                    }
-                    let e = rollouts.entry(ids.value(i)).or_default();
+            let split = column_of::<StringArray>(&b, "split");
+            for i in 0..b.num_rows() {
+                if ctrl.as_ref().is_none_or(|c| c.value(i) == "scripted") {
+                    let e = outcomes.entry(ids.value(i)).or_default();
                     e.0 += 1;
                     e.1 += usize::from(ok.value(i));
+                }
+                if let (Some(ctrl), Some(split)) = (&ctrl, &split) {
+                    let key = (
+                        origin.clone(),
+                        split.value(i).to_string(),
+                        ctrl.value(i).to_string(),
+                        dir.clone(),
+                    );
+                    let e = acc.entry(key).or_default();
+                    e.0.insert(ids.value(i));
+                    e.1 += 1;
+                    e.2 += usize::from(ok.value(i));
                 }
             }
         }
     }
-    Ok(by_origin)
-}
-
-/// Every rollouts table of a snapshot (folder, entry) with the origin of the grasps it
-/// rolled out (see [`grasps_origin`]).
-fn rollout_tables(snap: &Snapshot) -> Vec<(&String, &TableEntry, String)> {
-    snap.tables
-        .iter()
-        .filter(|(_, t)| t.schema == "rollouts")
-        .filter_map(|(dir, t)| {
-            let input = snap.stages.get(&t.stage)?.inputs.get("grasps")?;
-            Some((dir, t, grasps_origin(snap, &input.table)))
-        })
-        .collect()
-}
-
-/// The columns of the controllers table.
-pub(crate) const CONTROLLER_COLUMNS: [&str; 7] = [
-    "grasps of",
-    "split",
-    "controller",
-    "rollouts",
-    "grasps",
-    "attempts",
-    "success",
-];
-
-/// One row per (grasps origin, split, controller, rollouts table): the grasps rolled out,
-/// attempts and success rate, so that a learned controller and the scripted baseline on the
-/// same grasps stand side by side.
-pub(crate) fn controller_rows(ds: &Dataset, snap: &Snapshot) -> anyhow::Result<Vec<[String; 7]>> {
-    // (origin, split, controller, table) -> (grasp ids, attempts, successes)
-    type Key = (String, String, String, String);
-    let mut acc: BTreeMap<Key, (std::collections::BTreeSet<u64>, usize, usize)> = BTreeMap::new();
-    for (dir, t, origin) in rollout_tables(snap) {
-        for b in read_table(ds, t)? {
-            let ids = column_of::<UInt64Array>(&b, "grasp_id");
-            let ok = column_of::<BooleanArray>(&b, "success");
-            let ctrl = column_of::<StringArray>(&b, "controller");
-            let split = column_of::<StringArray>(&b, "split");
-            let (Some(ids), Some(ok), Some(ctrl), Some(split)) = (ids, ok, ctrl, split) else {
-                continue;
-            };
-            for i in 0..b.num_rows() {
-                let key = (
-                    origin.clone(),
-                    split.value(i).to_string(),
-                    ctrl.value(i).to_string(),
-                    dir.clone(),
-                );
-                let e = acc.entry(key).or_default();
-                e.0.insert(ids.value(i));
-                e.1 += 1;
-                e.2 += usize::from(ok.value(i));
-            }
-        }
-    }
-    Ok(acc
+    let controllers = acc
         .into_iter()
         .map(|((origin, split, ctrl, table), (ids, n, k))| {
             [
@@ -325,8 +306,23 @@ pub(crate) fn controller_rows(ds: &Dataset, snap: &Snapshot) -> anyhow::Result<V
                 format!("{:.1}%", 100.0 * k as f64 / n.max(1) as f64),
             ]
         })
-        .collect())
+        .collect();
+    Ok(Rollouts {
+        scripted,
+        controllers,
+    })
 }
+
+/// The columns of the controllers table.
+pub(crate) const CONTROLLER_COLUMNS: [&str; 7] = [
+    "grasps of",
+    "split",
+    "controller",
+    "rollouts",
+    "grasps",
+    "attempts",
+    "success",
+];
 
 /// The joint values of a grasps table by grasp id.
 fn grasp_joints(ds: &Dataset, g: &TableEntry) -> anyhow::Result<BTreeMap<u64, Vec<f32>>> {

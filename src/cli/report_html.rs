@@ -96,6 +96,7 @@ pub(super) fn write_report(
     snap: &Snapshot,
     dataset: &Path,
     table_one: &TableOne,
+    controllers: &[[String; 7]],
     dir: &Path,
 ) -> anyhow::Result<PathBuf> {
     let figures_dir = dir.join("figures");
@@ -318,7 +319,6 @@ pub(super) fn write_report(
     }
 
     // Each controller on its grasps, side by side.
-    let controllers = super::report::controller_rows(ds, snap)?;
     if !controllers.is_empty() {
         tables.push(HtmlTable {
             id: "controllers".into(),
