@@ -1,7 +1,9 @@
 //! `multigrasp bench sdf`: signed distance + gradient queries per second on one thread,
 //! for a mesh SDF grid (an icosphere at resolution 64, trilinear) and for the analytic
 //! composite catalog objects (duck: smooth union of three transformed ellipsoids; camera:
-//! union of a rounded box and a transformed cylinder).
+//! union of a rounded box and a transformed cylinder); and the time to bake a 64^3 grid of
+//! a closed and of an open 5,000-triangle mesh (repair and winding-number sign included) on
+//! all threads.
 
 use std::path::Path;
 use std::time::Instant;
@@ -10,7 +12,7 @@ use nalgebra::Vector3;
 
 use super::{BenchOptions, Figure, median};
 use crate::math::Rng;
-use crate::object::{CompileOptions, Sdf, TriMesh, VoxelGrid, default_objects, icosphere};
+use crate::object::{CompileOptions, Repair, Sdf, TriMesh, VoxelGrid, default_objects, icosphere};
 
 fn rate(sdf: &Sdf, points: &[Vector3<f64>], runs: usize) -> f64 {
     let mut rates = Vec::new();
@@ -71,6 +73,35 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
             r,
             "1/s",
         ));
+    }
+    // Baking: the level-4 icosphere (5,120 triangles), closed and with a hole of 20 faces.
+    let (v, f) = icosphere(0.03, 4);
+    let mut open = f.clone();
+    open.drain(100..120);
+    for (name, faces) in [("closed", f), ("open", open)] {
+        let mut times = Vec::new();
+        for _ in 0..runs {
+            let t = Instant::now();
+            let (mesh, _) = TriMesh::with_repair(
+                Path::new("<icosphere>"),
+                v.clone(),
+                faces.clone(),
+                Repair::Auto,
+            )?;
+            let (lo, hi) = mesh.bounds();
+            let margin = 0.1 * (hi - lo).max() + 0.005;
+            let grid = VoxelGrid::sample(lo, hi, margin, 64, &|p| mesh.signed_distance(p).0);
+            std::hint::black_box(grid.bytes());
+            times.push(t.elapsed().as_secs_f64());
+        }
+        let t = median(&mut times);
+        if opts.verbose {
+            eprintln!(
+                "bake 64^3, {name} mesh of {} triangles: {t:.3} s",
+                faces.len()
+            );
+        }
+        figures.push(Figure::new("sdf", &format!("bake_{name}_mesh_s"), t, "s"));
     }
     let sphere = Sdf::Sphere(0.03);
     let pts = in_box(&mut rng, Vector3::repeat(-0.04), Vector3::repeat(0.04));

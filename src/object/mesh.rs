@@ -1,17 +1,48 @@
 //! Triangle meshes: OBJ (tobj) and STL (stl_io) loading, vertex welding, checks for
 //! watertightness and face orientation, volume and centre of mass, and exact signed
-//! distance through a bounding-volume hierarchy with the sign from angle-weighted
-//! pseudo-normals (Baerentzen and Aanaes 2005), which is correct for closed, consistently
-//! oriented meshes and is why the checks refuse everything else.
+//! distance through a bounding-volume hierarchy.
+//!
+//! A closed, consistently oriented mesh takes its sign from angle-weighted pseudo-normals
+//! (Baerentzen and Aanaes 2005), exact. Anything else (holes, duplicated faces, non-manifold
+//! fins, flipped faces: what scans and asset libraries contain) is refused under
+//! [`Repair::None`]; under [`Repair::Auto`] it is repaired: duplicates dropped, faces
+//! oriented consistently per component, and inside/outside taken from the generalised
+//! winding number ([`super::winding`]), which survives holes. Faces that do not separate
+//! inside from outside (fins, internal walls) are dropped from the distance, and a soup in
+//! which too little of the area separates anything is refused as not a solid.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet, VecDeque};
 use std::path::Path;
 
 use nalgebra::{Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
 
 use super::ObjectError;
+use super::winding::WindingTree;
 
-/// A closed, consistently oriented triangle mesh with outward normals.
+/// What to do with a mesh that is not closed, manifold and consistently oriented.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Repair {
+    /// Refuse it, naming the defect.
+    None,
+    /// Repair it (winding-number sign) and report what was found.
+    #[default]
+    Auto,
+}
+
+impl Repair {
+    /// Whether this is the default (kept out of stored definitions, so ids do not change).
+    pub fn is_default(&self) -> bool {
+        *self == Repair::Auto
+    }
+}
+
+/// At least this fraction of a repaired mesh's area must separate inside from outside.
+const MIN_SEPARATING_AREA: f64 = 0.5;
+
+/// A triangle mesh with outward normals: closed and consistently oriented, or repaired (then
+/// its sign comes from the winding number).
 #[derive(Debug, Clone)]
 pub struct TriMesh {
     /// Vertex positions.
@@ -23,6 +54,8 @@ pub struct TriMesh {
     edge_normals: HashMap<(u32, u32), Vector3<f64>>,
     bvh: Vec<BvhNode>,
     order: Vec<u32>,
+    /// Set on repaired meshes: the sign is `winding > 1/2`, not the pseudo-normals'.
+    winding: Option<WindingTree>,
 }
 
 /// What the checks found in a mesh.
@@ -44,6 +77,45 @@ pub struct MeshReport {
     pub volume: f64,
     /// Whether every face was flipped because all pointed inward.
     pub flipped: bool,
+    /// Whether the mesh was repaired (open, non-manifold or inconsistently oriented).
+    pub repaired: bool,
+    /// Faces that repeat another face's vertices, dropped (repair only).
+    pub duplicate_faces: usize,
+    /// Faces turned around to agree with their neighbours or to face outward (repair only).
+    pub reoriented_faces: usize,
+    /// Faces that separate nothing (fins, internal walls), dropped (repair only).
+    pub dropped_faces: usize,
+    /// Connected components (through edges) of the mesh as read.
+    pub components: usize,
+}
+
+impl MeshReport {
+    /// The defects found, in words (empty for a clean mesh).
+    pub fn defects(&self) -> Vec<String> {
+        let mut out = Vec::new();
+        let mut say = |n: usize, what: &str| {
+            if n > 0 {
+                out.push(format!("{n} {what}"));
+            }
+        };
+        say(self.boundary_edges, "boundary edges (holes)");
+        say(self.nonmanifold_edges, "non-manifold edges");
+        say(self.misoriented_edges, "edges with flipped faces");
+        say(self.duplicate_faces, "duplicated faces");
+        say(
+            self.dropped_faces,
+            "faces that bound no volume (fins, inner walls) dropped",
+        );
+        say(self.reoriented_faces, "faces turned around");
+        say(self.degenerate_faces, "zero-area faces dropped");
+        if self.components > 1 {
+            out.push(format!(
+                "{} components (taken as their union)",
+                self.components
+            ));
+        }
+        out
+    }
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -145,11 +217,23 @@ pub fn read_mesh_file(path: &Path, scale: f64) -> Result<MeshData, ObjectError> 
 }
 
 impl TriMesh {
-    /// Welds, checks and indexes a mesh. `name` labels errors (usually the file path).
+    /// Welds, checks and indexes a closed, consistently oriented mesh, refusing any other
+    /// ([`Repair::None`]). `path` labels errors.
     pub fn new(
         path: &Path,
         positions: Vec<Vector3<f64>>,
         faces: Vec<[u32; 3]>,
+    ) -> Result<(TriMesh, MeshReport), ObjectError> {
+        TriMesh::with_repair(path, positions, faces, Repair::None)
+    }
+
+    /// Welds, checks and indexes a mesh; an open, non-manifold or inconsistently oriented
+    /// one is refused or repaired as `repair` says. `path` labels errors.
+    pub fn with_repair(
+        path: &Path,
+        positions: Vec<Vector3<f64>>,
+        faces: Vec<[u32; 3]>,
+        repair: Repair,
     ) -> Result<(TriMesh, MeshReport), ObjectError> {
         let bad = |message: String| ObjectError::Mesh {
             path: path.to_path_buf(),
@@ -253,6 +337,15 @@ impl TriMesh {
             })
             .sum();
         report.volume = volume;
+        report.components = components(&tris, vertices.len());
+        // Several components may intersect (a handle through a cup's wall), where the nearest
+        // face's pseudo-normal no longer tells inside from outside: repaired as their union.
+        let defective = report.boundary_edges + report.nonmanifold_edges + report.misoriented_edges
+            > 0
+            || report.components > 1;
+        if defective && repair == Repair::Auto {
+            return repaired(path, vertices, tris, report, size);
+        }
         if report.boundary_edges > 0 {
             let (a, b) = undirected
                 .iter()
@@ -287,11 +380,20 @@ impl TriMesh {
             }
             report.flipped = true;
         }
-        let mesh = TriMesh::index(vertices, tris);
+        let mesh = TriMesh::index(vertices, tris, None);
         Ok((mesh, report))
     }
 
-    fn index(vertices: Vec<Vector3<f64>>, faces: Vec<[u32; 3]>) -> TriMesh {
+    /// Whether the sign comes from the winding number (a repaired mesh).
+    pub fn is_repaired(&self) -> bool {
+        self.winding.is_some()
+    }
+
+    fn index(
+        vertices: Vec<Vector3<f64>>,
+        faces: Vec<[u32; 3]>,
+        winding: Option<WindingTree>,
+    ) -> TriMesh {
         let face_normals: Vec<Vector3<f64>> = faces
             .iter()
             .map(|t| {
@@ -329,6 +431,7 @@ impl TriMesh {
             edge_normals,
             bvh: Vec::new(),
             order: Vec::new(),
+            winding,
         };
         mesh.build_bvh();
         mesh
@@ -457,7 +560,10 @@ impl TriMesh {
         let (c, normal) = best;
         let diff = p - c;
         let d = best_d2.sqrt();
-        let inside = diff.dot(&normal) < 0.0;
+        let inside = match &self.winding {
+            Some(w) => w.winding_number(p) > 0.5,
+            None => diff.dot(&normal) < 0.0,
+        };
         let dir = if d > 1e-12 {
             diff / d
         } else {
@@ -545,6 +651,164 @@ impl TriMesh {
     pub fn bounds(&self) -> (Vector3<f64>, Vector3<f64>) {
         (self.bvh[0].lo, self.bvh[0].hi)
     }
+}
+
+/// Connected components of the faces through shared vertices.
+fn components(tris: &[[u32; 3]], n_vertices: usize) -> usize {
+    let mut parent: Vec<u32> = (0..n_vertices as u32).collect();
+    fn root(parent: &mut [u32], mut i: u32) -> u32 {
+        while parent[i as usize] != i {
+            parent[i as usize] = parent[parent[i as usize] as usize];
+            i = parent[i as usize];
+        }
+        i
+    }
+    for t in tris {
+        let a = root(&mut parent, t[0]);
+        for &v in &t[1..] {
+            let b = root(&mut parent, v);
+            if a != b {
+                parent[b as usize] = a;
+            }
+        }
+    }
+    let used: HashSet<u32> = tris.iter().flatten().copied().collect();
+    used.iter().filter(|&&v| root(&mut parent, v) == v).count()
+}
+
+/// The repair path of [`TriMesh::with_repair`]: duplicates dropped, faces oriented
+/// consistently across manifold edges and outward per component, the sign from the winding
+/// number, and faces that separate nothing dropped.
+fn repaired(
+    path: &Path,
+    vertices: Vec<Vector3<f64>>,
+    mut tris: Vec<[u32; 3]>,
+    mut report: MeshReport,
+    size: f64,
+) -> Result<(TriMesh, MeshReport), ObjectError> {
+    let bad = |message: String| ObjectError::Mesh {
+        path: path.to_path_buf(),
+        message,
+    };
+    report.repaired = true;
+    let before = tris.len();
+    let mut seen = HashSet::new();
+    tris.retain(|t| {
+        let mut k = *t;
+        k.sort_unstable();
+        seen.insert(k)
+    });
+    report.duplicate_faces = before - tris.len();
+    let input = tris.clone();
+    // Orient: breadth-first over edges with exactly two faces, each neighbour made to run
+    // the shared edge the other way.
+    let mut edge_faces: HashMap<(u32, u32), Vec<u32>> = HashMap::new();
+    for (f, t) in tris.iter().enumerate() {
+        for k in 0..3 {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            edge_faces
+                .entry((a.min(b), a.max(b)))
+                .or_default()
+                .push(f as u32);
+        }
+    }
+    let runs = |t: &[u32; 3], a: u32, b: u32| (0..3).any(|k| t[k] == a && t[(k + 1) % 3] == b);
+    let mut component = vec![u32::MAX; tris.len()];
+    let mut n_comp = 0u32;
+    for start in 0..tris.len() {
+        if component[start] != u32::MAX {
+            continue;
+        }
+        component[start] = n_comp;
+        let mut queue = VecDeque::from([start]);
+        while let Some(f) = queue.pop_front() {
+            let t = tris[f];
+            for k in 0..3 {
+                let (a, b) = (t[k], t[(k + 1) % 3]);
+                let shared = &edge_faces[&(a.min(b), a.max(b))];
+                if shared.len() != 2 {
+                    continue;
+                }
+                let g = if shared[0] as usize == f {
+                    shared[1]
+                } else {
+                    shared[0]
+                } as usize;
+                if component[g] != u32::MAX {
+                    continue;
+                }
+                component[g] = n_comp;
+                if runs(&tris[g], a, b) {
+                    tris[g].swap(1, 2);
+                }
+                queue.push_back(g);
+            }
+        }
+        n_comp += 1;
+    }
+    // Outward per component: a component enclosing negative volume is turned around.
+    let mut volume = vec![0.0; n_comp as usize];
+    for (t, &c) in tris.iter().zip(&component) {
+        let [a, b, d] = t.map(|i| vertices[i as usize]);
+        volume[c as usize] += a.dot(&b.cross(&d)) / 6.0;
+    }
+    for (t, &c) in tris.iter_mut().zip(&component) {
+        if volume[c as usize] < 0.0 {
+            t.swap(1, 2);
+        }
+    }
+    let corners = |t: &[u32; 3]| t.map(|i| vertices[i as usize]);
+    let tree = WindingTree::new(tris.iter().map(corners).collect());
+    // Keep the faces with inside behind and outside in front (turned around if reversed).
+    let mut kept = Vec::with_capacity(tris.len());
+    let (mut area_all, mut area_kept) = (0.0, 0.0);
+    for (t, original) in tris.iter().zip(&input) {
+        let [a, b, c] = corners(t);
+        let cross = (b - a).cross(&(c - a));
+        let area = 0.5 * cross.norm();
+        area_all += area;
+        let n = cross.normalize();
+        let perimeter = (b - a).norm() + (c - b).norm() + (a - c).norm();
+        let delta = (0.25 * 2.0 * area / perimeter).clamp(1e-7 * size, 1e-3 * size);
+        let centroid = (a + b + c) / 3.0;
+        let back = tree.winding_number(&(centroid - n * delta)) > 0.5;
+        let front = tree.winding_number(&(centroid + n * delta)) > 0.5;
+        let face = match (back, front) {
+            (true, false) => *t,
+            (false, true) => [t[0], t[2], t[1]],
+            _ => {
+                report.dropped_faces += 1;
+                continue;
+            }
+        };
+        if face != *original {
+            report.reoriented_faces += 1;
+        }
+        kept.push(face);
+        area_kept += area;
+    }
+    if area_kept < MIN_SEPARATING_AREA * area_all {
+        return Err(bad(format!(
+            "not a solid: only {:.0}% of the surface area separates inside from outside \
+             (a triangle soup, an open sheet or a self-intersecting surface)",
+            100.0 * area_kept / area_all.max(f64::MIN_POSITIVE)
+        )));
+    }
+    let enclosed: f64 = kept
+        .iter()
+        .map(|t| {
+            let [a, b, c] = corners(t);
+            a.dot(&b.cross(&c)) / 6.0
+        })
+        .sum();
+    if enclosed <= size * size * size * 1e-6 {
+        return Err(bad(format!(
+            "degenerate: the repaired surface encloses no volume ({enclosed:.3e} m^3)"
+        )));
+    }
+    report.faces = kept.len();
+    let tree = WindingTree::new(kept.iter().map(corners).collect());
+    Ok((TriMesh::index(vertices, kept, Some(tree)), report))
 }
 
 #[inline]

@@ -20,13 +20,15 @@ mod rest;
 mod sdf;
 mod shapes;
 mod stages;
+mod winding;
 
 pub use catalog::{default_held_out_pairs, default_objects, held_out_objects};
-pub use mesh::{MeshReport, TriMesh, icosphere, read_mesh_file};
+pub use mesh::{MeshReport, Repair, TriMesh, icosphere, read_mesh_file};
 pub use model::{
     CompileOptions, MAX_OBJECTS, ObjectDef, ObjectModel, ObjectSplit, integrate,
     object_point_cloud, surface_samples,
 };
+pub use pieces::{Decomposition, convex_hull};
 pub use placement::{PlacedObject, multisets, place, split_of, too_close};
 pub use rest::{RestPose, analytic_rest_poses, rest_poses};
 pub use sdf::VoxelGrid;
@@ -35,6 +37,7 @@ pub use stages::{
     Catalog, ObjectsParams, ObjectsStage, PlacementRow, PlacementsParams, PlacementsStage,
     StoredObject, decode_placements, load_object_defs, load_objects, load_placements, register,
 };
+pub use winding::{WindingTree, solid_angle};
 
 use std::path::PathBuf;
 

@@ -8,7 +8,7 @@ use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::ObjectError;
-use super::mesh::{MeshReport, TriMesh, read_mesh_file};
+use super::mesh::{MeshReport, Repair, TriMesh, read_mesh_file};
 use super::rest::{RestPose, analytic_rest_poses, rest_poses};
 use super::sdf::VoxelGrid;
 use super::shapes::{Sdf, ShapeSpec};
@@ -91,6 +91,10 @@ pub struct ObjectModel {
     pub surface: Vec<(Vector3<f64>, Vector3<f64>)>,
     /// Stable resting poses on a table.
     pub rest: Vec<RestPose>,
+    /// Warnings for the user (mesh repairs, implausible sizes), one line each.
+    pub warnings: Vec<String>,
+    /// Convex decompositions already computed, by their parameters.
+    pub(crate) pieces_cache: super::pieces::PiecesCache,
 }
 
 /// Grid resolution and sampling used when compiling.
@@ -100,6 +104,8 @@ pub struct CompileOptions {
     pub grid_resolution: usize,
     /// Surface samples kept (for stability, radius and collision checks).
     pub surface_samples: usize,
+    /// What to do with open, non-manifold or inconsistently oriented meshes.
+    pub repair: Repair,
 }
 
 impl Default for CompileOptions {
@@ -107,9 +113,13 @@ impl Default for CompileOptions {
         CompileOptions {
             grid_resolution: 64,
             surface_samples: 2000,
+            repair: Repair::Auto,
         }
     }
 }
+
+/// A hand-held object's mesh is between these extents (m); outside, the units are suspect.
+const PLAUSIBLE_EXTENT: (f64, f64) = (0.01, 1.0);
 
 impl ObjectDef {
     /// Checks sizes, exponents and scales; `base` resolves relative mesh paths.
@@ -168,7 +178,34 @@ impl ObjectDef {
             (ShapeSpec::Mesh { .. }, [(m, _, _)]) => Some(m),
             _ => None,
         };
-        let (volume, centre, second) = match single_mesh {
+        let mut warnings = Vec::new();
+        for (m, report, _) in &meshes {
+            let defects = report.defects();
+            if report.repaired {
+                warnings.push(format!(
+                    "object {:?}: mesh repaired ({}); inside/outside from the winding number",
+                    self.name,
+                    defects.join(", ")
+                ));
+            }
+            let (lo, hi) = m.bounds();
+            let extent = (hi - lo).max() * self.scale;
+            if !(PLAUSIBLE_EXTENT.0..=PLAUSIBLE_EXTENT.1).contains(&extent) {
+                let hint = if extent > PLAUSIBLE_EXTENT.1 {
+                    "millimetres or centimetres? try scale = 0.001 or 0.01"
+                } else {
+                    "too small for a hand; try a larger scale"
+                };
+                warnings.push(format!(
+                    "object {:?}: the mesh is {extent:.3} m across, implausible for a hand-held object ({hint})",
+                    self.name
+                ));
+            }
+        }
+        // A repaired mesh's own volume integrals are not trusted (it may be open): its mass
+        // properties come from the signed-distance grid like a composite's.
+        let exact_mesh = single_mesh.filter(|m| !m.is_repaired());
+        let (volume, centre, second) = match exact_mesh {
             Some(m) => {
                 let (v, c) = m.volume_and_centroid();
                 let (v, c) = (v * self.scale.powi(3), c * self.scale);
@@ -237,6 +274,8 @@ impl ObjectDef {
             mesh_report: meshes.first().map(|(_, r, _)| r.clone()),
             surface,
             rest,
+            warnings,
+            pieces_cache: Default::default(),
         })
     }
 
@@ -449,7 +488,7 @@ fn compile_shape(
                 .map_err(|_| ObjectError::MissingFile { path: file.clone() })?;
             let hash = blake3::hash(&bytes).to_hex().to_string();
             let (pos, faces) = read_mesh_file(&file, *scale)?;
-            let (mesh, report) = TriMesh::new(&file, pos, faces)?;
+            let (mesh, report) = TriMesh::with_repair(&file, pos, faces, opts.repair)?;
             let (lo, hi) = mesh.bounds();
             let margin = 0.1 * (hi - lo).max() + 0.005;
             let grid = VoxelGrid::sample(lo, hi, margin, opts.grid_resolution, &|p| {

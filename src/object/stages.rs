@@ -5,12 +5,15 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, OnceLock};
 
-use arrow::array::{Array, ArrayRef, Float32Array, Int32Array, StringArray, UInt64Array};
+use arrow::array::{
+    Array, ArrayRef, BooleanArray, Float32Array, Int32Array, StringArray, UInt64Array,
+};
 use arrow::record_batch::RecordBatch;
 use serde::{Deserialize, Serialize};
 
 use super::ObjectError;
 use super::catalog::{default_held_out_pairs, default_objects, held_out_objects};
+use super::mesh::Repair;
 use super::model::{CompileOptions, MAX_OBJECTS, ObjectDef, ObjectModel, object_point_cloud};
 use super::placement::{multisets, place, split_of};
 use crate::math::content_id;
@@ -61,6 +64,11 @@ pub struct ObjectsParams {
     pub grid_resolution: usize,
     /// Surface samples used for stability, radius and collision checks.
     pub surface_samples: usize,
+    /// Meshes with holes, duplicated faces, non-manifold edges or flipped faces: `"auto"`
+    /// repairs them (inside/outside from the winding number, a warning with what was found),
+    /// `"none"` refuses them.
+    #[serde(skip_serializing_if = "Repair::is_default")]
+    pub repair: Repair,
 }
 
 impl Default for ObjectsParams {
@@ -72,6 +80,7 @@ impl Default for ObjectsParams {
             points: 1024,
             grid_resolution: 64,
             surface_samples: 2000,
+            repair: Repair::Auto,
         }
     }
 }
@@ -124,6 +133,7 @@ impl ObjectsParams {
         CompileOptions {
             grid_resolution: self.grid_resolution,
             surface_samples: self.surface_samples,
+            repair: self.repair,
         }
     }
 }
@@ -138,6 +148,9 @@ pub struct StoredObject {
     pub grid_resolution: usize,
     /// Surface samples used.
     pub surface_samples: usize,
+    /// Mesh repair (absent: the default, `auto`).
+    #[serde(default, skip_serializing_if = "Repair::is_default")]
+    pub repair: Repair,
 }
 
 impl StoredObject {
@@ -154,6 +167,7 @@ impl StoredObject {
             &CompileOptions {
                 grid_resolution: self.grid_resolution,
                 surface_samples: self.surface_samples,
+                repair: self.repair,
             },
         )?);
         cache.lock().expect("not poisoned").insert(key, m.clone());
@@ -201,9 +215,14 @@ impl Stage for ObjectsStage {
             d.validate(Path::new("."))
                 .map_err(|e| ParamError::new(&field, e.to_string()))?;
             // Compiled too (meshes loaded, resting poses found), so that an object that
-            // cannot rest on a table is refused now, not half-way through the stage.
-            d.compile(Path::new("."), &p.compile_options())
+            // cannot rest on a table is refused now, not half-way through the stage; what
+            // was repaired or looks wrong is said now too.
+            let m = d
+                .compile(Path::new("."), &p.compile_options())
                 .map_err(|e| ParamError::new(&field, e.to_string()))?;
+            for w in &m.warnings {
+                eprintln!("warning: {w}");
+            }
         }
         let _ = defs;
         Ok(())
@@ -226,6 +245,7 @@ impl Stage for ObjectsStage {
                 def: d.clone(),
                 grid_resolution: p.grid_resolution,
                 surface_samples: p.surface_samples,
+                repair: p.repair,
             };
             let params = serde_json::to_string(&stored).expect("json");
             let m = stored.compile()?;
@@ -276,6 +296,12 @@ struct ObjectRows {
     radius: Vec<f32>,
     split: Vec<&'static str>,
     n_rest: Vec<i32>,
+    mesh_repaired: Vec<bool>,
+    mesh_boundary_edges: Vec<i32>,
+    mesh_nonmanifold_edges: Vec<i32>,
+    mesh_flipped_faces: Vec<i32>,
+    mesh_dropped_faces: Vec<i32>,
+    mesh_components: Vec<i32>,
     // rest poses
     r_id: Vec<u64>,
     r_name: Vec<String>,
@@ -314,6 +340,14 @@ impl ObjectRows {
         self.radius.push(m.radius as f32);
         self.split.push(m.def.split.as_str());
         self.n_rest.push(m.rest.len() as i32);
+        let r = m.mesh_report.clone().unwrap_or_default();
+        self.mesh_repaired.push(r.repaired);
+        self.mesh_boundary_edges.push(r.boundary_edges as i32);
+        self.mesh_nonmanifold_edges.push(r.nonmanifold_edges as i32);
+        self.mesh_flipped_faces.push(r.reoriented_faces as i32);
+        self.mesh_dropped_faces
+            .push((r.dropped_faces + r.duplicate_faces) as i32);
+        self.mesh_components.push(r.components as i32);
         for (i, r) in m.rest.iter().enumerate() {
             self.r_id.push(id);
             self.r_name.push(m.def.name.clone());
@@ -351,6 +385,12 @@ impl ObjectRows {
             Arc::new(Float32Array::from(self.radius)),
             Arc::new(StringArray::from(self.split)),
             Arc::new(Int32Array::from(self.n_rest)),
+            Arc::new(BooleanArray::from(self.mesh_repaired)),
+            Arc::new(Int32Array::from(self.mesh_boundary_edges)),
+            Arc::new(Int32Array::from(self.mesh_nonmanifold_edges)),
+            Arc::new(Int32Array::from(self.mesh_flipped_faces)),
+            Arc::new(Int32Array::from(self.mesh_dropped_faces)),
+            Arc::new(Int32Array::from(self.mesh_components)),
         ];
         let rest: Vec<ArrayRef> = vec![
             Arc::new(UInt64Array::from(self.r_id)),

@@ -150,7 +150,7 @@ pub struct TrainPolicyStage;
 impl Stage for TrainPolicyStage {
     type Params = TrainPolicyParams;
     const KIND: &'static str = "train_policy";
-    const CODE_VERSION: u32 = 1;
+    const CODE_VERSION: u32 = 2;
     const ABOUT: &'static str =
         "trains the lifting policy with PPO over parallel MuJoCo environments";
 

@@ -32,9 +32,13 @@ pub struct SimOptions {
     pub friction: f64,
     /// Joint damping of the fingers (N m s / rad).
     pub finger_damping: f64,
-    /// Most convex pieces a non-convex object without MuJoCo primitives (torus, mug mesh)
-    /// is split into; 1 keeps one convex hull of the whole object.
+    /// Most convex pieces a non-convex object without MuJoCo primitives (torus, mug mesh,
+    /// smooth union) is decomposed into (VHACD); 1 keeps one convex hull of the whole object.
     pub hull_pieces: usize,
+    /// The decomposition's error bound (m): how far its pieces may reach outside the object
+    /// (one-sided Hausdorff); finer decompositions are tried until it holds or
+    /// `hull_pieces` is spent.
+    pub hull_error: f64,
 }
 
 impl Default for SimOptions {
@@ -47,6 +51,7 @@ impl Default for SimOptions {
             friction: 1.0,
             finger_damping: 0.1,
             hull_pieces: 8,
+            hull_error: 0.002,
         }
     }
 }
@@ -98,7 +103,7 @@ pub fn scene_xml(
     for (j, o) in objects.iter().enumerate() {
         let mut g = Vec::new();
         let mut meshes = Vec::new();
-        object_geoms(&o.model, j, opts.hull_pieces, &mut g, &mut meshes);
+        object_geoms(&o.model, j, opts, &mut g, &mut meshes);
         for (name, verts) in meshes {
             let _ = write!(x, "    <mesh name=\"{name}\" vertex=\"");
             for v in verts {
@@ -308,13 +313,13 @@ fn write_link(x: &mut String, hand: &HandModel, l: usize, indent: usize, opts: &
     }
 }
 
-/// MuJoCo geoms for an object: primitives where MuJoCo has them, the parts of unions, and
-/// convex hulls (as vertex meshes) for everything else, of up to `pieces` convex pieces when
-/// the object is not convex.
+/// MuJoCo geoms for an object: primitives where MuJoCo has them, the parts of (hard) unions
+/// of primitives, and for everything else (meshes, tori, smooth unions) the convex pieces of
+/// its decomposition as vertex meshes.
 fn object_geoms(
     m: &ObjectModel,
     j: usize,
-    pieces: usize,
+    opts: &SimOptions,
     out: &mut Vec<String>,
     meshes: &mut Vec<(String, Vec<Vector3<f64>>)>,
 ) {
@@ -339,10 +344,11 @@ fn object_geoms(
         }
         return;
     }
-    // Convex hulls: of the surface samples, or of each convex piece.
-    for (k, verts) in m.convex_pieces(pieces).into_iter().enumerate() {
+    // The convex pieces of the decomposition (one hull when the object is nearly convex).
+    let decomposition = m.convex_decomposition(opts.hull_pieces, opts.hull_error);
+    for (k, verts) in decomposition.pieces.iter().enumerate() {
         let name = format!("hull{j}_{k}");
-        meshes.push((name.clone(), verts));
+        meshes.push((name.clone(), verts.clone()));
         out.push(format!(
             "<geom name=\"o{j}_hull{k}\" type=\"mesh\" mesh=\"{name}\" {attrs}/>"
         ));
@@ -390,7 +396,7 @@ fn collect_parts(
             *rot,
             *pos,
         )),
-        ShapeSpec::Union { parts } | ShapeSpec::SmoothUnion { parts, .. } => {
+        ShapeSpec::Union { parts } => {
             for p in parts {
                 collect_parts(p, rot, pos, scale, out, ok);
             }

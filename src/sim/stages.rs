@@ -258,7 +258,7 @@ impl Stage for RolloutStage {
     const KIND: &'static str = "rollout";
     // 2: categorical failures with failure_detail and max_lift; heights of the centre of mass.
     // 3: rotation perturbation; object inertia from the object's own mass distribution.
-    const CODE_VERSION: u32 = 3;
+    const CODE_VERSION: u32 = 4;
     const ABOUT: &'static str =
         "physics rollouts in MuJoCo: reach, squeeze, lift; success per attempt";
 
@@ -304,6 +304,7 @@ impl Stage for RolloutStage {
         above("sim.friction", p.sim.friction, 0.0, 5.0)?;
         closed("sim.finger_damping", p.sim.finger_damping, 0.0, 100.0)?;
         ParamError::check_count("sim.hull_pieces", p.sim.hull_pieces, 1, 64)?;
+        above("sim.hull_error", p.sim.hull_error, 0.0, 0.05)?;
         above("plan.contact_mm", p.plan.contact_mm, 0.0, 50.0)?;
         closed("plan.reach_back_m", p.plan.reach_back_m, 0.0, 1.0)?;
         closed("plan.smoothness", p.plan.smoothness, 0.0, 1e6)?;

@@ -14,6 +14,7 @@ mod hand;
 mod ik;
 mod incremental;
 mod layers;
+mod meshes;
 mod metrics;
 mod objects;
 mod policy;

@@ -178,7 +178,7 @@ fn sdf_gradients_match_finite_differences() {
     check_gradient("scaled transformed box", &scaled, 0.08, 7);
 }
 
-fn write_obj(path: &Path, v: &[Vector3<f64>], f: &[[u32; 3]]) {
+pub(crate) fn write_obj(path: &Path, v: &[Vector3<f64>], f: &[[u32; 3]]) {
     let mut s = String::new();
     for p in v {
         s.push_str(&format!("v {} {} {}\n", p.x, p.y, p.z));
@@ -223,6 +223,7 @@ fn mesh_sdf_of_an_icosphere_matches_the_sphere() {
     let opts = CompileOptions {
         grid_resolution: 64,
         surface_samples: 2000,
+        ..CompileOptions::default()
     };
     for (ext, write) in [
         ("obj", write_obj as fn(&Path, &[Vector3<f64>], &[[u32; 3]])),
@@ -674,13 +675,29 @@ fn bad_objects_are_refused_with_named_errors() {
     f.pop();
     let holed = s.join("holed.obj");
     write_obj(&holed, &v, &f);
+    // Refused when repair is off; repaired by default (tests/it/meshes.rs).
     refused_objects(
         "holed_mesh",
         &format!(
-            "[[stage.params.objects]]\nname = \"h\"\nshape = {{ type = \"mesh\", path = \"{}\" }}\n",
+            "[stage.params]\nrepair = \"none\"\n[[stage.params.objects]]\nname = \"h\"\nshape = {{ type = \"mesh\", path = \"{}\" }}\n",
             holed.display()
         ),
         &["objects[0] (h)", "holed.obj", "not watertight"],
+    );
+    // Garbage is refused even with repair on: two triangles far apart enclose nothing.
+    let soup = s.join("soup.obj");
+    std::fs::write(
+        &soup,
+        "v 0 0 0\nv 0.05 0 0\nv 0 0.05 0\nv 0 0 0.1\nv 0.05 0 0.1\nv 0 0.07 0.1\nf 1 2 3\nf 4 5 6\n",
+    )
+    .unwrap();
+    refused_objects(
+        "soup_mesh",
+        &format!(
+            "[[stage.params.objects]]\nname = \"s\"\nshape = {{ type = \"mesh\", path = \"{}\" }}\n",
+            soup.display()
+        ),
+        &["objects[0] (s)", "soup.obj", "not a solid"],
     );
 }
 
