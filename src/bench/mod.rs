@@ -2,11 +2,12 @@
 //! measured on the real code paths, as medians over several runs. Build with `--release`.
 //!
 //! Files: `store` (write + commit throughput, query latency), `kinematics` (hand FK and
-//! gradient), `sdf` (object distance queries), `ik` (keypoint inverse kinematics), `refine` (grasp refinement), `generate` (the diffusion generator), `synth` (grasp synthesis), `defaults` (the synthesis defaults
+//! gradient), `sdf` (object distance queries and grid baking), `decompose` (convex decomposition), `ik` (keypoint inverse kinematics), `refine` (grasp refinement), `generate` (the diffusion generator), `synth` (grasp synthesis), `defaults` (the synthesis defaults
 //! against their alternatives), `metrics` (Q1), `alloc`
 //! (allocation counting), `sim` (MuJoCo rollouts), `rl` (the lifting environment and PPO), `render` (pictures). Later areas add theirs here.
 
 pub mod alloc;
+mod decompose;
 mod defaults;
 mod generate;
 mod ik;
@@ -75,6 +76,10 @@ pub const BENCHES: &[(&str, &str)] = &[
         "signed distance + gradient: mesh grid (trilinear) and analytic composites, one thread",
     ),
     (
+        "decompose",
+        "how each catalog object enters MuJoCo: primitives, or VHACD pieces, error and time",
+    ),
+    (
         "metrics",
         "metrics stage work per synthesized grasp (FK, contacts, PN, Q1); Q1 alone; one thread",
     ),
@@ -118,6 +123,7 @@ pub fn run(name: &str, opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         "store" => store::bench(opts),
         "kinematics" => kinematics::bench(opts),
         "sdf" => sdf::bench(opts),
+        "decompose" => decompose::bench(opts),
         "synth" => synth::bench(opts),
         "metrics" => metrics::bench(opts),
         "defaults" => defaults::bench(opts),

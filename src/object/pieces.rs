@@ -9,11 +9,17 @@
 //! interior grid points, with a margin of 1.5 voxels so that neighbouring pieces overlap and
 //! leave no cracks), so pieces lie on the true surface, not on voxels.
 //!
+//! parry's VHACD cuts along axis-aligned planes and has no merge step, so its parts are
+//! post-processed: split into connected components, a part still reaching more than the
+//! error bound outside the object bisected across its longest principal axis (VHACD can leave
+//! a half ring whole when its tree depth runs out), and the pieces merged greedily down to the
+//! budget (the merge whose hull reaches least outside first).
+//!
 //! The error of a decomposition is one-sided Hausdorff: how far the union of the pieces
 //! reaches outside the object (measured at each hull's vertices, edge midpoints and face
-//! centroids). VHACD's concavity threshold is lowered step by step until that error is at
-//! most `max_error` or the piece budget is spent; the decomposition with the smallest error
-//! seen is kept.
+//! centroids). VHACD runs at a loose and a tight concavity threshold; if neither meets
+//! `max_error`, bisection alone from the whole object (worst piece first, within the budget)
+//! is tried too, and the decomposition with the smallest error is kept.
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -30,8 +36,10 @@ use super::shapes::Sdf;
 const GRID: usize = 32;
 /// VHACD voxels along the longest side.
 const VHACD_RESOLUTION: u32 = 64;
+/// VHACD splits into up to this many times the piece budget before merging.
+const OVERSPLIT: usize = 4;
 /// VHACD concavity thresholds tried, loosest first.
-const CONCAVITY: [f64; 5] = [0.02, 0.01, 0.005, 0.0025, 0.001];
+const CONCAVITY: [f64; 2] = [0.02, 0.005];
 
 /// A convex decomposition: pieces as hull vertices (object frame), and its error.
 #[derive(Debug, Clone, PartialEq)]
@@ -160,7 +168,11 @@ impl ObjectModel {
             let params = VHACDParameters {
                 resolution: VHACD_RESOLUTION,
                 concavity,
-                max_convex_hulls: max_pieces as u32,
+                // VHACD cuts along axis-aligned planes only and may leave a ring whole at
+                // a shallow depth: it splits into up to 4x the budget, merged down after.
+                max_convex_hulls: (OVERSPLIT * max_pieces) as u32,
+                alpha: 0.0,
+                beta: 0.0,
                 fill_mode: FillMode::FloodFill {
                     detect_cavities: false,
                 },
@@ -168,15 +180,25 @@ impl ObjectModel {
             };
             let vhacd = VHACD::decompose(&params, &verts, &tris, false);
             let parts = vhacd.voxel_parts();
-            let Some(d) = pieces_of(&self.sdf, parts, &points) else {
+            let Some(d) = pieces_of(&self.sdf, parts, &points, max_pieces, max_error) else {
                 continue;
             };
-            let spent = d.pieces.len() >= max_pieces;
             if d.error < best.error {
                 best = d;
             }
-            if best.error <= max_error || spent {
-                break;
+            if best.error <= max_error {
+                return best;
+            }
+        }
+        // Still over the bound: bisection alone, from the whole object, within the budget.
+        if let Some(all) = piece(&self.sdf, points) {
+            let pieces = refined(&self.sdf, vec![all], max_error, max_pieces, 1.5 * h);
+            let error = pieces.iter().map(|p| p.error).fold(0.0, f64::max);
+            if error < best.error {
+                best = Decomposition {
+                    pieces: pieces.into_iter().map(|p| p.hull).collect(),
+                    error,
+                };
             }
         }
         best
@@ -253,29 +275,64 @@ fn cell_boundary(
 }
 
 /// Pieces from VHACD's parts: each object point goes to the parts whose nearest voxel is
-/// within 1.5 voxels of its nearest part's; each piece is the hull of its points.
+/// within 1.5 voxels of its nearest part's; each piece is the hull of its points, merged down
+/// to `max_pieces`.
 fn pieces_of(
     sdf: &Sdf,
     parts: &[parry3d_f64::transformation::voxelization::VoxelSet],
     points: &[Vector3<f64>],
+    max_pieces: usize,
+    max_error: f64,
 ) -> Option<Decomposition> {
     let first = parts.first()?;
     let (origin, scale) = (nv(&first.origin), first.scale);
+    // VHACD's parts, split into their connected components (a plane cut can leave two arcs
+    // of a ring on one side): each component is a part of its own.
     let mut owner: HashMap<[i64; 3], usize> = HashMap::new();
-    let mut centres = Vec::with_capacity(parts.len());
-    for (k, part) in parts.iter().enumerate() {
-        let mut sum = Vector3::zeros();
-        for v in part.voxels() {
-            let p = nv(&part.get_voxel_point(v));
-            sum += p;
-            let c = ((p - origin) / scale).map(|x| x.round() as i64);
-            owner.insert([c.x, c.y, c.z], k);
+    let mut centres: Vec<Vector3<f64>> = Vec::new();
+    for part in parts {
+        let cells: HashMap<[i64; 3], Vector3<f64>> = part
+            .voxels()
+            .iter()
+            .map(|v| {
+                let p = nv(&part.get_voxel_point(v));
+                let c = ((p - origin) / scale).map(|x| x.round() as i64);
+                ([c.x, c.y, c.z], p)
+            })
+            .collect();
+        let mut seen: HashMap<[i64; 3], ()> = HashMap::new();
+        let mut keys: Vec<[i64; 3]> = cells.keys().copied().collect();
+        keys.sort_unstable();
+        for start in keys {
+            if seen.contains_key(&start) {
+                continue;
+            }
+            let k = centres.len();
+            let (mut sum, mut count) = (Vector3::zeros(), 0usize);
+            let mut stack = vec![start];
+            seen.insert(start, ());
+            while let Some(c) = stack.pop() {
+                sum += cells[&c];
+                count += 1;
+                owner.insert(c, k);
+                for axis in 0..3 {
+                    for side in [-1, 1] {
+                        let mut n = c;
+                        n[axis] += side;
+                        if cells.contains_key(&n) && !seen.contains_key(&n) {
+                            seen.insert(n, ());
+                            stack.push(n);
+                        }
+                    }
+                }
+            }
+            centres.push(sum / count as f64);
         }
-        centres.push(sum / part.voxels().len().max(1) as f64);
     }
+    let parts_len = centres.len();
     let margin = 1.5;
     let reach = 3i64;
-    let mut sets: Vec<Vec<Vector3<f64>>> = vec![Vec::new(); parts.len()];
+    let mut sets: Vec<Vec<Vector3<f64>>> = vec![Vec::new(); parts_len];
     for p in points {
         let q = (p - origin) / scale;
         let c = q.map(|x| x.round() as i64);
@@ -295,13 +352,13 @@ fn pieces_of(
         let Some(dmin) = near.iter().map(|(d, _)| *d).min_by(f64::total_cmp) else {
             // Farther than `reach` voxels from every part (a thin feature VHACD's voxels
             // missed): the part with the nearest centre takes it.
-            let k = (0..parts.len())
+            let k = (0..parts_len)
                 .min_by(|&a, &b| (p - centres[a]).norm().total_cmp(&(p - centres[b]).norm()))
                 .expect("parts");
             sets[k].push(*p);
             continue;
         };
-        let mut taken = vec![false; parts.len()];
+        let mut taken = vec![false; parts_len];
         for (d, k) in near {
             if d <= dmin + margin && !taken[k] {
                 taken[k] = true;
@@ -309,15 +366,123 @@ fn pieces_of(
             }
         }
     }
-    let mut pieces = Vec::new();
-    let mut error = 0.0f64;
-    for set in sets {
-        if let Some((v, t)) = convex_hull(&set) {
-            if hull_volume(&v, &t) > 0.0 {
-                error = error.max(hull_error(sdf, &v, &t));
-                pieces.push(v);
+    let pieces: Vec<Piece> = sets.into_iter().filter_map(|s| piece(sdf, s)).collect();
+    let pieces = refined(
+        sdf,
+        pieces,
+        max_error,
+        OVERSPLIT * max_pieces,
+        margin * scale,
+    );
+    merged(sdf, pieces, max_pieces)
+}
+
+/// Pieces that still reach more than `max_error` outside the object are bisected, worst
+/// first, by the plane through their centroid across their longest principal axis (points
+/// within `overlap` of the plane go to both halves), until `limit` pieces: VHACD can leave a
+/// part that wraps around a hole (a half ring) when its tree depth runs out.
+fn refined(
+    sdf: &Sdf,
+    mut pieces: Vec<Piece>,
+    max_error: f64,
+    limit: usize,
+    overlap: f64,
+) -> Vec<Piece> {
+    let mut whole = vec![false; pieces.len()];
+    while pieces.len() < limit {
+        let Some(w) = (0..pieces.len())
+            .filter(|&i| !whole[i] && pieces[i].error > max_error)
+            .max_by(|&a, &b| pieces[a].error.total_cmp(&pieces[b].error))
+        else {
+            break;
+        };
+        let pts = &pieces[w].points;
+        let c = pts.iter().sum::<Vector3<f64>>() / pts.len() as f64;
+        let cov = pts
+            .iter()
+            .map(|p| (p - c) * (p - c).transpose())
+            .sum::<nalgebra::Matrix3<f64>>();
+        let eig = cov.symmetric_eigen();
+        let axis = eig.eigenvectors.column(eig.eigenvalues.imax()).into_owned();
+        let side = |p: &Vector3<f64>| (p - c).dot(&axis);
+        let a: Vec<_> = pts.iter().filter(|p| side(p) <= overlap).copied().collect();
+        let b: Vec<_> = pts
+            .iter()
+            .filter(|p| side(p) >= -overlap)
+            .copied()
+            .collect();
+        match (piece(sdf, a), piece(sdf, b)) {
+            (Some(a), Some(b)) if a.points.len() < pts.len() && b.points.len() < pts.len() => {
+                pieces.swap_remove(w);
+                whole.swap_remove(w);
+                pieces.extend([a, b]);
+                whole.extend([false, false]);
             }
+            _ => whole[w] = true,
         }
     }
-    (!pieces.is_empty()).then_some(Decomposition { pieces, error })
+    pieces
+}
+
+/// One piece while merging: its points, hull vertices and error.
+struct Piece {
+    points: Vec<Vector3<f64>>,
+    hull: Vec<Vector3<f64>>,
+    error: f64,
+}
+
+fn piece(sdf: &Sdf, points: Vec<Vector3<f64>>) -> Option<Piece> {
+    let (v, t) = convex_hull(&points)?;
+    if hull_volume(&v, &t) <= 0.0 {
+        return None;
+    }
+    let error = hull_error(sdf, &v, &t);
+    Some(Piece {
+        points,
+        hull: v,
+        error,
+    })
+}
+
+/// The pieces of the point sets, merged greedily (the pair whose merged hull reaches least
+/// outside the object first) until at most `max_pieces` remain: VHACD splits a binary tree
+/// one level deeper than the budget needs and leaves the merging to its caller.
+fn merged(sdf: &Sdf, mut pieces: Vec<Piece>, max_pieces: usize) -> Option<Decomposition> {
+    // Merge costs, cached by pair: the merged piece's error.
+    let mut cost: HashMap<(usize, usize), Option<f64>> = HashMap::new();
+    let mut ids: Vec<usize> = (0..pieces.len()).collect();
+    let mut next = pieces.len();
+    while pieces.len() > max_pieces.max(1) {
+        let mut best: Option<(f64, usize, usize)> = None;
+        for a in 0..pieces.len() {
+            for b in a + 1..pieces.len() {
+                let key = (ids[a], ids[b]);
+                let c = *cost.entry(key).or_insert_with(|| {
+                    let mut hull = pieces[a].hull.clone();
+                    hull.extend_from_slice(&pieces[b].hull);
+                    convex_hull(&hull).map(|(v, t)| hull_error(sdf, &v, &t))
+                });
+                if let Some(c) = c {
+                    if best.is_none_or(|(bc, _, _)| c < bc) {
+                        best = Some((c, a, b));
+                    }
+                }
+            }
+        }
+        let (_, a, b) = best?;
+        let pb = pieces.remove(b);
+        ids.remove(b);
+        let pa = pieces.remove(a);
+        ids.remove(a);
+        let mut points = pa.points;
+        points.extend(pb.points);
+        pieces.push(piece(sdf, points)?);
+        ids.push(next);
+        next += 1;
+    }
+    let error = pieces.iter().map(|p| p.error).fold(0.0, f64::max);
+    (!pieces.is_empty()).then(|| Decomposition {
+        pieces: pieces.into_iter().map(|p| p.hull).collect(),
+        error,
+    })
 }

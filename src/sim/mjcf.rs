@@ -324,6 +324,32 @@ fn object_geoms(
     meshes: &mut Vec<(String, Vec<Vector3<f64>>)>,
 ) {
     let attrs = "contype=\"2\" conaffinity=\"3\"";
+    let Some(parts) = primitive_parts(m) else {
+        // The convex pieces of the decomposition (one hull when the object is nearly convex).
+        let decomposition = m.convex_decomposition(opts.hull_pieces, opts.hull_error);
+        for (k, verts) in decomposition.pieces.iter().enumerate() {
+            let name = format!("hull{j}_{k}");
+            meshes.push((name.clone(), verts.clone()));
+            out.push(format!(
+                "<geom name=\"o{j}_hull{k}\" type=\"mesh\" mesh=\"{name}\" {attrs}/>"
+            ));
+        }
+        return;
+    };
+    {
+        for (k, (ty, size, rot, pos)) in parts.into_iter().enumerate() {
+            out.push(format!(
+                "<geom name=\"o{j}_{k}\" type=\"{ty}\" size=\"{size}\" pos=\"{}\" quat=\"{}\" {attrs}/>",
+                v3(&pos),
+                quat(&rot)
+            ));
+        }
+    }
+}
+
+/// The object as MuJoCo primitives (a primitive, or a hard union of transformed ones), or
+/// `None` when it needs a convex decomposition.
+fn primitive_parts(m: &ObjectModel) -> Option<Vec<Part>> {
     let mut ok = true;
     let mut parts = Vec::new();
     collect_parts(
@@ -334,24 +360,21 @@ fn object_geoms(
         &mut parts,
         &mut ok,
     );
-    if ok {
-        for (k, (ty, size, rot, pos)) in parts.into_iter().enumerate() {
-            out.push(format!(
-                "<geom name=\"o{j}_{k}\" type=\"{ty}\" size=\"{size}\" pos=\"{}\" quat=\"{}\" {attrs}/>",
-                v3(&pos),
-                quat(&rot)
-            ));
+    ok.then_some(parts)
+}
+
+/// How an object enters the simulator: `None` when as MuJoCo primitives (their count
+/// alongside), else its convex decomposition under `opts`.
+pub fn collision_geometry(
+    m: &ObjectModel,
+    opts: &SimOptions,
+) -> (usize, Option<std::sync::Arc<crate::object::Decomposition>>) {
+    match primitive_parts(m) {
+        Some(parts) => (parts.len(), None),
+        None => {
+            let d = m.convex_decomposition(opts.hull_pieces, opts.hull_error);
+            (d.pieces.len(), Some(d))
         }
-        return;
-    }
-    // The convex pieces of the decomposition (one hull when the object is nearly convex).
-    let decomposition = m.convex_decomposition(opts.hull_pieces, opts.hull_error);
-    for (k, verts) in decomposition.pieces.iter().enumerate() {
-        let name = format!("hull{j}_{k}");
-        meshes.push((name.clone(), verts.clone()));
-        out.push(format!(
-            "<geom name=\"o{j}_hull{k}\" type=\"mesh\" mesh=\"{name}\" {attrs}/>"
-        ));
     }
 }
 

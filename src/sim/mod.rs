@@ -14,7 +14,7 @@ mod rollout;
 mod stages;
 mod world;
 
-pub use mjcf::{SimOptions, joint_name, scene_xml};
+pub use mjcf::{SimOptions, collision_geometry, joint_name, scene_xml};
 pub use plan::{Plan, PlanOptions, plan, to_execution};
 pub use rollout::{
     Action, Controller, Ended, Observation, Outcome, Protocol, Sample, Scripted, Start, divergence,
