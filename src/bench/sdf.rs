@@ -78,7 +78,7 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
     let (v, f) = icosphere(0.03, 4);
     let mut open = f.clone();
     open.drain(100..120);
-    for (name, faces) in [("closed", f), ("open", open)] {
+    for (name, faces) in [("closed", f.clone()), ("open", open)] {
         let mut times = Vec::new();
         for _ in 0..runs {
             let t = Instant::now();

@@ -1,9 +1,10 @@
 //! Triangle meshes: OBJ (tobj) and STL (stl_io) loading, vertex welding, checks for
 //! watertightness and face orientation, volume and centre of mass, and exact signed
-//! distance through a bounding-volume hierarchy.
+//! distance: parry's triangle mesh (its bounding-volume hierarchy and point projection;
+//! `multigrasp bench sdf` measured it faster than the hand-written BVH it replaced).
 //!
-//! A closed, consistently oriented mesh takes its sign from angle-weighted pseudo-normals
-//! (Baerentzen and Aanaes 2005), exact. Anything else (holes, duplicated faces, non-manifold
+//! A closed, consistently oriented mesh takes its sign from parry's angle-weighted
+//! pseudo-normals (Baerentzen and Aanaes 2005), exact. Anything else (holes, duplicated faces, non-manifold
 //! fins, flipped faces: what scans and asset libraries contain) is refused under
 //! [`Repair::None`]; under [`Repair::Auto`] it is repaired: duplicates dropped, faces
 //! oriented consistently per component, and inside/outside taken from the generalised
@@ -16,6 +17,10 @@ use std::path::Path;
 
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
+
+use parry3d_f64::math::Vector as PVector;
+use parry3d_f64::query::PointQuery;
+use parry3d_f64::shape::{TriMesh as ParryMesh, TriMeshFlags};
 
 use super::ObjectError;
 use super::winding::WindingTree;
@@ -50,10 +55,10 @@ pub struct TriMesh {
     /// Triangles (counter-clockwise seen from outside).
     pub faces: Vec<[u32; 3]>,
     face_normals: Vec<Vector3<f64>>,
-    vertex_normals: Vec<Vector3<f64>>,
-    edge_normals: HashMap<(u32, u32), Vector3<f64>>,
-    bvh: Vec<BvhNode>,
-    order: Vec<u32>,
+    /// parry's mesh: its BVH, point projection and (closed meshes) pseudo-normal sign.
+    shape: ParryMesh,
+    lo: Vector3<f64>,
+    hi: Vector3<f64>,
     /// Set on repaired meshes: the sign is `winding > 1/2`, not the pseudo-normals'.
     winding: Option<WindingTree>,
 }
@@ -116,15 +121,6 @@ impl MeshReport {
         }
         out
     }
-}
-
-#[derive(Debug, Clone, Copy)]
-struct BvhNode {
-    lo: Vector3<f64>,
-    hi: Vector3<f64>,
-    /// Leaf: start into `order`, count > 0. Inner: left child index, count == 0.
-    start: u32,
-    count: u32,
 }
 
 /// Vertex positions and triangles as read from a file.
@@ -380,7 +376,7 @@ impl TriMesh {
             }
             report.flipped = true;
         }
-        let mesh = TriMesh::index(vertices, tris, None);
+        let mesh = TriMesh::index(vertices, tris, None).map_err(bad)?;
         Ok((mesh, report))
     }
 
@@ -393,7 +389,7 @@ impl TriMesh {
         vertices: Vec<Vector3<f64>>,
         faces: Vec<[u32; 3]>,
         winding: Option<WindingTree>,
-    ) -> TriMesh {
+    ) -> Result<TriMesh, String> {
         let face_normals: Vec<Vector3<f64>> = faces
             .iter()
             .map(|t| {
@@ -405,36 +401,36 @@ impl TriMesh {
                 (b - a).cross(&(c - a)).normalize()
             })
             .collect();
-        // Angle-weighted vertex normals and edge normals (sum of the two face normals).
-        let mut vertex_normals = vec![Vector3::zeros(); vertices.len()];
-        let mut edge_normals: HashMap<(u32, u32), Vector3<f64>> = HashMap::new();
-        for (t, n) in faces.iter().zip(&face_normals) {
-            for k in 0..3 {
-                let (i, j, l) = (
-                    t[k] as usize,
-                    t[(k + 1) % 3] as usize,
-                    t[(k + 2) % 3] as usize,
-                );
-                let e1 = (vertices[j] - vertices[i]).normalize();
-                let e2 = (vertices[l] - vertices[i]).normalize();
-                let angle = e1.dot(&e2).clamp(-1.0, 1.0).acos();
-                vertex_normals[i] += n * angle;
-                let (a, b) = (t[k].min(t[(k + 1) % 3]), t[k].max(t[(k + 1) % 3]));
-                *edge_normals.entry((a, b)).or_insert_with(Vector3::zeros) += n;
-            }
-        }
-        let mut mesh = TriMesh {
+        // Bounds of the vertices in use (a repair may leave some unused).
+        let (lo, hi) = faces.iter().flatten().fold(
+            (
+                Vector3::repeat(f64::INFINITY),
+                Vector3::repeat(f64::NEG_INFINITY),
+            ),
+            |(lo, hi), &i| (lo.inf(&vertices[i as usize]), hi.sup(&vertices[i as usize])),
+        );
+        let points: Vec<PVector> = vertices
+            .iter()
+            .map(|p| PVector::new(p.x, p.y, p.z))
+            .collect();
+        // A closed, consistently oriented mesh gets pseudo-normals (the exact sign); a
+        // repaired one is only projected onto (its sign is the winding number's).
+        let flags = if winding.is_some() {
+            TriMeshFlags::empty()
+        } else {
+            TriMeshFlags::ORIENTED
+        };
+        let shape = ParryMesh::with_flags(points, faces.clone(), flags)
+            .map_err(|e| format!("the triangle mesh could not be indexed: {e}"))?;
+        Ok(TriMesh {
             vertices,
             faces,
             face_normals,
-            vertex_normals,
-            edge_normals,
-            bvh: Vec::new(),
-            order: Vec::new(),
+            shape,
+            lo,
+            hi,
             winding,
-        };
-        mesh.build_bvh();
-        mesh
+        })
     }
 
     fn tri(&self, f: usize) -> [Vector3<f64>; 3] {
@@ -446,142 +442,24 @@ impl TriMesh {
         ]
     }
 
-    fn build_bvh(&mut self) {
-        let n = self.faces.len();
-        self.order = (0..n as u32).collect();
-        let centroids: Vec<Vector3<f64>> = (0..n)
-            .map(|f| {
-                let [a, b, c] = self.tri(f);
-                (a + b + c) / 3.0
-            })
-            .collect();
-        self.bvh.clear();
-        self.bvh.push(BvhNode {
-            lo: Vector3::zeros(),
-            hi: Vector3::zeros(),
-            start: 0,
-            count: 0,
-        });
-        let mut stack = vec![(0usize, 0usize, n)];
-        while let Some((node, start, end)) = stack.pop() {
-            let (mut lo, mut hi) = (
-                Vector3::repeat(f64::INFINITY),
-                Vector3::repeat(f64::NEG_INFINITY),
-            );
-            for &f in &self.order[start..end] {
-                for v in self.tri(f as usize) {
-                    lo = lo.inf(&v);
-                    hi = hi.sup(&v);
-                }
-            }
-            if end - start <= 4 {
-                self.bvh[node] = BvhNode {
-                    lo,
-                    hi,
-                    start: start as u32,
-                    count: (end - start) as u32,
-                };
-                continue;
-            }
-            // Split at the median centroid along the longest axis.
-            let ext = hi - lo;
-            let axis = if ext.x >= ext.y && ext.x >= ext.z {
-                0
-            } else if ext.y >= ext.z {
-                1
-            } else {
-                2
-            };
-            let mid = (start + end) / 2;
-            self.order[start..end].select_nth_unstable_by(mid - start, |a, b| {
-                centroids[*a as usize][axis].total_cmp(&centroids[*b as usize][axis])
-            });
-            let left = self.bvh.len();
-            let blank = BvhNode {
-                lo: Vector3::zeros(),
-                hi: Vector3::zeros(),
-                start: 0,
-                count: 0,
-            };
-            self.bvh.push(blank);
-            self.bvh.push(blank);
-            self.bvh[node] = BvhNode {
-                lo,
-                hi,
-                start: left as u32,
-                count: 0,
-            };
-            stack.push((left, start, mid));
-            stack.push((left + 1, mid, end));
-        }
-    }
-
     /// Signed distance (negative inside) and the unit direction from the closest surface
     /// point to `p` (the gradient), exact.
     pub fn signed_distance(&self, p: &Vector3<f64>) -> (f64, Vector3<f64>) {
-        let mut best_d2 = f64::INFINITY;
-        let mut best: (Vector3<f64>, Vector3<f64>) = (Vector3::zeros(), Vector3::z());
-        let mut stack: [u32; 64] = [0; 64];
-        let mut sp = 1usize;
-        while sp > 0 {
-            sp -= 1;
-            let node = self.bvh[stack[sp] as usize];
-            if box_dist2(p, &node.lo, &node.hi) >= best_d2 {
-                continue;
-            }
-            if node.count > 0 {
-                for &f in &self.order[node.start as usize..(node.start + node.count) as usize] {
-                    let (c, feature) = closest_on_triangle(p, &self.tri(f as usize));
-                    let d2 = (p - c).norm_squared();
-                    if d2 < best_d2 {
-                        best_d2 = d2;
-                        best = (c, self.feature_normal(f as usize, feature));
-                    }
-                }
-            } else {
-                let (l, r) = (node.start, node.start + 1);
-                let dl = {
-                    let n = self.bvh[l as usize];
-                    box_dist2(p, &n.lo, &n.hi)
-                };
-                let dr = {
-                    let n = self.bvh[r as usize];
-                    box_dist2(p, &n.lo, &n.hi)
-                };
-                // Nearer child last, so it is popped first.
-                let (first, second) = if dl < dr { (r, l) } else { (l, r) };
-                if sp + 2 <= stack.len() {
-                    stack[sp] = first;
-                    stack[sp + 1] = second;
-                    sp += 2;
-                }
-            }
-        }
-        let (c, normal) = best;
+        let q = PVector::new(p.x, p.y, p.z);
+        let proj = self.shape.project_local_point(q, false);
+        let c = Vector3::new(proj.point.x, proj.point.y, proj.point.z);
         let diff = p - c;
-        let d = best_d2.sqrt();
+        let d = diff.norm();
         let inside = match &self.winding {
             Some(w) => w.winding_number(p) > 0.5,
-            None => diff.dot(&normal) < 0.0,
+            None => proj.is_inside,
         };
         let dir = if d > 1e-12 {
             diff / d
         } else {
-            normal.normalize()
+            self.face_normals[proj.subshape as usize]
         };
         if inside { (-d, -dir) } else { (d, dir) }
-    }
-
-    fn feature_normal(&self, f: usize, feature: Feature) -> Vector3<f64> {
-        let t = self.faces[f];
-        match feature {
-            Feature::Face => self.face_normals[f],
-            Feature::Vertex(k) => self.vertex_normals[t[k] as usize],
-            Feature::Edge(k) => {
-                let (a, b) = (t[k], t[(k + 1) % 3]);
-                self.edge_normals[&(a.min(b), a.max(b))]
-            }
-        }
     }
 
     /// Volume and centre of mass of the enclosed solid (uniform density).
@@ -649,7 +527,7 @@ impl TriMesh {
 
     /// Axis-aligned bounds.
     pub fn bounds(&self) -> (Vector3<f64>, Vector3<f64>) {
-        (self.bvh[0].lo, self.bvh[0].hi)
+        (self.lo, self.hi)
     }
 }
 
@@ -808,77 +686,10 @@ fn repaired(
     }
     report.faces = kept.len();
     let tree = WindingTree::new(kept.iter().map(corners).collect());
-    Ok((TriMesh::index(vertices, kept, Some(tree)), report))
-}
-
-#[inline]
-fn box_dist2(p: &Vector3<f64>, lo: &Vector3<f64>, hi: &Vector3<f64>) -> f64 {
-    let mut d2 = 0.0;
-    for k in 0..3 {
-        let v = if p[k] < lo[k] {
-            lo[k] - p[k]
-        } else if p[k] > hi[k] {
-            p[k] - hi[k]
-        } else {
-            0.0
-        };
-        d2 += v * v;
-    }
-    d2
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Feature {
-    Face,
-    /// Vertex k of the triangle.
-    Vertex(usize),
-    /// Edge from vertex k to k+1.
-    Edge(usize),
-}
-
-/// The closest point of a triangle to `p` and the feature it lies on (Ericson, Real-Time
-/// Collision Detection, 5.1.5).
-fn closest_on_triangle(p: &Vector3<f64>, t: &[Vector3<f64>; 3]) -> (Vector3<f64>, Feature) {
-    let (a, b, c) = (t[0], t[1], t[2]);
-    let ab = b - a;
-    let ac = c - a;
-    let ap = p - a;
-    let d1 = ab.dot(&ap);
-    let d2 = ac.dot(&ap);
-    if d1 <= 0.0 && d2 <= 0.0 {
-        return (a, Feature::Vertex(0));
-    }
-    let bp = p - b;
-    let d3 = ab.dot(&bp);
-    let d4 = ac.dot(&bp);
-    if d3 >= 0.0 && d4 <= d3 {
-        return (b, Feature::Vertex(1));
-    }
-    let vc = d1 * d4 - d3 * d2;
-    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
-        let v = d1 / (d1 - d3);
-        return (a + ab * v, Feature::Edge(0));
-    }
-    let cp = p - c;
-    let d5 = ab.dot(&cp);
-    let d6 = ac.dot(&cp);
-    if d6 >= 0.0 && d5 <= d6 {
-        return (c, Feature::Vertex(2));
-    }
-    let vb = d5 * d2 - d1 * d6;
-    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
-        let w = d2 / (d2 - d6);
-        return (a + ac * w, Feature::Edge(2));
-    }
-    let va = d3 * d6 - d5 * d4;
-    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
-        let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
-        return (b + (c - b) * w, Feature::Edge(1));
-    }
-    let denom = 1.0 / (va + vb + vc);
-    let v = vb * denom;
-    let w = vc * denom;
-    (a + ab * v + ac * w, Feature::Face)
+    Ok((
+        TriMesh::index(vertices, kept, Some(tree)).map_err(bad)?,
+        report,
+    ))
 }
 
 /// An icosphere: the icosahedron subdivided `levels` times, projected onto a sphere.

@@ -30,6 +30,7 @@ use parry3d_f64::transformation::vhacd::{VHACD, VHACDParameters};
 use parry3d_f64::transformation::{try_convex_hull, voxelization::FillMode};
 
 use super::ObjectModel;
+use super::mesh::MeshData;
 use super::shapes::Sdf;
 
 /// Cells of the interior grid along the longest side.
@@ -62,7 +63,7 @@ fn nv(p: &PVector) -> Vector3<f64> {
 }
 
 /// Convex-hull vertices and triangles of `points` (`None` when they are flat or too few).
-pub fn convex_hull(points: &[Vector3<f64>]) -> Option<(Vec<Vector3<f64>>, Vec<[u32; 3]>)> {
+pub fn convex_hull(points: &[Vector3<f64>]) -> Option<MeshData> {
     if points.len() < 4 {
         return None;
     }
@@ -462,10 +463,10 @@ fn merged(sdf: &Sdf, mut pieces: Vec<Piece>, max_pieces: usize) -> Option<Decomp
                     hull.extend_from_slice(&pieces[b].hull);
                     convex_hull(&hull).map(|(v, t)| hull_error(sdf, &v, &t))
                 });
-                if let Some(c) = c {
-                    if best.is_none_or(|(bc, _, _)| c < bc) {
-                        best = Some((c, a, b));
-                    }
+                if let Some(c) = c
+                    && best.is_none_or(|(bc, _, _)| c < bc)
+                {
+                    best = Some((c, a, b));
                 }
             }
         }

@@ -12,12 +12,11 @@
 //! (poses under 1% are dropped). A pose whose support face contains the projected centre is
 //! snapped to that face's normal, so flat faces rest exactly flat.
 //!
-//! The hull is [`crate::math::triangulated_hull`]. Building it as the D = 3 case of the
-//! project's D-dimensional hull instead (`convex_hull_unjoggled`) was measured on
-//! `pipelines/quick.toml`: rotations, weights and margins of every pose agree to the last
-//! stored bit, but the refined heights of 24 of 192 poses (bulb, knob, duck, pear) move by up
-//! to 1.1e-7 m, which changes the placements and every table after them. The triangle hull
-//! stays until a change that changes those tables anyway.
+//! The hull is [`crate::math::triangulated_hull`] (parry's quickhull, vertices mapped back to
+//! the input points). It replaced a hand-written incremental hull; against the poses that one
+//! gave (recorded in `tests/data/rest_poses_before_parry.csv`, every catalog object), the
+//! rotations, weights and margins agree to the stored float32 bit and the heights of
+//! composites (refined on the signed distance) within 1.6e-7 m.
 
 use std::collections::HashMap;
 

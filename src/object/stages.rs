@@ -178,7 +178,7 @@ impl StoredObject {
 impl Stage for ObjectsStage {
     type Params = ObjectsParams;
     const KIND: &'static str = "objects";
-    const CODE_VERSION: u32 = 1;
+    const CODE_VERSION: u32 = 2;
     const ABOUT: &'static str =
         "objects (catalog, shapes, meshes) with mass, resting poses and point clouds";
 

@@ -458,3 +458,107 @@ fn the_simulator_scene_counts_the_pieces_of_a_torus() {
     let d = torus.convex_decomposition(default.hull_pieces, default.hull_error);
     assert_eq!(d.pieces.len(), pieces);
 }
+
+/// The closest point of triangle `t` to `p`, by brute force: the plane projection when it
+/// falls inside, else the nearest point of the three edges.
+fn closest_on_triangle(p: &Vector3<f64>, t: &[Vector3<f64>; 3]) -> Vector3<f64> {
+    let n = (t[1] - t[0]).cross(&(t[2] - t[0])).normalize();
+    let q = p - n * (p - t[0]).dot(&n);
+    let inside = (0..3).all(|k| {
+        let (a, b) = (t[k], t[(k + 1) % 3]);
+        (b - a).cross(&(q - a)).dot(&n) >= 0.0
+    });
+    if inside {
+        return q;
+    }
+    (0..3)
+        .map(|k| {
+            let (a, b) = (t[k], t[(k + 1) % 3]);
+            let s = ((p - a).dot(&(b - a)) / (b - a).norm_squared()).clamp(0.0, 1.0);
+            a + (b - a) * s
+        })
+        .min_by(|x, y| (p - x).norm().total_cmp(&(p - y).norm()))
+        .unwrap()
+}
+
+#[test]
+fn parry_mesh_distances_match_brute_force_and_rest_poses_match_the_recorded_ones() {
+    // Signed distance through parry's mesh (closed: pseudo-normal sign; repaired: winding
+    // sign) against the nearest of all triangles and the exact winding number.
+    let (v, f) = icosphere(0.03, 2);
+    let tris: Vec<[Vector3<f64>; 3]> = f.iter().map(|t| t.map(|i| v[i as usize])).collect();
+    let exact = WindingTree::new(tris.clone());
+    let (closed, _) = TriMesh::new(Path::new("ico"), v.clone(), f.clone()).unwrap();
+    let mut open_f = f.clone();
+    open_f.remove(7);
+    let (open, _) =
+        TriMesh::with_repair(Path::new("ico"), v.clone(), open_f, Repair::Auto).unwrap();
+    let open_tris: Vec<_> = tris
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| *i != 7)
+        .map(|(_, t)| *t)
+        .collect();
+    let mut rng = Rng::new(21);
+    for _ in 0..2000 {
+        let p = Vector3::new(
+            rng.range(-0.05, 0.05),
+            rng.range(-0.05, 0.05),
+            rng.range(-0.05, 0.05),
+        );
+        for (mesh, tris) in [(&closed, &tris), (&open, &open_tris)] {
+            let d = tris
+                .iter()
+                .map(|t| (p - closest_on_triangle(&p, t)).norm())
+                .fold(f64::INFINITY, f64::min);
+            let inside = exact.winding_number_exact(&p) > 0.5;
+            let want = if inside { -d } else { d };
+            let (got, _) = mesh.signed_distance(&p);
+            assert!((got - want).abs() < 1e-12, "{got} vs {want} at {p:?}");
+        }
+    }
+    // Resting poses on parry's hull against those of the hand-written hull it replaced,
+    // recorded from `pipelines/quick.toml` (float32): same poses, rotations, weights and
+    // margins; heights (refined on the signed distance for composites) within 1 um.
+    let text = include_str!("../data/rest_poses_before_parry.csv");
+    let defs: Vec<ObjectDef> = multigrasp::object::default_objects()
+        .into_iter()
+        .chain(multigrasp::object::held_out_objects())
+        .collect();
+    let mut rows = 0;
+    for def in &defs {
+        let m = def
+            .compile(Path::new("."), &CompileOptions::default())
+            .unwrap();
+        let recorded: Vec<Vec<f64>> = text
+            .lines()
+            .skip(1)
+            .filter(|l| l.split(',').next() == Some(def.name.as_str()))
+            .map(|l| {
+                l.split(',')
+                    .skip(1)
+                    .map(|x| {
+                        x.trim_matches(|c| " \"[]".contains(c))
+                            .parse::<f64>()
+                            .unwrap()
+                    })
+                    .collect()
+            })
+            .collect();
+        assert_eq!(m.rest.len(), recorded.len(), "{}: pose count", def.name);
+        for (r, want) in m.rest.iter().zip(&recorded) {
+            let q = r.rotation.quaternion();
+            let got = [r.height, r.weight, r.margin, q.w, q.i, q.j, q.k];
+            for (k, (g, w)) in got.iter().zip(&want[1..]).enumerate() {
+                assert!(
+                    (g - w).abs() < 1e-6,
+                    "{} pose {}: field {k}: {g} vs {w}",
+                    def.name,
+                    want[0]
+                );
+            }
+            rows += 1;
+        }
+    }
+    assert_eq!(rows, text.lines().count() - 1);
+}

@@ -2,14 +2,13 @@
 //!
 //! - `dim`: D-dimensional hulls (beneath-beyond, joggled into general position) and the
 //!   inscribed radius about the origin: the 6-D wrench space of Q1;
-//! - `triangles`: 3-D hulls as outward triangles, exactly on the points: the faces an object
-//!   can rest on;
+//! - `triangles`: 3-D hulls as outward triangles, exactly on the points (parry's quickhull):
+//!   the faces an object can rest on;
 //! - `planar`: 2-D hulls: the outline of a resting face.
 //!
-//! The 3-D rest-pose hull could be the D = 3 case of `dim` ([`convex_hull_unjoggled`] is
-//! that case); rest poses still use `triangles` because the other triangulation moves the
-//! refined rest heights by up to 0.11 um, which would change every table downstream (see
-//! the module docs of `object::rest`). Both agree on which points are hull vertices (tested).
+//! The 3-D hull and the D = 3 case of `dim` ([`convex_hull_unjoggled`]) agree on which
+//! points are hull vertices (tested); the D-dimensional hull stays ours for Q1 (checked
+//! against scipy's qhull).
 
 mod dim;
 mod planar;
