@@ -73,7 +73,7 @@ pub const BENCHES: &[(&str, &str)] = &[
     ),
     (
         "sdf",
-        "signed distance + gradient: mesh grid (trilinear) and analytic composites, one thread",
+        "SDF queries (mesh grid, composites; one thread); 64^3 bakes of closed and open meshes",
     ),
     (
         "decompose",

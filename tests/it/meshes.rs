@@ -457,6 +457,18 @@ fn the_simulator_scene_counts_the_pieces_of_a_torus() {
     );
     let d = torus.convex_decomposition(default.hull_pieces, default.hull_error);
     assert_eq!(d.pieces.len(), pieces);
+    // MuJoCo compiles the pieces, and the hole stays free: a point at the torus's centre is
+    // outside every piece MuJoCo built (its own hulls of our vertices).
+    let xml = scene_xml(
+        &hand,
+        &nalgebra::Matrix3::identity(),
+        std::slice::from_ref(&body),
+        &default,
+    );
+    multigrasp::sim::World::new(&xml, &hand, 0).unwrap();
+    for p in &d.pieces {
+        assert!(!inside_hull(p, &Vector3::zeros()), "a piece fills the hole");
+    }
 }
 
 /// The closest point of triangle `t` to `p`, by brute force: the plane projection when it
