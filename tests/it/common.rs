@@ -222,6 +222,26 @@ pub fn cell_u64(frame: &polars::prelude::DataFrame, column: &str) -> u64 {
         .unwrap()
 }
 
+/// Every value of a string `column` of a query result, in row order.
+pub fn column_strings(frame: &polars::prelude::DataFrame, column: &str) -> Vec<String> {
+    let c = frame
+        .column(column)
+        .unwrap_or_else(|e| panic!("{column}: {e}"));
+    (0..frame.height())
+        .map(|i| c.get(i).unwrap().str_value().to_string())
+        .collect()
+}
+
+/// Every value of an integer `column` of a query result, in row order, as i64.
+pub fn column_i64(frame: &polars::prelude::DataFrame, column: &str) -> Vec<i64> {
+    let c = frame
+        .column(column)
+        .unwrap_or_else(|e| panic!("{column}: {e}"));
+    (0..frame.height())
+        .map(|i| c.get(i).unwrap().extract::<i64>().unwrap())
+        .collect()
+}
+
 /// The single number a `SELECT count(*) AS n ...` query over a dataset returns.
 pub fn query_count(d: &multigrasp::store::Dataset, sql: &str) -> u64 {
     let q = multigrasp::store::query_dataset(d, sql).unwrap_or_else(|e| panic!("{sql}: {e}"));

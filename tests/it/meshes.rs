@@ -17,7 +17,7 @@ use crate::objects::write_obj;
 
 type Mesh = (Vec<Vector3<f64>>, Vec<[u32; 3]>);
 
-fn mesh_def(name: &str, path: &Path) -> ObjectDef {
+pub(crate) fn mesh_def(name: &str, path: &Path) -> ObjectDef {
     ObjectDef {
         name: name.into(),
         shape: ShapeSpec::Mesh {
@@ -260,50 +260,30 @@ fn synthesis_finds_accepted_grasps_on_every_repaired_mesh() {
     )
     .unwrap();
     let f = &q.frame;
-    let names: Vec<String> = (0..f.height())
-        .map(|i| {
-            f.column("name")
-                .unwrap()
-                .get(i)
-                .unwrap()
-                .str_value()
-                .to_string()
-        })
-        .collect();
-    assert_eq!(names, ["closed", "duplicated", "fin", "flipped", "holed"]);
-    let int = |c: &str, i: usize| {
-        f.column(c)
-            .unwrap()
-            .get(i)
-            .unwrap()
-            .try_extract::<i32>()
-            .unwrap()
-    };
     assert_eq!(
-        int("mesh_boundary_edges", 4),
+        column_strings(f, "name"),
+        ["closed", "duplicated", "fin", "flipped", "holed"]
+    );
+    assert_eq!(
+        column_i64(f, "mesh_boundary_edges")[4],
         6,
         "a hole of one triangle split in four"
     );
-    assert_eq!(int("mesh_nonmanifold_edges", 2), 1);
-    assert_eq!(int("mesh_dropped_faces", 1), 80);
-    assert_eq!(int("mesh_components", 0), 1);
+    assert_eq!(column_i64(f, "mesh_nonmanifold_edges")[2], 1);
+    assert_eq!(column_i64(f, "mesh_dropped_faces")[1], 80);
+    assert_eq!(column_i64(f, "mesh_components")[0], 1);
     let q = query_dataset(
         &d,
         "SELECT combo_id, sum(CAST(accepted AS INT)) AS n FROM filtered GROUP BY combo_id ORDER BY combo_id",
     )
     .unwrap();
-    assert_eq!(q.frame.height(), 5, "{}", q.frame);
-    for i in 0..5 {
-        let n = q
-            .frame
-            .column("n")
-            .unwrap()
-            .get(i)
-            .unwrap()
-            .try_extract::<i64>()
-            .unwrap();
-        assert!(n > 0, "no accepted grasp on a mesh:\n{}", q.frame);
-    }
+    let accepted = column_i64(&q.frame, "n");
+    assert_eq!(accepted.len(), 5, "{}", q.frame);
+    assert!(
+        accepted.iter().all(|&n| n > 0),
+        "no accepted grasp on a mesh:\n{}",
+        q.frame
+    );
 }
 
 /// A closed cylinder mesh (axis z, centred), `n` segments.

@@ -204,16 +204,7 @@ fn write_stl(path: &Path, v: &[Vector3<f64>], f: &[[u32; 3]]) {
 }
 
 fn mesh_object(path: &Path) -> ObjectDef {
-    ObjectDef {
-        name: "ico".into(),
-        shape: ShapeSpec::Mesh {
-            path: path.to_string_lossy().into_owned(),
-            scale: 1.0,
-        },
-        density: 500.0,
-        scale: 1.0,
-        split: ObjectSplit::Train,
-    }
+    crate::meshes::mesh_def("ico", path)
 }
 
 #[test]
