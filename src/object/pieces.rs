@@ -193,7 +193,7 @@ impl ObjectModel {
         }
         // Still over the bound: bisection alone, from the whole object, within the budget.
         if let Some(all) = piece(&self.sdf, points) {
-            let pieces = refined(&self.sdf, vec![all], max_error, max_pieces, 1.5 * h);
+            let pieces = refined(&self.sdf, vec![all], max_error, max_pieces, 0.75 * h);
             let error = pieces.iter().map(|p| p.error).fold(0.0, f64::max);
             if error < best.error {
                 best = Decomposition {
