@@ -370,6 +370,11 @@ fn a_mug_mesh_is_decomposed_and_its_handle_stays_open() {
         assert!(!inside_hull(p, &hole), "a piece fills the handle");
     }
     assert!(d.error < whole.error, "{} vs {}", d.error, whole.error);
+    // Deterministic: a fresh compile decomposes to the same bits.
+    let again = compile(&mesh_def("mug", &file), Repair::Auto)
+        .unwrap()
+        .convex_decomposition(8, 0.002);
+    assert_eq!(*again, *d);
     // The cup's axis and the handle's far side are covered (no cracks).
     for x in [
         Vector3::new(0.0, 0.0, 0.0),
