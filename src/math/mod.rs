@@ -10,8 +10,8 @@ mod rng;
 mod seed;
 
 pub use hull::{
-    Hull, HullFailure, TriangleHull, convex_hull, convex_hull_unjoggled, inscribed_radius,
-    planar_hull, triangulated_hull, try_inscribed_radius,
+    Hull, HullFailure, HullMesh, TriangleHull, convex_hull, convex_hull_3d, convex_hull_unjoggled,
+    inscribed_radius, planar_hull, triangulated_hull, try_inscribed_radius,
 };
 pub use rng::{Rng, splitmix64};
 pub use seed::{content_id, derive_seed, mix_seed, stage_seed};

@@ -90,7 +90,7 @@ pub struct MeshReport {
     pub reoriented_faces: usize,
     /// Faces that separate nothing (fins, internal walls), dropped (repair only).
     pub dropped_faces: usize,
-    /// Connected components (through edges) of the mesh as read.
+    /// Connected components (through shared vertices) of the mesh as read.
     pub components: usize,
 }
 

@@ -28,7 +28,7 @@ pub use model::{
     CompileOptions, MAX_OBJECTS, ObjectDef, ObjectModel, ObjectSplit, integrate,
     object_point_cloud, surface_samples,
 };
-pub use pieces::{Decomposition, convex_hull};
+pub use pieces::Decomposition;
 pub use placement::{PlacedObject, multisets, place, split_of, too_close};
 pub use rest::{RestPose, analytic_rest_poses, rest_poses};
 pub use sdf::VoxelGrid;

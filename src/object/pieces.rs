@@ -27,11 +27,11 @@ use std::sync::{Arc, Mutex};
 use nalgebra::Vector3;
 use parry3d_f64::math::Vector as PVector;
 use parry3d_f64::transformation::vhacd::{VHACD, VHACDParameters};
-use parry3d_f64::transformation::{try_convex_hull, voxelization::FillMode};
+use parry3d_f64::transformation::voxelization::FillMode;
 
 use super::ObjectModel;
-use super::mesh::MeshData;
 use super::shapes::Sdf;
+use crate::math::convex_hull_3d;
 
 /// Cells of the interior grid along the longest side.
 const GRID: usize = 32;
@@ -60,19 +60,6 @@ fn pv(p: &Vector3<f64>) -> PVector {
 
 fn nv(p: &PVector) -> Vector3<f64> {
     Vector3::new(p.x, p.y, p.z)
-}
-
-/// Convex-hull vertices and triangles of `points` (`None` when they are flat or too few).
-pub fn convex_hull(points: &[Vector3<f64>]) -> Option<MeshData> {
-    if points.len() < 4 {
-        return None;
-    }
-    let input: Vec<PVector> = points.iter().map(pv).collect();
-    let (v, t) = try_convex_hull(&input).ok()?;
-    if t.len() < 4 {
-        return None;
-    }
-    Some((v.iter().map(nv).collect(), t))
 }
 
 /// Volume of a closed triangulated hull.
@@ -125,7 +112,7 @@ impl ObjectModel {
 
     fn decompose(&self, max_pieces: usize, max_error: f64) -> Decomposition {
         let surface: Vec<Vector3<f64>> = self.surface.iter().map(|(p, _)| *p).collect();
-        let whole = match convex_hull(&surface) {
+        let whole = match convex_hull_3d(&surface) {
             Some((v, t)) => {
                 let error = hull_error(&self.sdf, &v, &t);
                 Decomposition {
@@ -433,7 +420,7 @@ struct Piece {
 }
 
 fn piece(sdf: &Sdf, points: Vec<Vector3<f64>>) -> Option<Piece> {
-    let (v, t) = convex_hull(&points)?;
+    let (v, t) = convex_hull_3d(&points)?;
     if hull_volume(&v, &t) <= 0.0 {
         return None;
     }
@@ -461,7 +448,7 @@ fn merged(sdf: &Sdf, mut pieces: Vec<Piece>, max_pieces: usize) -> Option<Decomp
                 let c = *cost.entry(key).or_insert_with(|| {
                     let mut hull = pieces[a].hull.clone();
                     hull.extend_from_slice(&pieces[b].hull);
-                    convex_hull(&hull).map(|(v, t)| hull_error(sdf, &v, &t))
+                    convex_hull_3d(&hull).map(|(v, t)| hull_error(sdf, &v, &t))
                 });
                 if let Some(c) = c
                     && best.is_none_or(|(bc, _, _)| c < bc)

@@ -133,10 +133,13 @@ impl WindingTree {
             return 0.0;
         }
         let mut sum = 0.0;
-        let mut stack: Vec<u32> = Vec::with_capacity(64);
-        stack.push(0);
-        while let Some(i) = stack.pop() {
-            let node = &self.nodes[i as usize];
+        // Median splits keep the depth under log2 of the triangle count, so a fixed stack
+        // suffices (no allocation per query: the grid bake makes 262,144 of them).
+        let mut stack = [0u32; 64];
+        let mut sp = 1usize;
+        while sp > 0 {
+            sp -= 1;
+            let node = &self.nodes[stack[sp] as usize];
             let r = node.centre - p;
             let d = r.norm();
             if d > FAR * node.radius {
@@ -147,8 +150,9 @@ impl WindingTree {
                     sum += solid_angle(p, t);
                 }
             } else {
-                stack.push(node.start);
-                stack.push(node.start + 1);
+                stack[sp] = node.start;
+                stack[sp + 1] = node.start + 1;
+                sp += 2;
             }
         }
         sum / (4.0 * PI)

@@ -324,25 +324,27 @@ fn object_geoms(
     meshes: &mut Vec<(String, Vec<Vector3<f64>>)>,
 ) {
     let attrs = "contype=\"2\" conaffinity=\"3\"";
-    let Some(parts) = primitive_parts(m) else {
-        // The convex pieces of the decomposition (one hull when the object is nearly convex).
-        let decomposition = m.convex_decomposition(opts.hull_pieces, opts.hull_error);
-        for (k, verts) in decomposition.pieces.iter().enumerate() {
-            let name = format!("hull{j}_{k}");
-            meshes.push((name.clone(), verts.clone()));
-            out.push(format!(
-                "<geom name=\"o{j}_hull{k}\" type=\"mesh\" mesh=\"{name}\" {attrs}/>"
-            ));
+    match primitive_parts(m) {
+        Some(parts) => {
+            for (k, (ty, size, rot, pos)) in parts.into_iter().enumerate() {
+                out.push(format!(
+                    "<geom name=\"o{j}_{k}\" type=\"{ty}\" size=\"{size}\" pos=\"{}\" quat=\"{}\" {attrs}/>",
+                    v3(&pos),
+                    quat(&rot)
+                ));
+            }
         }
-        return;
-    };
-    {
-        for (k, (ty, size, rot, pos)) in parts.into_iter().enumerate() {
-            out.push(format!(
-                "<geom name=\"o{j}_{k}\" type=\"{ty}\" size=\"{size}\" pos=\"{}\" quat=\"{}\" {attrs}/>",
-                v3(&pos),
-                quat(&rot)
-            ));
+        None => {
+            // The convex pieces of the decomposition (one hull when the object is nearly
+            // convex).
+            let decomposition = m.convex_decomposition(opts.hull_pieces, opts.hull_error);
+            for (k, verts) in decomposition.pieces.iter().enumerate() {
+                let name = format!("hull{j}_{k}");
+                meshes.push((name.clone(), verts.clone()));
+                out.push(format!(
+                    "<geom name=\"o{j}_hull{k}\" type=\"mesh\" mesh=\"{name}\" {attrs}/>"
+                ));
+            }
         }
     }
 }

@@ -333,7 +333,7 @@ fn torus_mesh(c: Vector3<f64>, major: f64, minor: f64, n: u32, m: u32) -> Mesh {
 }
 
 fn inside_hull(verts: &[Vector3<f64>], x: &Vector3<f64>) -> bool {
-    let (v, t) = multigrasp::object::convex_hull(verts).unwrap();
+    let (v, t) = multigrasp::math::convex_hull_3d(verts).unwrap();
     t.iter().all(|f| {
         let [a, b, c] = f.map(|i| v[i as usize]);
         (b - a).cross(&(c - a)).dot(&(x - a)) <= 1e-12

@@ -18,7 +18,7 @@ pub use dim::{
     Hull, HullFailure, convex_hull, convex_hull_unjoggled, inscribed_radius, try_inscribed_radius,
 };
 pub use planar::planar_hull;
-pub use triangles::{TriangleHull, triangulated_hull};
+pub use triangles::{HullMesh, TriangleHull, convex_hull_3d, triangulated_hull};
 
 #[cfg(test)]
 mod tests {

@@ -16,21 +16,37 @@ pub struct TriangleHull {
     pub triangles: Vec<[usize; 3]>,
 }
 
-/// The convex hull of 3-D points as outward triangles. `None` when the points are (nearly)
-/// coplanar or fewer than four.
-pub fn triangulated_hull(points: &[Vector3<f64>]) -> Option<TriangleHull> {
+/// Hull vertices and the outward triangles that index them.
+pub type HullMesh = (Vec<Vector3<f64>>, Vec<[u32; 3]>);
+
+/// The convex hull of 3-D points (parry's quickhull): its vertices and outward triangles
+/// indexing them. `None` for fewer than four points or when parry fails or returns no solid.
+pub fn convex_hull_3d(points: &[Vector3<f64>]) -> Option<HullMesh> {
     if points.len() < 4 {
         return None;
     }
     let input: Vec<PVector> = points.iter().map(|p| PVector::new(p.x, p.y, p.z)).collect();
     let (verts, tris) = parry3d_f64::transformation::try_convex_hull(&input).ok()?;
+    if tris.len() < 4 {
+        return None;
+    }
+    Some((
+        verts.iter().map(|v| Vector3::new(v.x, v.y, v.z)).collect(),
+        tris,
+    ))
+}
+
+/// The convex hull of 3-D points as outward triangles. `None` when the points are (nearly)
+/// coplanar or fewer than four.
+pub fn triangulated_hull(points: &[Vector3<f64>]) -> Option<TriangleHull> {
+    let (verts, tris) = convex_hull_3d(points)?;
     // A flat set comes back as a two-sided polygon: no volume, no hull.
-    let centre = verts.iter().fold(PVector::ZERO, |a, v| a + *v) / verts.len().max(1) as f64;
+    let centre = verts.iter().sum::<Vector3<f64>>() / verts.len() as f64;
     let volume: f64 = tris
         .iter()
         .map(|t| {
             let [a, b, c] = t.map(|i| verts[i as usize] - centre);
-            a.dot(b.cross(c)) / 6.0
+            a.dot(&b.cross(&c)) / 6.0
         })
         .sum();
     let (lo, hi) = points.iter().fold(
@@ -40,7 +56,7 @@ pub fn triangulated_hull(points: &[Vector3<f64>]) -> Option<TriangleHull> {
         ),
         |(lo, hi), p| (lo.inf(p), hi.sup(p)),
     );
-    if tris.len() < 4 || volume <= 1e-12 * (hi - lo).norm().powi(3) {
+    if volume <= 1e-12 * (hi - lo).norm().powi(3) {
         return None;
     }
     let index: HashMap<[u64; 3], usize> = points
