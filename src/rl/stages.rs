@@ -150,7 +150,8 @@ pub struct TrainPolicyStage;
 impl Stage for TrainPolicyStage {
     type Params = TrainPolicyParams;
     const KIND: &'static str = "train_policy";
-    const CODE_VERSION: u32 = 2;
+    // 2: convex decompositions. 3: sparse constraint Jacobians.
+    const CODE_VERSION: u32 = 3;
     const ABOUT: &'static str =
         "trains the lifting policy with PPO over parallel MuJoCo environments";
 

@@ -87,7 +87,7 @@ pub fn scene_xml(
     let _ = writeln!(x, "  <compiler angle=\"radian\" autolimits=\"true\"/>");
     let _ = writeln!(
         x,
-        "  <option timestep=\"{}\" integrator=\"implicitfast\" cone=\"elliptic\" impratio=\"10\"/>",
+        "  <option timestep=\"{}\" integrator=\"implicitfast\" cone=\"elliptic\" impratio=\"10\" jacobian=\"sparse\"/>",
         opts.timestep
     );
     let _ = writeln!(x, "  <default>");

@@ -258,7 +258,8 @@ impl Stage for RolloutStage {
     const KIND: &'static str = "rollout";
     // 2: categorical failures with failure_detail and max_lift; heights of the centre of mass.
     // 3: rotation perturbation; object inertia from the object's own mass distribution.
-    const CODE_VERSION: u32 = 4;
+    // 4: convex decompositions. 5: sparse constraint Jacobians (MuJoCo's `jacobian`).
+    const CODE_VERSION: u32 = 5;
     const ABOUT: &'static str =
         "physics rollouts in MuJoCo: reach, squeeze, lift; success per attempt";
 
