@@ -222,24 +222,28 @@ pub fn cell_u64(frame: &polars::prelude::DataFrame, column: &str) -> u64 {
         .unwrap()
 }
 
-/// Every value of a string `column` of a query result, in row order.
-pub fn column_strings(frame: &polars::prelude::DataFrame, column: &str) -> Vec<String> {
+/// Every value of `column` of a query result, in row order, through `value`.
+fn column_values<T>(
+    frame: &polars::prelude::DataFrame,
+    column: &str,
+    value: impl Fn(polars::prelude::AnyValue) -> T,
+) -> Vec<T> {
     let c = frame
         .column(column)
         .unwrap_or_else(|e| panic!("{column}: {e}"));
     (0..frame.height())
-        .map(|i| c.get(i).unwrap().str_value().to_string())
+        .map(|i| value(c.get(i).unwrap()))
         .collect()
+}
+
+/// Every value of a string `column` of a query result, in row order.
+pub fn column_strings(frame: &polars::prelude::DataFrame, column: &str) -> Vec<String> {
+    column_values(frame, column, |v| v.str_value().to_string())
 }
 
 /// Every value of an integer `column` of a query result, in row order, as i64.
 pub fn column_i64(frame: &polars::prelude::DataFrame, column: &str) -> Vec<i64> {
-    let c = frame
-        .column(column)
-        .unwrap_or_else(|e| panic!("{column}: {e}"));
-    (0..frame.height())
-        .map(|i| c.get(i).unwrap().extract::<i64>().unwrap())
-        .collect()
+    column_values(frame, column, |v| v.extract::<i64>().unwrap())
 }
 
 /// The single number a `SELECT count(*) AS n ...` query over a dataset returns.
