@@ -91,7 +91,8 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         hand: hand.model.name.clone(),
         hand_hash: hand.model.content_hash(),
         seed: 5,
-    };
+    }
+    .fitted(&set);
     let steps = opts.size.unwrap_or(150) as usize;
     let topts = TrainOptions {
         steps: steps.max(runs + 2),

@@ -33,6 +33,84 @@ pub struct Normalisation {
     pub centre: [f32; 3],
     /// Its scale (m per unit).
     pub scale: f32,
+    /// The map under which the diffusion's noise is shaped like the data (`None`:
+    /// isotropic noise on the normalised values).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub shaping: Option<Shaping>,
+}
+
+/// A linear change of coordinates for the diffusion, z = W u of the normalised values u,
+/// that shapes the noise like the data where the data hardly varies. With the eigenpairs
+/// (lambda_j, v_j) of the values' second-moment matrix and lambda-bar their mean,
+/// W = sum_j w_j v_j v_j^T with w_j = sqrt(lambda-bar / clamp(lambda_j, floor lambda-bar,
+/// lambda-bar)): directions of at least average variance are left alone (so is the
+/// signal-to-noise ratio that tells grasps apart), the others are stretched to average
+/// variance, so isotropic noise in z is noise in u that is small exactly where the training
+/// grasps are constrained (bone lengths, joint axes: off the hand's manifold) — a
+/// data-dependent prior in the manner of Lee et al. 2022 (PriorGrad). A sample's last steps
+/// then leave little that the IK cannot absorb. `floor` bounds the stretch (at most
+/// 1/sqrt(floor)).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Shaping {
+    /// W, `dim x dim` row-major.
+    pub white: Vec<f32>,
+    /// W^-1, `dim x dim` row-major.
+    pub colour: Vec<f32>,
+}
+
+impl Shaping {
+    /// The shaping of `dim`-value examples (network values; only their first `dim` are
+    /// used), or `None` when there are none.
+    pub fn fit(examples: &[Example], dim: usize, floor: f64) -> Option<Shaping> {
+        if examples.is_empty() || dim == 0 {
+            return None;
+        }
+        let mut m = nalgebra::DMatrix::<f64>::zeros(dim, dim);
+        for e in examples {
+            let u =
+                nalgebra::DVector::from_iterator(dim, e.x0[..dim].iter().map(|v| f64::from(*v)));
+            m += &u * u.transpose();
+        }
+        m /= examples.len() as f64;
+        let eig = nalgebra::SymmetricEigen::new(m);
+        let mean = eig.eigenvalues.iter().map(|l| l.max(0.0)).sum::<f64>() / dim as f64;
+        if mean <= 0.0 {
+            return None;
+        }
+        let stretch: Vec<f64> = eig
+            .eigenvalues
+            .iter()
+            .map(|l| (mean / l.clamp(floor * mean, mean)).sqrt())
+            .collect();
+        let v = &eig.eigenvectors;
+        let map = |f: &dyn Fn(f64) -> f64| -> Vec<f32> {
+            let d = nalgebra::DMatrix::from_diagonal(&nalgebra::DVector::from_iterator(
+                dim,
+                stretch.iter().map(|w| f(*w)),
+            ));
+            let w = v * d * v.transpose();
+            (0..dim)
+                .flat_map(|r| (0..dim).map(move |c| (r, c)))
+                .map(|(r, c)| w[(r, c)] as f32)
+                .collect()
+        };
+        Some(Shaping {
+            white: map(&|w| w),
+            colour: map(&|w| 1.0 / w),
+        })
+    }
+}
+
+/// `m x` for a `d x d` row-major `m` on the first `d` values of `x` (the rest, padding,
+/// unchanged).
+fn apply(m: &[f32], x: &[f32]) -> Vec<f32> {
+    let d = (m.len() as f64).sqrt().round() as usize;
+    let mut out = x.to_vec();
+    for (r, o) in out.iter_mut().take(d).enumerate() {
+        let row = &m[r * d..(r + 1) * d];
+        *o = row.iter().zip(&x[..d]).map(|(a, b)| a * b).sum();
+    }
+    out
 }
 
 impl Normalisation {
@@ -54,6 +132,7 @@ impl Normalisation {
             std: std.iter().map(|s| s.max(1e-6)).collect(),
             centre,
             scale: var.sqrt().max(1e-3),
+            shaping: None,
         }
     }
 
@@ -78,6 +157,7 @@ impl Normalisation {
             std,
             centre: frame.centre,
             scale: frame.scale,
+            shaping: None,
         }
     }
 
@@ -98,6 +178,22 @@ impl Normalisation {
             out[i] = (v[i] - self.mean[i]) / self.std[i];
         }
         out
+    }
+
+    /// Network values (of one grasp) -> the diffusion's coordinates (see [`Shaping`]).
+    pub fn whiten(&self, x: &[f32]) -> Vec<f32> {
+        match &self.shaping {
+            Some(s) => apply(&s.white, x),
+            None => x.to_vec(),
+        }
+    }
+
+    /// The diffusion's coordinates -> network values (the inverse of [`Self::whiten`]).
+    pub fn colour(&self, z: &[f32]) -> Vec<f32> {
+        match &self.shaping {
+            Some(s) => apply(&s.colour, z),
+            None => z.to_vec(),
+        }
     }
 
     /// Network values -> stored values.
@@ -335,6 +431,53 @@ impl Sampler {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn shaping_inverts_and_quiets_only_the_directions_the_data_does_not_use() {
+        // Values that vary along (1, 1, 0) (variance 3) and a little along (1, -1, 0)
+        // (variance 0.03), never along z.
+        let mut rng = Rng::new(7);
+        let examples: Vec<Example> = (0..4000)
+            .map(|i| {
+                let (a, b) = (rng.normal() * 1.5f64.sqrt(), rng.normal() * 0.015f64.sqrt());
+                Example {
+                    grasp_id: i,
+                    placement: 0,
+                    x0: vec![(a + b) as f32, (a - b) as f32, 0.0],
+                }
+            })
+            .collect();
+        let s = Shaping::fit(&examples, 3, 1e-4).expect("a shaping");
+        let n = Normalisation {
+            shaping: Some(s),
+            ..Normalisation::keypoints(&[0.0; 3], &[1.0; 3])
+        };
+        let u = [0.3f32, -0.7, 0.2];
+        let back = n.colour(&n.whiten(&u));
+        assert!(
+            u.iter().zip(&back).all(|(a, b)| (a - b).abs() < 1e-4),
+            "{back:?}"
+        );
+        // Unit noise in the diffusion's coordinates, seen in the values: unchanged along the
+        // direction of more than average variance (mean 1.01), scaled by
+        // sqrt(variance / mean) along the small one and by sqrt(floor) along z.
+        let along = |d: [f32; 3]| {
+            let c = n.colour(&d);
+            let len = d.iter().map(|v| v * v).sum::<f32>().sqrt();
+            c.iter().map(|v| v * v).sum::<f32>().sqrt() / len
+        };
+        let mean = (3.0 + 0.03) / 3.0;
+        assert!(
+            (along([1.0, 1.0, 0.0]) - 1.0).abs() < 0.03,
+            "{}",
+            along([1.0, 1.0, 0.0])
+        );
+        let small = (0.03f32 / mean).sqrt();
+        assert!((along([1.0, -1.0, 0.0]) - small).abs() < 0.02 * small / 0.1);
+        assert!((along([0.0, 0.0, 1.0]) - 0.01).abs() < 1e-4);
+        // No examples, no shaping.
+        assert!(Shaping::fit(&[], 3, 1e-4).is_none());
+    }
 
     #[test]
     fn normalisation_round_trips_and_keeps_geometry() {

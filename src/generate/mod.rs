@@ -20,7 +20,8 @@ mod train;
 pub use assemble::{Candidate, KeypointStats, keypoint_stats, select};
 pub use cloud::{Grouping, GroupingSpec, ball_query, farthest_points, group};
 pub use data::{
-    Condition, Example, GroupingMetres, Normalisation, Output, Sampler, condition, scene_clouds,
+    Condition, Example, GroupingMetres, Normalisation, Output, Sampler, Shaping, condition,
+    scene_clouds,
 };
 pub use ddpm::Schedule;
 pub use model::{
@@ -32,6 +33,6 @@ pub use stages::{
     TrainGeneratorParams, TrainGeneratorStage, read_model_table, register,
 };
 pub use train::{
-    Diffusion, Generator, ModelConfig, Prediction, SampleOptions, StepReport, TrainError,
+    Diffusion, Generator, ModelConfig, Noise, Prediction, SampleOptions, StepReport, TrainError,
     TrainOptions, TrainSet, Trainer, object_inputs,
 };

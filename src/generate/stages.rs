@@ -547,7 +547,7 @@ pub struct TrainGeneratorStage;
 impl Stage for TrainGeneratorStage {
     type Params = TrainGeneratorParams;
     const KIND: &'static str = "train_generator";
-    const CODE_VERSION: u32 = 1;
+    const CODE_VERSION: u32 = 2;
     const ABOUT: &'static str =
         "trains the diffusion grasp generator (PointNet++ + cross-attention, DDPM) on a trainset";
 
@@ -593,6 +593,7 @@ impl Stage for TrainGeneratorStage {
         ParamError::check_count("diffusion_steps", d.diffusion_steps, 1, 10_000)?;
         ParamError::check_above("beta_start", d.beta_start, 0.0, 0.5)?;
         ParamError::check_above("beta_end", d.beta_end, 0.0, 0.999)?;
+        ParamError::check_above("noise_floor", d.noise_floor, 0.0, 1.0)?;
         if d.beta_end < d.beta_start {
             return Err(ParamError::new("beta_end", "must be at least beta_start"));
         }
@@ -674,7 +675,8 @@ impl Stage for TrainGeneratorStage {
             hand,
             hand_hash,
             seed: mix_seed(ctx.item_seed(0), p.seed),
-        };
+        }
+        .fitted(&set);
         let config = serde_json::to_string(&cfg).expect("json");
         // Resume from the last checkpoint of an interrupted run of this same stage key.
         let scratch = ctx.scratch_dir()?.to_path_buf();

@@ -14,7 +14,7 @@ use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Int, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 
-use super::data::{BatchPick, Condition, Example, Normalisation, Sampler};
+use super::data::{BatchPick, Condition, Example, Normalisation, Sampler, Shaping};
 use super::ddpm::Schedule;
 use super::model::{
     Denoiser, LoadError, NetConfig, ObjectInputs, Tensors, load_parameters,
@@ -33,6 +33,16 @@ pub enum Prediction {
     Sample,
     /// The noise (Ho et al.'s epsilon).
     Noise,
+}
+
+/// The covariance of the diffusion's noise.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Noise {
+    /// Shaped like the training values' second moments (see [`super::data::Shaping`]).
+    Data,
+    /// Isotropic on the normalised values (Ho et al.).
+    Isotropic,
 }
 
 /// The diffusion schedule's parameters (the paper: T = 100, beta 1e-4 .. 1e-2).
@@ -57,6 +67,12 @@ pub struct Diffusion {
     /// starting distribution, N(0, alpha-bar_T scale^2 + 1 - alpha-bar_T), is nearly the
     /// forward process's.
     pub data_scale: f64,
+    /// The noise's covariance.
+    pub noise: Noise,
+    /// With `noise = "data"`: the least variance the shaping assumes, as a fraction of the
+    /// values' mean variance (in a direction the data does not vary in, the noise is
+    /// sqrt(noise_floor) times the isotropic noise).
+    pub noise_floor: f64,
 }
 
 impl Default for Diffusion {
@@ -67,6 +83,8 @@ impl Default for Diffusion {
             beta_end: 1e-2,
             prediction: Prediction::Sample,
             data_scale: 0.25,
+            noise: Noise::Data,
+            noise_floor: 1e-4,
         }
     }
 }
@@ -111,6 +129,18 @@ pub struct ModelConfig {
     pub hand_hash: String,
     /// Network initialisation seed.
     pub seed: u64,
+}
+
+impl ModelConfig {
+    /// This configuration with the noise shaping of `set`'s examples when the diffusion's
+    /// noise is `data` (the stored model keeps it: sampling uses the same map).
+    pub fn fitted(mut self, set: &TrainSet) -> ModelConfig {
+        self.norm.shaping = match self.diffusion.noise {
+            Noise::Data => Shaping::fit(&set.examples, self.norm.dim(), self.diffusion.noise_floor),
+            Noise::Isotropic => None,
+        };
+        self
+    }
 }
 
 /// Optimisation settings.
@@ -334,9 +364,9 @@ impl<'a> Trainer<'a> {
                 let mut out = Vec::with_capacity(x.len());
                 for (j, &e) in pick.examples.iter().enumerate() {
                     let (skip, scale) = self.cfg.diffusion.precondition(&self.schedule, pick.t[j]);
-                    let x0 = &self.set.examples[e].x0;
+                    let z0 = self.cfg.norm.whiten(&self.set.examples[e].x0);
                     for i in 0..values {
-                        out.push((k * x0[i] - skip * x[j * values + i]) / scale);
+                        out.push((k * z0[i] - skip * x[j * values + i]) / scale);
                     }
                 }
                 out
@@ -419,13 +449,13 @@ fn noised(
     let mut frame = Vec::with_capacity(x.capacity());
     for (j, &e) in pick.examples.iter().enumerate() {
         let (a, s) = schedule.noising(pick.t[j]);
-        let x0 = &set.examples[e].x0;
-        let xt: Vec<f32> = (0..values)
-            .map(|i| a * k * x0[i] + s * pick.noise[j * values + i])
+        let z0 = norm.whiten(&set.examples[e].x0);
+        let zt: Vec<f32> = (0..values)
+            .map(|i| a * k * z0[i] + s * pick.noise[j * values + i])
             .collect();
-        let unscaled: Vec<f32> = xt.iter().map(|v| v / k).collect();
+        let unscaled: Vec<f32> = norm.colour(&zt).iter().map(|v| v / k).collect();
         frame.extend(norm.hand_frame(&unscaled));
-        x.extend(xt);
+        x.extend(zt);
     }
     (x, frame, pick.noise.clone())
 }
@@ -543,7 +573,9 @@ impl Generator {
             for (i, &t) in ts.iter().enumerate() {
                 let frame: Vec<f32> = x
                     .chunks(values)
-                    .flat_map(|g| norm.hand_frame(&g.iter().map(|v| v / k).collect::<Vec<_>>()))
+                    .flat_map(|g| {
+                        norm.hand_frame(&norm.colour(g).iter().map(|v| v / k).collect::<Vec<_>>())
+                    })
                     .collect();
                 let tensor = |v: Vec<f32>| {
                     Tensor::<3>::from_data(TensorData::new(v, [b, tokens, 3]), &self.device)
@@ -582,8 +614,9 @@ impl Generator {
                 }
             }
             out.extend(
-                x.chunks(values)
-                    .map(|g| norm.decode(&g.iter().map(|v| v / k).collect::<Vec<_>>())),
+                x.chunks(values).map(|g| {
+                    norm.decode(&norm.colour(g).iter().map(|v| v / k).collect::<Vec<_>>())
+                }),
             );
         }
         out

@@ -142,7 +142,7 @@ fn a_tiny_trainset_is_learnt_and_reproduced() {
         })
         .collect();
     let set = TrainSet::new(vec![cond.clone()], examples);
-    let cfg = model_config(norm, net);
+    let cfg = model_config(norm, net).fitted(&set);
     let opts = TrainOptions {
         steps: 1500,
         placements_per_batch: 1,
@@ -174,14 +174,15 @@ fn a_tiny_trainset_is_learnt_and_reproduced() {
     let trained_mm = median_nearest_mm(&model.sample(&cond, 32, 1, &sample), &grasps);
     let untrained_mm = median_nearest_mm(&untrained.sample(&cond, 32, 1, &sample), &grasps);
     eprintln!("trained {trained_mm:.2} mm, untrained {untrained_mm:.2} mm");
-    // 1,500 steps of a width-32 model: about 8.5 mm (the median sample's mean keypoint
-    // distance to its nearest training grasp), against about 80 mm untrained.
+    // 1,500 steps of a width-32 model: about 4.8 mm (the median sample's mean keypoint
+    // distance to its nearest training grasp; 7.5 mm with isotropic noise), against about
+    // 30 mm untrained (its shaped noise already keeps to the span of the four grasps).
     assert!(
-        trained_mm < 10.0,
+        trained_mm < 6.0,
         "trained samples are {trained_mm:.1} mm from the trainset"
     );
     assert!(
-        untrained_mm > 30.0 && trained_mm * 5.0 < untrained_mm,
+        untrained_mm > 20.0 && trained_mm * 5.0 < untrained_mm,
         "untrained samples are {untrained_mm:.1} mm from the trainset"
     );
     // The same seed, the same samples.
@@ -197,7 +198,6 @@ fn one_model_takes_one_to_three_objects_and_ignores_point_order() {
     let (mean, std) = stats(&grasps);
     let norm = Normalisation::keypoints(&mean, &std);
     let net = tiny_net();
-    let cfg = model_config(norm.clone(), net);
     let pair = clouds("cube", "cylinder", 11);
     let triple: Vec<(u64, Vec<[f32; 3]>)> = pair
         .iter()
@@ -233,6 +233,7 @@ fn one_model_takes_one_to_three_objects_and_ignores_point_order() {
         })
         .collect();
     let set = TrainSet::new(conds.clone(), examples);
+    let cfg = model_config(norm.clone(), net).fitted(&set);
     let opts = TrainOptions {
         steps: 6,
         placements_per_batch: 2,
@@ -243,7 +244,7 @@ fn one_model_takes_one_to_three_objects_and_ignores_point_order() {
     while !trainer.done() {
         assert!(trainer.step().unwrap().loss.is_finite());
     }
-    let model = Generator::from_trained(trainer.into_model(), cfg);
+    let model = Generator::from_trained(trainer.into_model(), cfg.clone());
     let sample = SampleOptions {
         sampling_steps: 4,
         eta: 0.0,
@@ -317,8 +318,11 @@ fn checkpoints_round_trip_and_bad_ones_are_refused() {
     let grasps = tiny_grasps();
     let (mean, std) = stats(&grasps);
     let norm = Normalisation::keypoints(&mean, &std);
-    let cfg = model_config(norm.clone(), tiny_net());
-    let cond = condition(&clouds("cube", "cylinder", 11), &norm, &cfg.net.grouping());
+    let cond = condition(
+        &clouds("cube", "cylinder", 11),
+        &norm,
+        &tiny_net().grouping(),
+    );
     let set = TrainSet::new(
         vec![cond],
         grasps
@@ -331,6 +335,7 @@ fn checkpoints_round_trip_and_bad_ones_are_refused() {
             })
             .collect(),
     );
+    let cfg = model_config(norm.clone(), tiny_net()).fitted(&set);
     let opts = TrainOptions {
         steps: 3,
         placements_per_batch: 1,
