@@ -103,8 +103,7 @@ impl Shaping {
 
 /// `m x` for a `d x d` row-major `m` on the first `d` values of `x` (the rest, padding,
 /// unchanged).
-fn apply(m: &[f32], x: &[f32]) -> Vec<f32> {
-    let d = (m.len() as f64).sqrt().round() as usize;
+fn apply(m: &[f32], d: usize, x: &[f32]) -> Vec<f32> {
     let mut out = x.to_vec();
     for (r, o) in out.iter_mut().take(d).enumerate() {
         let row = &m[r * d..(r + 1) * d];
@@ -183,7 +182,7 @@ impl Normalisation {
     /// Network values (of one grasp) -> the diffusion's coordinates (see [`Shaping`]).
     pub fn whiten(&self, x: &[f32]) -> Vec<f32> {
         match &self.shaping {
-            Some(s) => apply(&s.white, x),
+            Some(s) => apply(&s.white, self.dim(), x),
             None => x.to_vec(),
         }
     }
@@ -191,9 +190,14 @@ impl Normalisation {
     /// The diffusion's coordinates -> network values (the inverse of [`Self::whiten`]).
     pub fn colour(&self, z: &[f32]) -> Vec<f32> {
         match &self.shaping {
-            Some(s) => apply(&s.colour, z),
+            Some(s) => apply(&s.colour, self.dim(), z),
             None => z.to_vec(),
         }
+    }
+
+    /// Values in the diffusion's coordinates, scaled by `data_scale` `k` -> network values.
+    pub fn unshaped(&self, z: &[f32], k: f32) -> Vec<f32> {
+        self.colour(z).iter().map(|v| v / k).collect()
     }
 
     /// Network values -> stored values.

@@ -356,17 +356,17 @@ impl<'a> Trainer<'a> {
         );
         let model = self.model.take().expect("a model between steps");
         let k = self.cfg.diffusion.data_scale as f32;
-        let (x, frame, noise) = noised(self.set, &self.cfg.norm, &self.schedule, &pick, k);
+        let (x, frame, z0) = noised(self.set, &self.cfg.norm, &self.schedule, &pick, k);
         let values = 3 * self.cfg.norm.tokens();
         let target: Vec<f32> = match self.cfg.diffusion.prediction {
-            Prediction::Noise => noise,
+            Prediction::Noise => pick.noise.clone(),
             Prediction::Sample => {
                 let mut out = Vec::with_capacity(x.len());
-                for (j, &e) in pick.examples.iter().enumerate() {
-                    let (skip, scale) = self.cfg.diffusion.precondition(&self.schedule, pick.t[j]);
-                    let z0 = self.cfg.norm.whiten(&self.set.examples[e].x0);
+                for (j, &t) in pick.t.iter().enumerate() {
+                    let (skip, scale) = self.cfg.diffusion.precondition(&self.schedule, t);
                     for i in 0..values {
-                        out.push((k * z0[i] - skip * x[j * values + i]) / scale);
+                        let at = j * values + i;
+                        out.push((k * z0[at] - skip * x[at]) / scale);
                     }
                 }
                 out
@@ -436,7 +436,8 @@ impl<'a> Trainer<'a> {
     }
 }
 
-/// x_t, its Cartesian frame and the noise, for a batch (`B * N * 3` each).
+/// x_t, its Cartesian frame and the clean values x_0, in the diffusion's coordinates, for a
+/// batch (`B * N * 3` each).
 fn noised(
     set: &TrainSet,
     norm: &Normalisation,
@@ -447,17 +448,18 @@ fn noised(
     let values = 3 * norm.tokens();
     let mut x = Vec::with_capacity(pick.examples.len() * values);
     let mut frame = Vec::with_capacity(x.capacity());
+    let mut clean = Vec::with_capacity(x.capacity());
     for (j, &e) in pick.examples.iter().enumerate() {
         let (a, s) = schedule.noising(pick.t[j]);
         let z0 = norm.whiten(&set.examples[e].x0);
         let zt: Vec<f32> = (0..values)
             .map(|i| a * k * z0[i] + s * pick.noise[j * values + i])
             .collect();
-        let unscaled: Vec<f32> = norm.colour(&zt).iter().map(|v| v / k).collect();
-        frame.extend(norm.hand_frame(&unscaled));
+        frame.extend(norm.hand_frame(&norm.unshaped(&zt, k)));
         x.extend(zt);
+        clean.extend(z0);
     }
-    (x, frame, pick.noise.clone())
+    (x, frame, clean)
 }
 
 /// The encoder's inputs for placements with the same object count.
@@ -573,9 +575,7 @@ impl Generator {
             for (i, &t) in ts.iter().enumerate() {
                 let frame: Vec<f32> = x
                     .chunks(values)
-                    .flat_map(|g| {
-                        norm.hand_frame(&norm.colour(g).iter().map(|v| v / k).collect::<Vec<_>>())
-                    })
+                    .flat_map(|g| norm.hand_frame(&norm.unshaped(g, k)))
                     .collect();
                 let tensor = |v: Vec<f32>| {
                     Tensor::<3>::from_data(TensorData::new(v, [b, tokens, 3]), &self.device)
@@ -613,11 +613,7 @@ impl Generator {
                     break;
                 }
             }
-            out.extend(
-                x.chunks(values).map(|g| {
-                    norm.decode(&norm.colour(g).iter().map(|v| v / k).collect::<Vec<_>>())
-                }),
-            );
+            out.extend(x.chunks(values).map(|g| norm.decode(&norm.unshaped(g, k))));
         }
         out
     }
