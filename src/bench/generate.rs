@@ -10,8 +10,10 @@
 //!   objects each), medians over `--runs` timed steps after warm-up; the bench trains
 //!   `--size` steps (default 150) so the sampled keypoints are near the poses;
 //! - generation of 256 grasps for one dual-object placement: sampling (25 strided steps,
-//!   the `generate` default), keypoint IK, refinement (Eq. 3 defaults), and the total, medians
-//!   over `--runs`; the mean IK keypoint error of the samples;
+//!   the `generate` default), keypoint IK, refinement (Eq. 3: the paper's settings, the
+//!   `generate` default, and [`RefineOptions::wide`], what `pipelines/generator.toml` uses),
+//!   and the totals with each, medians over `--runs`; the mean IK keypoint error of the
+//!   samples;
 //! - peak resident memory after generating (reset first, where the kernel allows) and after
 //!   training.
 
@@ -134,8 +136,9 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
     let generator = Generator::from_trained(trainer.into_model(), cfg);
     let sample = SampleOptions::default();
     let solver = Solver::new(&hand.model, &hand.keypoints, Default::default());
-    let ropts = RefineOptions::default();
+    let (paper, wide) = (RefineOptions::default(), RefineOptions::wide());
     let (mut ts, mut ti, mut tr, mut tt, mut ik_mm) = (vec![], vec![], vec![], vec![], vec![]);
+    let (mut trw, mut ttw) = (vec![], vec![]);
     let _ = reset_peak_rss();
     for r in 0..runs {
         let t0 = Instant::now();
@@ -147,17 +150,22 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
             .collect();
         let sol = solver.solve_batch(&targets);
         let t2 = Instant::now();
-        let refined: Vec<Vec<f64>> = sol
-            .par_iter()
-            .with_max_len(1)
-            .map(|s| refine(&hand, &all[1], &s.state, &ropts).state)
-            .collect();
+        let refined = |ropts: &RefineOptions| -> Vec<Vec<f64>> {
+            sol.par_iter()
+                .with_max_len(1)
+                .map(|s| refine(&hand, &all[1], &s.state, ropts).state)
+                .collect()
+        };
+        anyhow::ensure!(refined(&paper).len() == 256, "256 grasps");
         let t3 = Instant::now();
-        anyhow::ensure!(refined.len() == 256, "256 grasps");
+        anyhow::ensure!(refined(&wide).len() == 256, "256 grasps");
+        let t4 = Instant::now();
         ts.push((t1 - t0).as_secs_f64());
         ti.push((t2 - t1).as_secs_f64());
         tr.push((t3 - t2).as_secs_f64());
         tt.push((t3 - t0).as_secs_f64());
+        trw.push((t4 - t3).as_secs_f64());
+        ttw.push(((t2 - t0) + (t4 - t3)).as_secs_f64());
         ik_mm.push(sol.iter().map(|s| s.mean_error_m).sum::<f64>() / sol.len() as f64 * 1e3);
     }
     for (metric, v) in [
@@ -165,6 +173,8 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         ("generate_256_ik_s", &mut ti),
         ("generate_256_refine_s", &mut tr),
         ("generate_256_total_s", &mut tt),
+        ("generate_256_refine_wide_s", &mut trw),
+        ("generate_256_total_wide_s", &mut ttw),
     ] {
         figures.push(Figure::new("generate", metric, median(v), "s"));
     }

@@ -1022,9 +1022,13 @@ pub struct GenerateParams {
     /// The sampler.
     #[serde(flatten)]
     pub sample: SampleOptions,
-    /// Refine each grasp after IK (Eq. 3, the refine stage's defaults); false is Table
-    /// IIa's "w/o refinement".
+    /// Refine each grasp after IK (Eq. 3); false is Table IIa's "w/o refinement".
     pub refine: bool,
+    /// The refinement's settings (a table, the `refine` stage's parameters; its defaults,
+    /// the paper's tau 2 -> 1 mm over 30 iterations, when left out). The paper's schedule
+    /// assumes a generator within 1 mm of a grasp; one a few millimetres off needs a wider
+    /// start (see `pipelines/generator.toml`).
+    pub refinement: crate::refine::RefineOptions,
     /// The `source` column.
     pub source: String,
 }
@@ -1039,6 +1043,7 @@ impl Default for GenerateParams {
             per_placement: 16,
             sample: SampleOptions::default(),
             refine: true,
+            refinement: crate::refine::RefineOptions::default(),
             source: "generated".into(),
         }
     }
@@ -1080,6 +1085,7 @@ impl Stage for GenerateStage {
         ParamError::check_count("sampling_steps", p.sample.sampling_steps, 1, 10_000)?;
         ParamError::check_closed("eta", p.sample.eta, 0.0, 1.0)?;
         ParamError::check_count("sample_batch", p.sample.sample_batch, 1, 65_536)?;
+        crate::refine::check_refine_options(&p.refinement, "refinement.")?;
         if p.source.trim().is_empty() {
             return Err(ParamError::new("source", "must not be empty"));
         }
@@ -1140,7 +1146,7 @@ impl Stage for GenerateStage {
         let per_slot = crate::synth::SynthParams::default().contacts_per_object;
         let rescore = crate::synth::SynthParams::default().energy_options();
         let solver = crate::ik::Solver::new(&hand.model, &hand.keypoints, Default::default());
-        let refine_opts = crate::refine::RefineOptions::default();
+        let refine_opts = p.refinement;
         let done_total = range.end - range.start;
         for (done, &pid) in chosen[range.start as usize..range.end as usize]
             .iter()

@@ -31,7 +31,10 @@ use crate::math::Rng;
 use crate::scene::{HandSetup, Scene};
 use crate::synth::{ContactPull, EnergyOptions, Evaluator, Terms, Weights};
 
-pub use stages::{Derived, HandParams, PerturbStage, RefineStage, register, score, state_columns};
+pub use stages::{
+    Derived, HandParams, PerturbStage, RefineStage, check_refine_options, register, score,
+    state_columns,
+};
 
 /// Refinement settings (parameters of the `refine` stage).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -83,6 +86,21 @@ impl Default for RefineOptions {
 }
 
 impl RefineOptions {
+    /// Settings for grasps that start a few millimetres off their contacts (a generator
+    /// whose IK error is millimetres, not the paper's < 1 mm; `pipelines/generator.toml`
+    /// uses these): tau from 40 mm down to 1 mm over 400 iterations, so that fingers the
+    /// penetration term pushes out are pulled back onto the surface, with the contact and
+    /// penetration weights raised together (20,000 and 1,000).
+    pub fn wide() -> RefineOptions {
+        RefineOptions {
+            iterations: 400,
+            tau_start_mm: 40.0,
+            contact_weight: 20_000.0,
+            pen_weight: 1_000.0,
+            ..RefineOptions::default()
+        }
+    }
+
     /// The contact term at iteration `t`.
     pub fn pull(&self, t: usize) -> ContactPull {
         ContactPull {

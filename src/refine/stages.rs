@@ -124,6 +124,28 @@ impl Default for RefineParams {
     }
 }
 
+/// Checks refinement settings; `prefix` is put before each field's name in an error (for
+/// settings nested in another stage's parameters, e.g. `"refinement."`).
+pub fn check_refine_options(r: &RefineOptions, prefix: &str) -> Result<(), ParamError> {
+    let name = |field: &str| format!("{prefix}{field}");
+    ParamError::check_count(&name("iterations"), r.iterations, 0, 100_000)?;
+    ParamError::check_closed(&name("step_m"), r.step_m, 0.0, 0.05)?;
+    ParamError::check_closed(&name("step_rad"), r.step_rad, 0.0, 0.5)?;
+    ParamError::check_closed(&name("step_joints_rad"), r.step_joints_rad, 0.0, 0.5)?;
+    ParamError::check_closed(&name("tau_start_mm"), r.tau_start_mm, 0.0, 50.0)?;
+    ParamError::check_closed(&name("tau_end_mm"), r.tau_end_mm, 0.0, 50.0)?;
+    for (field, v) in [
+        ("contact_weight", r.contact_weight),
+        ("pen_weight", r.pen_weight),
+        ("table_weight", r.table_weight),
+        ("spen_weight", r.spen_weight),
+        ("joints_weight", r.joints_weight),
+    ] {
+        ParamError::check_closed(&name(field), v, 0.0, 1e7)?;
+    }
+    ParamError::check_closed(&name("spen_distance"), r.spen_distance, 0.0, 0.05)
+}
+
 fn check_source(s: &str) -> Result<(), ParamError> {
     if s.trim().is_empty() {
         return Err(ParamError::new("source", "must not be empty"));
@@ -205,23 +227,7 @@ impl Stage for RefineStage {
 
     fn check(&self, p: &RefineParams) -> Result<(), ParamError> {
         p.hand.check()?;
-        let r = &p.refine;
-        ParamError::check_count("iterations", r.iterations, 0, 100_000)?;
-        ParamError::check_closed("step_m", r.step_m, 0.0, 0.05)?;
-        ParamError::check_closed("step_rad", r.step_rad, 0.0, 0.5)?;
-        ParamError::check_closed("step_joints_rad", r.step_joints_rad, 0.0, 0.5)?;
-        ParamError::check_closed("tau_start_mm", r.tau_start_mm, 0.0, 50.0)?;
-        ParamError::check_closed("tau_end_mm", r.tau_end_mm, 0.0, 50.0)?;
-        for (name, v) in [
-            ("contact_weight", r.contact_weight),
-            ("pen_weight", r.pen_weight),
-            ("table_weight", r.table_weight),
-            ("spen_weight", r.spen_weight),
-            ("joints_weight", r.joints_weight),
-        ] {
-            ParamError::check_closed(name, v, 0.0, 1e7)?;
-        }
-        ParamError::check_closed("spen_distance", r.spen_distance, 0.0, 0.05)?;
+        check_refine_options(&p.refine, "")?;
         check_source(&p.source)
     }
 

@@ -553,6 +553,26 @@ fn the_stages_train_generate_and_recompute_only_what_changed() {
         "{}",
         stderr(&out)
     );
+    // The refinement's settings changed: only generate and after, and other rows.
+    let before = table_hashes(&ds, "generated");
+    let file = write_pipeline(
+        &s.path,
+        "gen",
+        &pipeline(
+            &ds,
+            "steps = 20",
+            "per_placement = 2, refinement = { iterations = 5, tau_start_mm = 20.0 }",
+        ),
+    );
+    let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert_eq!(
+        ran(&stderr(&out)),
+        vec!["generated", "gen_metrics"],
+        "{}",
+        stderr(&out)
+    );
+    assert_ne!(table_hashes(&ds, "generated"), before);
     // A model parameter changed: training and everything after it.
     let file = write_pipeline(
         &s.path,
@@ -613,6 +633,30 @@ fn bad_generator_input_is_refused() {
         ("split", "steps = 5, splits = [\"tran\"]", "unknown split"),
     ] {
         let file = write_pipeline(&s.path, name, &pipeline(&ds, train, "per_placement = 2"));
+        let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+        assert_eq!(out.status.code(), Some(2), "{name}: {}", stderr(&out));
+        assert!(stderr(&out).contains(expect), "{name}: {}", stderr(&out));
+        assert!(!ds.exists(), "{name}: nothing written");
+    }
+    // The refinement's settings are checked like the refine stage's, named in full.
+    for (name, generate, expect) in [
+        (
+            "tau",
+            "per_placement = 2, refinement = { tau_start_mm = 80.0 }",
+            "params.refinement.tau_start_mm",
+        ),
+        (
+            "weight",
+            "per_placement = 2, refinement = { pen_weight = nan }",
+            "params.refinement.pen_weight",
+        ),
+        (
+            "unknown",
+            "per_placement = 2, refinement = { tau_mm = 3.0 }",
+            "tau_mm",
+        ),
+    ] {
+        let file = write_pipeline(&s.path, name, &pipeline(&ds, "steps = 5", generate));
         let out = cli(&s.path, &["run", file.to_str().unwrap()]);
         assert_eq!(out.status.code(), Some(2), "{name}: {}", stderr(&out));
         assert!(stderr(&out).contains(expect), "{name}: {}", stderr(&out));
