@@ -480,6 +480,15 @@ fn ran(stderr_text: &str) -> Vec<String> {
         .collect()
 }
 
+/// Runs the pipeline of `pipeline(ds, train, generate)` (must succeed) and returns the stages
+/// that ran.
+fn rerun(s: &Scratch, ds: &Path, train: &str, generate: &str) -> Vec<String> {
+    let file = write_pipeline(&s.path, "gen", &pipeline(ds, train, generate));
+    let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    ran(&stderr(&out))
+}
+
 #[test]
 fn the_stages_train_generate_and_recompute_only_what_changed() {
     let s = Scratch::new("generate_stages");
@@ -540,53 +549,28 @@ fn the_stages_train_generate_and_recompute_only_what_changed() {
     assert!(e.contains(&name) && e.contains("truncated"), "{e}");
 
     // per_placement changed: only generate and after.
-    let file = write_pipeline(
-        &s.path,
-        "gen",
-        &pipeline(&ds, "steps = 20", "per_placement = 2"),
-    );
-    let out = cli(&s.path, &["run", file.to_str().unwrap()]);
-    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
     assert_eq!(
-        ran(&stderr(&out)),
-        vec!["generated", "gen_metrics"],
-        "{}",
-        stderr(&out)
+        rerun(&s, &ds, "steps = 20", "per_placement = 2"),
+        vec!["generated", "gen_metrics"]
     );
     // The refinement's settings changed: only generate and after, and other rows.
     let before = table_hashes(&ds, "generated");
-    let file = write_pipeline(
-        &s.path,
-        "gen",
-        &pipeline(
+    assert_eq!(
+        rerun(
+            &s,
             &ds,
             "steps = 20",
             "per_placement = 2, refinement = { iterations = 5, tau_start_mm = 20.0 }",
         ),
-    );
-    let out = cli(&s.path, &["run", file.to_str().unwrap()]);
-    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
-    assert_eq!(
-        ran(&stderr(&out)),
-        vec!["generated", "gen_metrics"],
-        "{}",
-        stderr(&out)
+        vec!["generated", "gen_metrics"]
     );
     assert_ne!(table_hashes(&ds, "generated"), before);
     // A model parameter changed: training and everything after it.
-    let file = write_pipeline(
-        &s.path,
-        "gen",
-        &pipeline(&ds, "steps = 20, lr = 0.002", "per_placement = 2"),
-    );
-    let out = cli(&s.path, &["run", file.to_str().unwrap()]);
-    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
     assert_eq!(
-        ran(&stderr(&out)),
-        vec!["generator", "generated", "gen_metrics"],
-        "{}",
-        stderr(&out)
+        rerun(&s, &ds, "steps = 20, lr = 0.002", "per_placement = 2"),
+        vec!["generator", "generated", "gen_metrics"]
     );
+    let file = s.path.join("gen.toml");
     // Sampling is a function of the model and the seed: generating again from the same
     // model table gives the same rows, byte for byte.
     let before = table_hashes(&ds, "generated");
@@ -625,38 +609,40 @@ fn the_stages_train_generate_and_recompute_only_what_changed() {
 fn bad_generator_input_is_refused() {
     let s = Scratch::new("generate_bad");
     let ds = s.join("ds");
-    for (name, train, expect) in [
-        ("heads", "steps = 5, heads = 3", "params.heads"),
-        ("warmup", "steps = 5, warmup = 2.0", "params.warmup"),
-        ("lr", "steps = 5, lr = nan", "params.lr"),
-        ("output", "steps = 5, output = \"angles\"", "output"),
-        ("split", "steps = 5, splits = [\"tran\"]", "unknown split"),
-    ] {
-        let file = write_pipeline(&s.path, name, &pipeline(&ds, train, "per_placement = 2"));
-        let out = cli(&s.path, &["run", file.to_str().unwrap()]);
-        assert_eq!(out.status.code(), Some(2), "{name}: {}", stderr(&out));
-        assert!(stderr(&out).contains(expect), "{name}: {}", stderr(&out));
-        assert!(!ds.exists(), "{name}: nothing written");
-    }
-    // The refinement's settings are checked like the refine stage's, named in full.
-    for (name, generate, expect) in [
+    // Training parameters, then the refinement's (checked like the refine stage's, named in
+    // full).
+    for (name, train, generate, expect) in [
+        ("heads", "steps = 5, heads = 3", "", "params.heads"),
+        ("warmup", "steps = 5, warmup = 2.0", "", "params.warmup"),
+        ("lr", "steps = 5, lr = nan", "", "params.lr"),
+        ("output", "steps = 5, output = \"angles\"", "", "output"),
+        (
+            "split",
+            "steps = 5, splits = [\"tran\"]",
+            "",
+            "unknown split",
+        ),
         (
             "tau",
-            "per_placement = 2, refinement = { tau_start_mm = 80.0 }",
+            "steps = 5",
+            ", refinement = { tau_start_mm = 80.0 }",
             "params.refinement.tau_start_mm",
         ),
         (
             "weight",
-            "per_placement = 2, refinement = { pen_weight = nan }",
+            "steps = 5",
+            ", refinement = { pen_weight = nan }",
             "params.refinement.pen_weight",
         ),
         (
             "unknown",
-            "per_placement = 2, refinement = { tau_mm = 3.0 }",
+            "steps = 5",
+            ", refinement = { tau_mm = 3.0 }",
             "tau_mm",
         ),
     ] {
-        let file = write_pipeline(&s.path, name, &pipeline(&ds, "steps = 5", generate));
+        let generate = format!("per_placement = 2{generate}");
+        let file = write_pipeline(&s.path, name, &pipeline(&ds, train, &generate));
         let out = cli(&s.path, &["run", file.to_str().unwrap()]);
         assert_eq!(out.status.code(), Some(2), "{name}: {}", stderr(&out));
         assert!(stderr(&out).contains(expect), "{name}: {}", stderr(&out));
