@@ -2,7 +2,8 @@
 //! samples land near its grasps, an untrained model's do not), one model takes 1-3 objects and ignores the order of an
 //! object's points, the noise schedule matches its closed form, checkpoints round-trip
 //! bit-exactly and bad ones are refused naming the tensor, NaN stops training naming the
-//! batch, and the stages: staleness, determinism, resuming an interrupted training.
+//! batch, and the stages: staleness, determinism, resuming an interrupted training, and
+//! generator.toml's refinement settings (`RefineOptions::wide`).
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -734,4 +735,40 @@ fn an_interrupted_training_resumes_from_its_checkpoint() {
         query_count(&d, "SELECT count(*) AS n FROM training_log"),
         60
     );
+}
+
+#[test]
+fn generator_toml_refines_with_the_wide_settings() {
+    // The README and `RefineOptions::wide` describe what generator.toml's Gen rows use: the
+    // file must say the same, and its paper-refinement row must keep the defaults.
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("pipelines/generator.toml")).unwrap();
+    let file: toml::Value = toml::from_str(&text).unwrap();
+    let stages = file["stage"].as_array().unwrap();
+    let refinement = |id: &str| -> multigrasp::refine::RefineOptions {
+        let stage = stages
+            .iter()
+            .find(|s| s["id"].as_str() == Some(id))
+            .unwrap_or_else(|| panic!("no stage {id}"));
+        match stage["params"].get("refinement") {
+            Some(v) => v.clone().try_into().unwrap(),
+            None => multigrasp::refine::RefineOptions::default(),
+        }
+    };
+    let wide = multigrasp::refine::RefineOptions::wide();
+    for id in [
+        "gen_pl",
+        "gen_com",
+        "gen_geo",
+        "gen_pl_joints",
+        "gen_pl_noembed",
+        "gen_pl_iso",
+    ] {
+        assert_eq!(refinement(id), wide, "{id}");
+    }
+    assert_eq!(
+        refinement("gen_pl_paper"),
+        multigrasp::refine::RefineOptions::default()
+    );
+    assert!(wide.tau_start_mm > 10.0 * multigrasp::refine::RefineOptions::default().tau_start_mm);
 }
