@@ -1,5 +1,6 @@
 //! Refinement (Eq. 3): perturbed accepted grasps come back (PN under 2 mm, more grasps
-//! holding every object than without the contact term), unperturbed ones barely move, the
+//! holding every object than without the contact term; grasps further off with the wide
+//! schedule, not the paper's), unperturbed ones barely move, the
 //! gradient of the refinement energy matches finite differences, a grasps table of another
 //! dof count is refused; the stages write grasps-shaped tables that metrics and filter read.
 
@@ -163,6 +164,49 @@ fn refinement_repairs_perturbed_grasps_and_leaves_good_ones_alone() {
         (angle.acos().to_degrees() - 3.0).abs() < 1e-6,
         "{}",
         angle.acos().to_degrees()
+    );
+}
+
+#[test]
+fn the_wide_schedule_brings_back_grasps_the_papers_cannot() {
+    // Grasps further off than the paper's tau (10 mm and 5 degrees, the joints by up to
+    // 0.15 rad; a generator's samples are about 5 mm off per keypoint): the paper's
+    // schedule takes them out of the objects but cannot pull the fingers back, the wide one
+    // (tau from 40 mm) does.
+    let (scenes, grasps) = accepted();
+    let hand = hand();
+    let limits: Vec<(f64, f64)> = hand.model.dofs.iter().map(|d| (d.lower, d.upper)).collect();
+    let far = Perturbation {
+        pos_mm: 10.0,
+        rot_deg: 5.0,
+        joints_rad: 0.15,
+    };
+    let perturbed: Vec<(usize, Vec<f64>)> = (0..3)
+        .flat_map(|k| {
+            let limits = &limits;
+            grasps.iter().enumerate().map(move |(i, (s, g))| {
+                let mut rng = Rng::new(900 + 31 * k + i as u64);
+                (*s, perturb(g, &far, limits, &mut rng))
+            })
+        })
+        .collect();
+    let run = |opts: &RefineOptions| -> Vec<(usize, Vec<f64>)> {
+        perturbed
+            .iter()
+            .map(|(s, g)| (*s, refine(&hand, &scenes[*s], g, opts).state))
+            .collect()
+    };
+    let (pn_paper, _, touch_paper) = quality(scenes, &run(&RefineOptions::default()));
+    let (pn_wide, _, touch_wide) = quality(scenes, &run(&RefineOptions::wide()));
+    let (pn_before, _, touch_before) = quality(scenes, &perturbed);
+    eprintln!(
+        "{} grasps: PN {pn_before:.2} mm, touching {touch_before:.3}; paper's schedule PN {pn_paper:.2}, touching {touch_paper:.3}; wide PN {pn_wide:.2}, touching {touch_wide:.3}",
+        perturbed.len()
+    );
+    assert!(pn_wide < 2.0, "median PN after the wide schedule {pn_wide}");
+    assert!(
+        touch_wide > touch_paper + 0.2,
+        "touching every object: paper {touch_paper}, wide {touch_wide}"
     );
 }
 
