@@ -203,6 +203,20 @@ fn the_wide_schedule_brings_back_grasps_the_papers_cannot() {
         "{} grasps: PN {pn_before:.2} mm, touching {touch_before:.3}; paper's schedule PN {pn_paper:.2}, touching {touch_paper:.3}; wide PN {pn_wide:.2}, touching {touch_wide:.3}",
         perturbed.len()
     );
+    // Good grasps move more than with the paper's schedule (they are pulled onto the
+    // surface from 40 mm): the wide schedule is for samples, not for finished grasps.
+    let shift = grasps
+        .iter()
+        .map(|(s, g)| {
+            let r = refine(&hand, &scenes[*s], g, &RefineOptions::wide()).state;
+            hand.keypoint_shift(g, &r)
+        })
+        .sum::<f64>()
+        / grasps.len() as f64;
+    eprintln!(
+        "unperturbed grasps move {:.2} mm with the wide schedule",
+        shift * 1e3
+    );
     assert!(pn_wide < 2.0, "median PN after the wide schedule {pn_wide}");
     assert!(
         touch_wide > touch_paper + 0.2,
