@@ -55,6 +55,46 @@ fn hand() -> Arc<HandSetup> {
     SynthParams::default().hand_setup().unwrap()
 }
 
+/// Three perturbations of each grasp, each from its own seed (`seed` + 31 k + i).
+fn perturbed(
+    hand: &HandSetup,
+    grasps: &[(usize, Vec<f64>)],
+    p: &Perturbation,
+    seed: u64,
+) -> Vec<(usize, Vec<f64>)> {
+    let limits: Vec<(f64, f64)> = hand.model.dofs.iter().map(|d| (d.lower, d.upper)).collect();
+    (0..3)
+        .flat_map(|k| {
+            let limits = &limits;
+            grasps.iter().enumerate().map(move |(i, (s, g))| {
+                let mut rng = Rng::new(seed + 31 * k + i as u64);
+                (*s, perturb(g, p, limits, &mut rng))
+            })
+        })
+        .collect()
+}
+
+/// Mean keypoint displacement (m) between two sets of the same grasps.
+fn mean_shift(hand: &HandSetup, a: &[(usize, Vec<f64>)], b: &[(usize, Vec<f64>)]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|((_, x), (_, y))| hand.keypoint_shift(x, y))
+        .sum::<f64>()
+        / a.len() as f64
+}
+
+/// Each grasp refined in its scene.
+fn refined(
+    hand: &HandSetup,
+    scenes: &[Scene],
+    set: &[(usize, Vec<f64>)],
+    opts: &RefineOptions,
+) -> Vec<(usize, Vec<f64>)> {
+    set.iter()
+        .map(|(s, g)| (*s, refine(hand, &scenes[*s], g, opts).state))
+        .collect()
+}
+
 /// Median PN (mm), the share of grasps with two or more links on every object as the
 /// metrics stage counts them (within 5 mm, penetrating links included), and the share with
 /// two or more links *touching* every object (within 5 mm and no more than 1 mm inside).
@@ -92,21 +132,8 @@ fn quality(scenes: &[Scene], grasps: &[(usize, Vec<f64>)]) -> (f64, f64, f64) {
 fn refinement_repairs_perturbed_grasps_and_leaves_good_ones_alone() {
     let (scenes, grasps) = accepted();
     let hand = hand();
-    let limits: Vec<(f64, f64)> = hand.model.dofs.iter().map(|d| (d.lower, d.upper)).collect();
-    let limits = &limits;
-    let perturbed: Vec<(usize, Vec<f64>)> = (0..3)
-        .flat_map(|k| {
-            grasps.iter().enumerate().map(move |(i, (s, g))| {
-                let mut rng = Rng::new(500 + 31 * k + i as u64);
-                (*s, perturb(g, &Perturbation::default(), limits, &mut rng))
-            })
-        })
-        .collect();
-    let run = |opts: &RefineOptions, set: &[(usize, Vec<f64>)]| -> Vec<(usize, Vec<f64>)> {
-        set.iter()
-            .map(|(s, g)| (*s, refine(&hand, &scenes[*s], g, opts).state))
-            .collect()
-    };
+    let perturbed = perturbed(&hand, grasps, &Perturbation::default(), 500);
+    let run = |opts: &RefineOptions, set: &[(usize, Vec<f64>)]| refined(&hand, scenes, set, opts);
     let opts = RefineOptions::default();
     let refined = run(&opts, &perturbed);
     let (pn_before, held_before, touch_before) = quality(scenes, &perturbed);
@@ -140,13 +167,7 @@ fn refinement_repairs_perturbed_grasps_and_leaves_good_ones_alone() {
     );
     assert!(held_after > held_no_pull, "{held_no_pull} vs {held_after}");
     // Good grasps stay (mean keypoint displacement under 1 mm).
-    let same = run(&opts, grasps);
-    let shift = grasps
-        .iter()
-        .zip(&same)
-        .map(|((_, a), (_, b))| hand.keypoint_shift(a, b))
-        .sum::<f64>()
-        / grasps.len() as f64;
+    let shift = mean_shift(&hand, grasps, &run(&opts, grasps));
     assert!(
         shift < 0.001,
         "unperturbed grasps moved {:.3} mm",
@@ -175,27 +196,13 @@ fn the_wide_schedule_brings_back_grasps_the_papers_cannot() {
     // (tau from 40 mm) does.
     let (scenes, grasps) = accepted();
     let hand = hand();
-    let limits: Vec<(f64, f64)> = hand.model.dofs.iter().map(|d| (d.lower, d.upper)).collect();
     let far = Perturbation {
         pos_mm: 10.0,
         rot_deg: 5.0,
         joints_rad: 0.15,
     };
-    let perturbed: Vec<(usize, Vec<f64>)> = (0..3)
-        .flat_map(|k| {
-            let limits = &limits;
-            grasps.iter().enumerate().map(move |(i, (s, g))| {
-                let mut rng = Rng::new(900 + 31 * k + i as u64);
-                (*s, perturb(g, &far, limits, &mut rng))
-            })
-        })
-        .collect();
-    let run = |opts: &RefineOptions| -> Vec<(usize, Vec<f64>)> {
-        perturbed
-            .iter()
-            .map(|(s, g)| (*s, refine(&hand, &scenes[*s], g, opts).state))
-            .collect()
-    };
+    let perturbed = perturbed(&hand, grasps, &far, 900);
+    let run = |opts: &RefineOptions| refined(&hand, scenes, &perturbed, opts);
     let (pn_paper, _, touch_paper) = quality(scenes, &run(&RefineOptions::default()));
     let (pn_wide, _, touch_wide) = quality(scenes, &run(&RefineOptions::wide()));
     let (pn_before, _, touch_before) = quality(scenes, &perturbed);
@@ -205,14 +212,11 @@ fn the_wide_schedule_brings_back_grasps_the_papers_cannot() {
     );
     // Good grasps move more than with the paper's schedule (they are pulled onto the
     // surface from 40 mm): the wide schedule is for samples, not for finished grasps.
-    let shift = grasps
-        .iter()
-        .map(|(s, g)| {
-            let r = refine(&hand, &scenes[*s], g, &RefineOptions::wide()).state;
-            hand.keypoint_shift(g, &r)
-        })
-        .sum::<f64>()
-        / grasps.len() as f64;
+    let shift = mean_shift(
+        &hand,
+        grasps,
+        &refined(&hand, scenes, grasps, &RefineOptions::wide()),
+    );
     eprintln!(
         "unperturbed grasps move {:.2} mm with the wide schedule",
         shift * 1e3
