@@ -4,14 +4,18 @@
 //!
 //!   E_g = w_pen E_pen + w_table E_table + w_spen E_spen + w_joints E_joints
 //!       + lambda_c (1 / N_o) sum_j mean_{x in S(H), d_j(x) <= tau} |d_j(x)|
+//!       [+ w_fc sum_j E_FC(C_j) + w_dis sum_j sum_{x in C_j} |d_j(x)|]
 //!
 //! with E_pen (both directions), the table, self-penetration and joint terms of the synthesis
 //! energy (Eq. 1, its analytic gradients), S(H) the hand's contact candidates and tau
 //! decreasing linearly from `tau_start_mm` to `tau_end_mm` over the iterations (2 -> 1 mm,
-//! coarse to fine). Adam, with separate rates for the position (m), the rotation and the
-//! joints (rad); a step that raises the energy is refused and halves the rate (an accepted
-//! one lets it grow back), so a grasp already at a minimum stays where it is; joints are
-//! clamped to their limits.
+//! coarse to fine). The bracketed terms are off in the paper's Eq. 3 (`fc_weight` 0, the
+//! default): synthesis's force-closure error and contact distance (Eq. 1) on C_j, the
+//! candidate nearest object j on each of its `fc_contacts` nearest links, chosen again every
+//! ten iterations ([`RefineOptions::wide`] turns them on). Adam, with separate rates for the
+//! position (m), the rotation and the joints (rad); a step that raises the energy is refused
+//! and halves the rate (an accepted one lets it grow back), so a grasp already at a minimum
+//! stays where it is; joints are clamped to their limits.
 //! Each grasp is refined on its own: a batch gives the same rows however it is split.
 //!
 //! A perturbation moves a grasp's root frame by exactly `pos_mm` in a random direction and
@@ -64,7 +68,19 @@ pub struct RefineOptions {
     pub joints_weight: f64,
     /// Keypoints of different fingers closer than this penetrate (m).
     pub spen_distance: f64,
+    /// Weight of the synthesis force-closure error (Eq. 1's E_FC) of each object on the
+    /// nearest points of its `fc_contacts` nearest links, chosen again every
+    /// [`FC_RESELECT`] iterations; 0 (default) is the paper's Eq. 3, without it.
+    pub fc_weight: f64,
+    /// Links per object the force-closure term takes as contacts (1-8).
+    pub fc_contacts: usize,
+    /// Weight of the summed |distance| of those contacts to their object (Eq. 1's E_dis,
+    /// per metre): pulls them onto the surface, where Q1 counts them.
+    pub fc_dis_weight: f64,
 }
+
+/// Iterations between two choices of the force-closure term's contacts.
+pub const FC_RESELECT: usize = 10;
 
 impl Default for RefineOptions {
     fn default() -> Self {
@@ -81,6 +97,9 @@ impl Default for RefineOptions {
             spen_weight: 100.0,
             joints_weight: 1.0,
             spen_distance: 0.015,
+            fc_weight: 0.0,
+            fc_contacts: 4,
+            fc_dis_weight: 0.0,
         }
     }
 }
@@ -90,13 +109,17 @@ impl RefineOptions {
     /// whose IK error is millimetres, not the paper's < 1 mm; `pipelines/generator.toml`
     /// uses these): tau from 40 mm down to 1 mm over 400 iterations, so that fingers the
     /// penetration term pushes out are pulled back onto the surface, with the contact and
-    /// penetration weights raised together (20,000 and 1,000).
+    /// penetration weights raised (20,000 and 1,500), and synthesis's force-closure term on
+    /// each object's four nearest links (weight 5, their distances 200), which the
+    /// contact pull alone does not ask for.
     pub fn wide() -> RefineOptions {
         RefineOptions {
             iterations: 400,
             tau_start_mm: 40.0,
             contact_weight: 20_000.0,
-            pen_weight: 1_000.0,
+            pen_weight: 1_500.0,
+            fc_weight: 5.0,
+            fc_dis_weight: 200.0,
             ..RefineOptions::default()
         }
     }
@@ -113,8 +136,8 @@ impl RefineOptions {
     pub fn energy_options(&self, tau: f64) -> EnergyOptions {
         EnergyOptions {
             weights: Weights {
-                fc: 0.0,
-                dis: 0.0,
+                fc: self.fc_weight,
+                dis: self.fc_dis_weight,
                 pen: self.pen_weight,
                 table: self.table_weight,
                 spen: self.spen_weight,
@@ -157,10 +180,15 @@ pub fn refine(hand: &HandSetup, scene: &Scene, state: &[f64], opts: &RefineOptio
     let n = state.len();
     let limits: Vec<(f64, f64)> = hand.model.dofs.iter().map(|d| (d.lower, d.upper)).collect();
     let mut eval = Evaluator::new(hand, scene, opts.energy_options(opts.tau(0)));
-    let no_contacts: [u16; 0] = [];
+    let with_fc = (opts.fc_weight > 0.0 || opts.fc_dis_weight > 0.0) && opts.fc_contacts > 0;
+    let mut contacts: Vec<u16> = Vec::new();
     let mut s = state.to_vec();
     let mut g = vec![0.0; n];
-    let before = eval.evaluate(&s, &no_contacts, Some(&mut g));
+    if with_fc {
+        eval.evaluate(&s, &contacts, None);
+        contacts = nearest_links(&eval, hand, scene, opts.fc_contacts);
+    }
+    let before = eval.evaluate(&s, &contacts, Some(&mut g));
     let mut current = before.total;
     let (b1, b2) = (0.9f64, 0.999f64);
     let (mut m, mut v) = (vec![0.0; n], vec![0.0; n]);
@@ -172,6 +200,13 @@ pub fn refine(hand: &HandSetup, scene: &Scene, state: &[f64], opts: &RefineOptio
     let iterations = opts.iterations;
     for t in 0..iterations {
         eval.set_pull(Some(opts.pull(t)));
+        if with_fc && t > 0 && t % FC_RESELECT == 0 {
+            // New contacts: the energy of the current state is taken again with them.
+            eval.evaluate(&s, &contacts, None);
+            contacts = nearest_links(&eval, hand, scene, opts.fc_contacts);
+            g.iter_mut().for_each(|x| *x = 0.0);
+            current = eval.evaluate(&s, &contacts, Some(&mut g)).total;
+        }
         let k = (t + 1) as i32;
         for i in 0..n {
             m[i] = b1 * m[i] + (1.0 - b1) * g[i];
@@ -189,9 +224,7 @@ pub fn refine(hand: &HandSetup, scene: &Scene, state: &[f64], opts: &RefineOptio
             *x = x.clamp(*lo, *hi);
         }
         g_trial.iter_mut().for_each(|x| *x = 0.0);
-        let e = eval
-            .evaluate(&trial, &no_contacts, Some(&mut g_trial))
-            .total;
+        let e = eval.evaluate(&trial, &contacts, Some(&mut g_trial)).total;
         if e.is_finite() && e <= current && g_trial.iter().all(|x| x.is_finite()) {
             std::mem::swap(&mut s, &mut trial);
             std::mem::swap(&mut g, &mut g_trial);
@@ -207,12 +240,39 @@ pub fn refine(hand: &HandSetup, scene: &Scene, state: &[f64], opts: &RefineOptio
         opts.energy_options(opts.tau(iterations.saturating_sub(1)))
             .pull,
     );
-    let after = eval.evaluate(&s, &no_contacts, None);
+    let after = eval.evaluate(&s, &contacts, None);
     Refined {
         state: s,
         before,
         after,
     }
+}
+
+/// For each object of `scene` in order, the contact candidates nearest to it on its `k`
+/// nearest links (by |signed distance|, at the state `eval` last evaluated): the contacts of
+/// the force-closure term, `k` per object.
+fn nearest_links(eval: &Evaluator<'_>, hand: &HandSetup, scene: &Scene, k: usize) -> Vec<u16> {
+    let cands = &hand.contacts;
+    let n_links = hand.model.links.len();
+    let mut out = Vec::with_capacity(k * scene.bodies.len());
+    for b in &scene.bodies {
+        let mut best: Vec<Option<(f64, usize)>> = vec![None; n_links];
+        for c in 0..cands.link.len() {
+            let (d, _) = b.sdf_world(&eval.contact_position(c));
+            let l = cands.link[c];
+            if best[l].is_none_or(|(bd, _)| d.abs() < bd) {
+                best[l] = Some((d.abs(), c));
+            }
+        }
+        let mut links: Vec<(f64, usize)> = best.into_iter().flatten().collect();
+        links.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        for i in 0..k {
+            // Fewer links than contacts (a tiny hand): the nearest ones again.
+            let (_, c) = links[i % links.len()];
+            out.push(c as u16);
+        }
+    }
+    out
 }
 
 /// Perturbation sizes (parameters of the `perturb` stage).

@@ -140,9 +140,12 @@ pub fn check_refine_options(r: &RefineOptions, prefix: &str) -> Result<(), Param
         ("table_weight", r.table_weight),
         ("spen_weight", r.spen_weight),
         ("joints_weight", r.joints_weight),
+        ("fc_weight", r.fc_weight),
+        ("fc_dis_weight", r.fc_dis_weight),
     ] {
         ParamError::check_closed(&name(field), v, 0.0, 1e7)?;
     }
+    ParamError::check_count(&name("fc_contacts"), r.fc_contacts, 1, 8)?;
     ParamError::check_closed(&name("spen_distance"), r.spen_distance, 0.0, 0.05)
 }
 

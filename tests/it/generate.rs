@@ -3,7 +3,8 @@
 //! object's points, the noise schedule matches its closed form, checkpoints round-trip
 //! bit-exactly and bad ones are refused naming the tensor, NaN stops training naming the
 //! batch, and the stages: staleness, determinism, resuming an interrupted training, and
-//! generator.toml's refinement settings (`RefineOptions::wide`).
+//! generator.toml's refinement settings (`RefineOptions::wide`, and without its force-closure
+//! term for the ablation row).
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -636,6 +637,18 @@ fn bad_generator_input_is_refused() {
             "params.refinement.pen_weight",
         ),
         (
+            "fc",
+            "steps = 5",
+            ", refinement = { fc_weight = -1.0 }",
+            "params.refinement.fc_weight",
+        ),
+        (
+            "fc_contacts",
+            "steps = 5",
+            ", refinement = { fc_weight = 5.0, fc_contacts = 9 }",
+            "params.refinement.fc_contacts",
+        ),
+        (
             "unknown",
             "steps = 5",
             ", refinement = { tau_mm = 3.0 }",
@@ -770,5 +783,15 @@ fn generator_toml_refines_with_the_wide_settings() {
         refinement("gen_pl_paper"),
         multigrasp::refine::RefineOptions::default()
     );
+    // Its ablation row: the wide schedule without the force-closure term.
+    assert_eq!(
+        refinement("gen_pl_nofc"),
+        multigrasp::refine::RefineOptions {
+            fc_weight: 0.0,
+            fc_dis_weight: 0.0,
+            ..wide
+        }
+    );
     assert!(wide.tau_start_mm > 10.0 * multigrasp::refine::RefineOptions::default().tau_start_mm);
+    assert!(wide.fc_weight > 0.0);
 }

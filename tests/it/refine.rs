@@ -1,6 +1,7 @@
 //! Refinement (Eq. 3): perturbed accepted grasps come back (PN under 2 mm, more grasps
 //! holding every object than without the contact term; grasps further off with the wide
-//! schedule, not the paper's), unperturbed ones barely move, the
+//! schedule, not the paper's; their force-closure error lower with the force-closure term),
+//! unperturbed ones barely move, the
 //! gradient of the refinement energy matches finite differences, a grasps table of another
 //! dof count is refused; the stages write grasps-shaped tables that metrics and filter read.
 
@@ -226,6 +227,55 @@ fn the_wide_schedule_brings_back_grasps_the_papers_cannot() {
         touch_wide > touch_paper + 0.2,
         "touching every object: paper {touch_paper}, wide {touch_wide}"
     );
+}
+
+#[test]
+fn the_force_closure_term_closes_what_the_contact_pull_leaves_open() {
+    // The wide schedule with and without synthesis's force-closure term (and the distance
+    // of its contacts) on grasps 10 mm / 5 degrees off: the term lowers the force-closure
+    // error of each object's four nearest links and keeps PN under 2 mm.
+    let (scenes, grasps) = accepted();
+    let hand = hand();
+    let far = Perturbation {
+        pos_mm: 10.0,
+        rot_deg: 5.0,
+        joints_rad: 0.15,
+    };
+    let perturbed = perturbed(&hand, grasps, &far, 900);
+    let with = RefineOptions::wide();
+    assert!(with.fc_weight > 0.0);
+    let without = RefineOptions {
+        fc_weight: 0.0,
+        fc_dis_weight: 0.0,
+        ..with
+    };
+    // E_FC of a set on the nearest links (no iteration: the contacts chosen, the terms taken).
+    let fc_error = |set: &[(usize, Vec<f64>)]| {
+        let look = RefineOptions {
+            iterations: 0,
+            ..with
+        };
+        set.iter()
+            .map(|(s, g)| refine(&hand, &scenes[*s], g, &look).after.fc_max(2))
+            .sum::<f64>()
+            / set.len() as f64
+    };
+    let (a, b) = (
+        refined(&hand, scenes, &perturbed, &with),
+        refined(&hand, scenes, &perturbed, &without),
+    );
+    let (fc_with, fc_without, fc_orig) = (fc_error(&a), fc_error(&b), fc_error(grasps));
+    let (pn_with, _, touch_with) = quality(scenes, &a);
+    let (pn_without, _, touch_without) = quality(scenes, &b);
+    eprintln!(
+        "{} grasps: mean E_FC (nearest links) accepted {fc_orig:.3}, refined with the term {fc_with:.3}, without {fc_without:.3}; PN {pn_with:.2} / {pn_without:.2} mm, touching {touch_with:.3} / {touch_without:.3}",
+        perturbed.len()
+    );
+    assert!(
+        fc_with < 0.8 * fc_without,
+        "E_FC with the term {fc_with}, without {fc_without}"
+    );
+    assert!(pn_with < 2.0, "median PN with the term {pn_with}");
 }
 
 #[test]
