@@ -328,7 +328,7 @@ impl Pipeline {
                 st.stage.code_version()
             ));
         }
-        if rec.params != st.params.canonical {
+        if !same_params(&rec.params, &st.params.canonical) {
             why.push(format!(
                 "params: {}",
                 params_diff(&rec.params, &st.params.canonical)
@@ -390,6 +390,30 @@ pub fn shard_key(stage_key: &str, index: u32) -> String {
     hash_hex(format!("{stage_key}/{index}").as_bytes())
 }
 
+/// Two parameter values, equal but for the last bit of a number: a recorded value is read
+/// back by serde_json, whose float parsing may land one ulp off the value it printed (an
+/// `f32` parameter such as 0.015 prints as 0.014999999664723873 and can read back as
+/// ...871). The stage key is hashed from the printed text, so this only keeps such numbers
+/// out of the "why" of a stage stale for another reason.
+fn same_params(a: &serde_json::Value, b: &serde_json::Value) -> bool {
+    use serde_json::Value;
+    match (a, b) {
+        (Value::Number(x), Value::Number(y)) => match (x.as_f64(), y.as_f64()) {
+            (Some(x), Some(y)) => x == y || (x - y).abs() <= 1e-12 * x.abs().max(y.abs()),
+            _ => x == y,
+        },
+        (Value::Array(x), Value::Array(y)) => {
+            x.len() == y.len() && x.iter().zip(y).all(|(x, y)| same_params(x, y))
+        }
+        (Value::Object(x), Value::Object(y)) => {
+            x.len() == y.len()
+                && x.iter()
+                    .all(|(k, v)| y.get(k).is_some_and(|w| same_params(v, w)))
+        }
+        _ => a == b,
+    }
+}
+
 /// `a 1 -> 2, b added` for two canonical parameter objects.
 fn params_diff(old: &serde_json::Value, new: &serde_json::Value) -> String {
     let (Some(o), Some(n)) = (old.as_object(), new.as_object()) else {
@@ -398,7 +422,7 @@ fn params_diff(old: &serde_json::Value, new: &serde_json::Value) -> String {
     let mut parts = Vec::new();
     for (k, nv) in n {
         match o.get(k) {
-            Some(ov) if ov == nv => {}
+            Some(ov) if same_params(ov, nv) => {}
             Some(ov) => parts.push(format!("{k} {ov} -> {nv}")),
             None => parts.push(format!("{k} = {nv} (new)")),
         }
@@ -721,5 +745,23 @@ fn pick_output<'u>(
                 ),
             )
         }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_number_read_back_one_ulp_off_is_no_change() {
+        let old: serde_json::Value =
+            serde_json::json!({"r1_m": 0.014999999664723871_f64, "width": 96, "a": [1.0, 2.0]});
+        let new = serde_json::json!({"r1_m": f64::from(0.015_f32), "width": 128, "a": [1.0, 2.0]});
+        assert_eq!(params_diff(&old, &new), "width 96 -> 128");
+        let moved = serde_json::json!({"r1_m": 0.016, "width": 96, "a": [1.0, 2.5]});
+        assert_eq!(
+            params_diff(&old, &moved),
+            "a [1.0,2.0] -> [1.0,2.5], r1_m 0.014999999664723871 -> 0.016"
+        );
     }
 }

@@ -190,6 +190,7 @@ pub fn refine(hand: &HandSetup, scene: &Scene, state: &[f64], opts: &RefineOptio
     }
     let before = eval.evaluate(&s, &contacts, Some(&mut g));
     let mut current = before.total;
+    let mut at_current = true;
     let (b1, b2) = (0.9f64, 0.999f64);
     let (mut m, mut v) = (vec![0.0; n], vec![0.0; n]);
     let mut trial = vec![0.0; n];
@@ -201,8 +202,11 @@ pub fn refine(hand: &HandSetup, scene: &Scene, state: &[f64], opts: &RefineOptio
     for t in 0..iterations {
         eval.set_pull(Some(opts.pull(t)));
         if with_fc && t > 0 && t % FC_RESELECT == 0 {
-            // New contacts: the energy of the current state is taken again with them.
-            eval.evaluate(&s, &contacts, None);
+            // New contacts: the energy of the current state is taken again with them (the
+            // evaluator holds the current state's kinematics when its last trial was taken).
+            if !at_current {
+                eval.evaluate(&s, &contacts, None);
+            }
             contacts = nearest_links(&eval, hand, scene, opts.fc_contacts);
             g.iter_mut().for_each(|x| *x = 0.0);
             current = eval.evaluate(&s, &contacts, Some(&mut g)).total;
@@ -225,7 +229,8 @@ pub fn refine(hand: &HandSetup, scene: &Scene, state: &[f64], opts: &RefineOptio
         }
         g_trial.iter_mut().for_each(|x| *x = 0.0);
         let e = eval.evaluate(&trial, &contacts, Some(&mut g_trial)).total;
-        if e.is_finite() && e <= current && g_trial.iter().all(|x| x.is_finite()) {
+        at_current = e.is_finite() && e <= current && g_trial.iter().all(|x| x.is_finite());
+        if at_current {
             std::mem::swap(&mut s, &mut trial);
             std::mem::swap(&mut g, &mut g_trial);
             current = e;
@@ -265,6 +270,10 @@ fn nearest_links(eval: &Evaluator<'_>, hand: &HandSetup, scene: &Scene, k: usize
             }
         }
         let mut links: Vec<(f64, usize)> = best.into_iter().flatten().collect();
+        if links.is_empty() {
+            // A hand without contact candidates: no force-closure term.
+            return Vec::new();
+        }
         links.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
         for i in 0..k {
             // Fewer links than contacts (a tiny hand): the nearest ones again.
