@@ -75,6 +75,17 @@ fn perturbed(
         .collect()
 }
 
+/// Three perturbations of each grasp further off than the paper's tau: 10 mm, 5 degrees,
+/// joints by up to 0.15 rad (a generator's samples are about 5 mm off per keypoint).
+fn far_off(hand: &HandSetup, grasps: &[(usize, Vec<f64>)]) -> Vec<(usize, Vec<f64>)> {
+    let far = Perturbation {
+        pos_mm: 10.0,
+        rot_deg: 5.0,
+        joints_rad: 0.15,
+    };
+    perturbed(hand, grasps, &far, 900)
+}
+
 /// Mean keypoint displacement (m) between two sets of the same grasps.
 fn mean_shift(hand: &HandSetup, a: &[(usize, Vec<f64>)], b: &[(usize, Vec<f64>)]) -> f64 {
     a.iter()
@@ -197,12 +208,7 @@ fn the_wide_schedule_brings_back_grasps_the_papers_cannot() {
     // (tau from 40 mm) does.
     let (scenes, grasps) = accepted();
     let hand = hand();
-    let far = Perturbation {
-        pos_mm: 10.0,
-        rot_deg: 5.0,
-        joints_rad: 0.15,
-    };
-    let perturbed = perturbed(&hand, grasps, &far, 900);
+    let perturbed = far_off(&hand, grasps);
     let run = |opts: &RefineOptions| refined(&hand, scenes, &perturbed, opts);
     let (pn_paper, _, touch_paper) = quality(scenes, &run(&RefineOptions::default()));
     let (pn_wide, _, touch_wide) = quality(scenes, &run(&RefineOptions::wide()));
@@ -236,12 +242,7 @@ fn the_force_closure_term_closes_what_the_contact_pull_leaves_open() {
     // error of each object's four nearest links and keeps PN under 2 mm.
     let (scenes, grasps) = accepted();
     let hand = hand();
-    let far = Perturbation {
-        pos_mm: 10.0,
-        rot_deg: 5.0,
-        joints_rad: 0.15,
-    };
-    let perturbed = perturbed(&hand, grasps, &far, 900);
+    let perturbed = far_off(&hand, grasps);
     let with = RefineOptions::wide();
     assert!(with.fc_weight > 0.0);
     let without = RefineOptions {
