@@ -185,12 +185,11 @@ pub fn refine(hand: &HandSetup, scene: &Scene, state: &[f64], opts: &RefineOptio
     let mut s = state.to_vec();
     let mut g = vec![0.0; n];
     if with_fc {
-        eval.evaluate(&s, &contacts, None);
+        hand.model.forward(&s, &mut eval.ws);
         contacts = nearest_links(&eval, hand, scene, opts.fc_contacts);
     }
     let before = eval.evaluate(&s, &contacts, Some(&mut g));
     let mut current = before.total;
-    let mut at_current = true;
     let (b1, b2) = (0.9f64, 0.999f64);
     let (mut m, mut v) = (vec![0.0; n], vec![0.0; n]);
     let mut trial = vec![0.0; n];
@@ -202,11 +201,9 @@ pub fn refine(hand: &HandSetup, scene: &Scene, state: &[f64], opts: &RefineOptio
     for t in 0..iterations {
         eval.set_pull(Some(opts.pull(t)));
         if with_fc && t > 0 && t % FC_RESELECT == 0 {
-            // New contacts: the energy of the current state is taken again with them (the
-            // evaluator holds the current state's kinematics when its last trial was taken).
-            if !at_current {
-                eval.evaluate(&s, &contacts, None);
-            }
+            // New contacts, chosen at the current state (its kinematics alone), and its energy
+            // taken again with them.
+            hand.model.forward(&s, &mut eval.ws);
             contacts = nearest_links(&eval, hand, scene, opts.fc_contacts);
             g.iter_mut().for_each(|x| *x = 0.0);
             current = eval.evaluate(&s, &contacts, Some(&mut g)).total;
@@ -229,8 +226,7 @@ pub fn refine(hand: &HandSetup, scene: &Scene, state: &[f64], opts: &RefineOptio
         }
         g_trial.iter_mut().for_each(|x| *x = 0.0);
         let e = eval.evaluate(&trial, &contacts, Some(&mut g_trial)).total;
-        at_current = e.is_finite() && e <= current && g_trial.iter().all(|x| x.is_finite());
-        if at_current {
+        if e.is_finite() && e <= current && g_trial.iter().all(|x| x.is_finite()) {
             std::mem::swap(&mut s, &mut trial);
             std::mem::swap(&mut g, &mut g_trial);
             current = e;
@@ -254,8 +250,9 @@ pub fn refine(hand: &HandSetup, scene: &Scene, state: &[f64], opts: &RefineOptio
 }
 
 /// For each object of `scene` in order, the contact candidates nearest to it on its `k`
-/// nearest links (by |signed distance|, at the state `eval` last evaluated): the contacts of
-/// the force-closure term, `k` per object.
+/// nearest links (by |signed distance|, at the kinematics `eval` holds): the contacts of the
+/// force-closure term, `k` per object. (`scene::nearest_per_link` ranks a link's points by
+/// signed distance, deepest first, and within a threshold; here every link counts.)
 fn nearest_links(eval: &Evaluator<'_>, hand: &HandSetup, scene: &Scene, k: usize) -> Vec<u16> {
     let cands = &hand.contacts;
     let n_links = hand.model.links.len();
