@@ -6,7 +6,10 @@
 //! Actions (all in [-1, 1]) are residuals on the scripted baseline, so that a zero action
 //! is the baseline: base position offsets (times `move_m`), base hinge offsets (times
 //! `turn_rad`) and joint target offsets (times `q_rad`) from the scripted targets of the
-//! same instant.
+//! same instant. With `smooth` > 0 the applied residual is a low-pass filter of the
+//! actions, `r_t = smooth * r_(t-1) + (1 - smooth) * a_t` (`r` = 0 at the start), so that
+//! exploration noise moves the fingers slowly rather than shaking them every control step;
+//! the observation then ends with `r_(t-1)` (6 + dofs values), which keeps it Markov.
 //!
 //! Observations are in the hand frame (the wrist body's position and rotation), so turning
 //! the whole scene about the vertical axis leaves them unchanged:
@@ -20,6 +23,7 @@
 //!           mask, position, position - goal position, velocity (hand frame, 3 each),
 //!           height gain since the start (m), half extents (object frame, 3),
 //!           rotation relative to the hand (6-D: first two columns)
+//! then      (only with smooth > 0) the applied residual before this step, 6 + dofs
 //! ```
 //!
 //! Reward of a control step (Eq. 4):
@@ -82,6 +86,15 @@ pub struct LiftConfig {
     pub w_obj: f64,
     /// Height gain that earns the bonus (m).
     pub bonus_m: f64,
+    /// The applied residual's low-pass factor in [0, 1): 0 applies each action as it is
+    /// (left out of the stage's printed parameters then, so that the stage keys of
+    /// policies trained before it existed stay the same).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub smooth: f64,
+}
+
+fn is_zero(v: &f64) -> bool {
+    *v == 0.0
 }
 
 impl Default for LiftConfig {
@@ -97,6 +110,7 @@ impl Default for LiftConfig {
             w_q: 0.1,
             w_obj: 2.0,
             bonus_m: 0.15,
+            smooth: 0.0,
         }
     }
 }
@@ -284,8 +298,9 @@ fn dof_of(model: &MjModel, qadr: usize) -> usize {
 }
 
 /// Observation length for a hand with `dofs` degrees of freedom.
-pub fn obs_len(dofs: usize) -> usize {
-    12 + 3 * dofs + 1 + OBJECT_SLOTS * OBJECT_VALUES
+pub fn obs_len(dofs: usize, cfg: &LiftConfig) -> usize {
+    let applied = if cfg.smooth > 0.0 { 6 + dofs } else { 0 };
+    12 + 3 * dofs + 1 + OBJECT_SLOTS * OBJECT_VALUES + applied
 }
 
 /// The lifting environment over a set of tasks (pre-grasps) of one hand.
@@ -300,6 +315,8 @@ pub struct LiftEnv {
     dofs: usize,
     diverged: Arc<AtomicU64>,
     drive: Drive,
+    /// The residual applied at the last step (with `smooth` > 0), `6 + dofs`.
+    applied: Vec<f64>,
 }
 
 /// The scripted controller of the current episode's task and the buffers its view and
@@ -347,6 +364,7 @@ impl LiftEnv {
             dofs,
             diverged,
             drive,
+            applied: vec![0.0; 6 + dofs],
         }
     }
 
@@ -384,6 +402,7 @@ impl LiftEnv {
         self.step = 0;
         self.data = Some(data);
         self.drive = Drive::new(t);
+        self.applied.iter_mut().for_each(|v| *v = 0.0);
         let h = self.heights();
         self.observe(obs, &h);
     }
@@ -474,6 +493,9 @@ impl LiftEnv {
                 }
             }
         }
+        if self.cfg.smooth > 0.0 {
+            out.extend(&self.applied);
+        }
         debug_assert_eq!(out.len(), obs.len());
         for (o, v) in obs.iter_mut().zip(out) {
             *o = if v.is_finite() { v as f32 } else { 0.0 };
@@ -518,7 +540,7 @@ impl LiftEnv {
 
 impl Env for LiftEnv {
     fn obs_len(&self) -> usize {
-        obs_len(self.dofs)
+        obs_len(self.dofs, &self.cfg)
     }
 
     fn act_len(&self) -> usize {
@@ -536,6 +558,15 @@ impl Env for LiftEnv {
         let cfg = self.cfg;
         let dt = t.world.model.opt().timestep;
         let mut bad = false;
+        // The residual this step applies: the action, or its low-pass filter.
+        let a: Vec<f64> = if cfg.smooth > 0.0 {
+            for (r, x) in self.applied.iter_mut().zip(a) {
+                *r = cfg.smooth * *r + (1.0 - cfg.smooth) * f64::from(*x);
+            }
+            self.applied.clone()
+        } else {
+            a.iter().map(|x| f64::from(*x)).collect()
+        };
         {
             let data = self.data.as_mut().expect("an episode");
             let Drive {
@@ -558,11 +589,11 @@ impl Env for LiftEnv {
                 };
                 controller.act(&obs_c, action);
                 for k in 0..3 {
-                    action.base[k] += cfg.move_m * f64::from(a[k]);
-                    action.base[3 + k] += cfg.turn_rad * f64::from(a[3 + k]);
+                    action.base[k] += cfg.move_m * a[k];
+                    action.base[3 + k] += cfg.turn_rad * a[3 + k];
                 }
                 for (i, v) in action.q.iter_mut().enumerate() {
-                    *v += cfg.q_rad * f64::from(a[6 + i]);
+                    *v += cfg.q_rad * a[6 + i];
                 }
                 write_targets(data, action);
                 data.step();

@@ -112,7 +112,7 @@ impl PolicyConfig {
                 hash: hash.into(),
             });
         }
-        let (obs, act) = (obs_len(dofs), 6 + dofs);
+        let (obs, act) = (obs_len(dofs, &self.lift), 6 + dofs);
         if self.layout != LAYOUT || self.obs_len != obs || self.act_len != act {
             return Err(PolicyError::OtherLayout {
                 table: table.into(),

@@ -208,6 +208,12 @@ impl Stage for TrainPolicyStage {
             ParamError::check_closed(name, v, 0.0, 1e6)?;
         }
         ParamError::check_closed("env.bonus_m", e.bonus_m, 0.0, 10.0)?;
+        if !(0.0..1.0).contains(&e.smooth) {
+            return Err(ParamError::new(
+                "env.smooth",
+                format!("must be in [0, 1) (got {})", e.smooth),
+            ));
+        }
         // The physics, reach and protocol as the rollout stage checks them.
         crate::sim::RolloutStage { policy: None }.check(&p.rollout())
     }
@@ -289,7 +295,7 @@ impl Stage for TrainPolicyStage {
             hand: exec.name.clone(),
             hand_hash: exec.content_hash(),
             dofs,
-            obs_len: super::lift::obs_len(dofs),
+            obs_len: super::lift::obs_len(dofs, &p.env),
             act_len: 6 + dofs,
             lift: p.env,
             ppo: *ppo.config(),

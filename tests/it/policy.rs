@@ -230,3 +230,29 @@ fn a_killed_training_resumes_from_its_checkpoint() {
         40 * 32 * 16
     );
 }
+
+#[test]
+fn a_smoothing_factor_outside_zero_to_one_is_refused_naming_the_field() {
+    let s = Scratch::new("policy_bad_smooth");
+    let ds = s.join("ds");
+    for bad in ["1.0", "-0.1", "nan"] {
+        let file = write_pipeline(
+            &s.path,
+            "p",
+            &pipeline(
+                &ds,
+                &format!("iterations = 1, env = {{ smooth = {bad} }}"),
+                "controller = \"policy\", max_grasps = 1",
+            ),
+        );
+        let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+        assert_eq!(out.status.code(), Some(2), "{bad}: {}", stderr(&out));
+        let err = stderr(&out);
+        // (NaN is refused before the range check, as every NaN parameter.)
+        assert!(
+            err.contains("env.smooth") && (bad == "nan" || err.contains("[0, 1)")),
+            "{err}"
+        );
+        assert!(!ds.join("policy").exists(), "nothing written");
+    }
+}

@@ -270,6 +270,49 @@ fn a_scripted_lift_earns_more_than_a_hand_that_grasps_air() {
     assert!(lift > air + 5.0, "{lift} vs {air}");
 }
 
+#[test]
+fn smoothed_residuals_follow_the_low_pass_filter_and_are_observed() {
+    let (scene, state) = cylinder_grasp();
+    let smooth = LiftConfig {
+        smooth: 0.8,
+        ..LiftConfig::default()
+    };
+    let env_of = |cfg: LiftConfig| {
+        let (t, _, _) = task(scene, state);
+        LiftEnv::new(Arc::new(vec![t]), cfg, Arc::new(AtomicU64::new(0)))
+    };
+    let (mut plain, mut smoothed) = (env_of(LiftConfig::default()), env_of(smooth));
+    let act = plain.act_len();
+    // The observation ends with the applied residual (6 + dofs values) only when smoothing.
+    assert_eq!(smoothed.obs_len(), plain.obs_len() + act);
+    let (mut o1, mut o2) = (vec![0.0; plain.obs_len()], vec![0.0; smoothed.obs_len()]);
+    plain.reset_to(0, &mut o1);
+    smoothed.reset_to(0, &mut o2);
+    assert!(o2[plain.obs_len()..].iter().all(|v| *v == 0.0));
+    // Zero actions: the residual stays zero, the same simulation bit for bit.
+    let zero = vec![0.0; act];
+    for _ in 0..3 {
+        plain.step(&zero, &mut o1);
+        smoothed.step(&zero, &mut o2);
+    }
+    assert_eq!(plain.state().unwrap().qpos, smoothed.state().unwrap().qpos);
+    assert_eq!(o1[..], o2[..plain.obs_len()]);
+    // A constant action a: r_k = (1 - 0.8^k) a after k steps.
+    let mut a = vec![0.0f32; act];
+    a[6] = 0.5;
+    let mut want = 0.0f64;
+    for _ in 0..4 {
+        plain.step(&zero, &mut o1);
+        smoothed.step(&a, &mut o2);
+        want = 0.8 * want + 0.2 * 0.5;
+        let got = o2[plain.obs_len() + 6];
+        assert!((f64::from(got) - want).abs() < 1e-6, "{got} vs {want}");
+    }
+    assert!((want - 0.5 * (1.0 - 0.8f64.powi(4))).abs() < 1e-12);
+    // ... and it moved the finger's target: the simulation differs from the zero-action one.
+    assert_ne!(plain.state().unwrap().qpos, smoothed.state().unwrap().qpos);
+}
+
 // ---------------------------------------------------------------------------------------
 // The learned controller in the rollout stage.
 
@@ -295,7 +338,10 @@ impl LiftPolicy for Learned {
 /// A policy of the real network's shapes whose action is always zero (the mean layer's
 /// weights and biases zeroed), or a constant `bias` on every action value.
 fn constant_policy(dofs: usize, bias: f32) -> Policy {
-    let (obs, act) = (multigrasp::rl::lift::obs_len(dofs), 6 + dofs);
+    let (obs, act) = (
+        multigrasp::rl::lift::obs_len(dofs, &LiftConfig::default()),
+        6 + dofs,
+    );
     let cfg = PpoConfig::default();
     let device = burn::tensor::Device::flex();
     let net = ActorCritic::new(obs, act, &cfg, &device);
