@@ -315,7 +315,8 @@ pub struct LiftEnv {
     dofs: usize,
     diverged: Arc<AtomicU64>,
     drive: Drive,
-    /// The residual applied at the last step (with `smooth` > 0), `6 + dofs`.
+    /// The residual applied at the last step, `6 + dofs` (the filter's state with
+    /// `smooth` > 0).
     applied: Vec<f64>,
 }
 
@@ -559,14 +560,15 @@ impl Env for LiftEnv {
         let dt = t.world.model.opt().timestep;
         let mut bad = false;
         // The residual this step applies: the action, or its low-pass filter.
-        let a: Vec<f64> = if cfg.smooth > 0.0 {
-            for (r, x) in self.applied.iter_mut().zip(a) {
-                *r = cfg.smooth * *r + (1.0 - cfg.smooth) * f64::from(*x);
-            }
-            self.applied.clone()
-        } else {
-            a.iter().map(|x| f64::from(*x)).collect()
-        };
+        for (r, x) in self.applied.iter_mut().zip(a) {
+            let x = f64::from(*x);
+            *r = if cfg.smooth > 0.0 {
+                cfg.smooth * *r + (1.0 - cfg.smooth) * x
+            } else {
+                x
+            };
+        }
+        let a = &self.applied;
         {
             let data = self.data.as_mut().expect("an episode");
             let Drive {
