@@ -9,7 +9,12 @@
 //! same instant. With `smooth` > 0 the applied residual is a low-pass filter of the
 //! actions, `r_t = smooth * r_(t-1) + (1 - smooth) * a_t` (`r` = 0 at the start), so that
 //! exploration noise moves the fingers slowly rather than shaking them every control step;
-//! the observation then ends with `r_(t-1)` (6 + dofs values), which keeps it Markov.
+//! the observation then ends with `r_(t-1)` (one value per action), which keeps it Markov.
+//! With `squeeze_rad` > 0 the actions end with one extra squeeze per object slot: object
+//! j's action times `squeeze_rad` moves the fingers further along the plan's squeeze of
+//! the links touching j (scaled so that its largest joint moves `squeeze_rad` at full
+//! action; absent objects' slots do nothing), so that the policy can grip a slipping
+//! object harder without finding that direction among the joints one by one.
 //!
 //! Observations are in the hand frame (the wrist body's position and rotation), so turning
 //! the whole scene about the vertical axis leaves them unchanged:
@@ -23,7 +28,7 @@
 //!           mask, position, position - goal position, velocity (hand frame, 3 each),
 //!           height gain since the start (m), half extents (object frame, 3),
 //!           rotation relative to the hand (6-D: first two columns)
-//! then      (only with smooth > 0) the applied residual before this step, 6 + dofs
+//! then      (only with smooth > 0) the applied residual before this step, one per action
 //! ```
 //!
 //! Reward of a control step (Eq. 4):
@@ -91,6 +96,10 @@ pub struct LiftConfig {
     /// policies trained before it existed stay the same).
     #[serde(skip_serializing_if = "is_zero")]
     pub smooth: f64,
+    /// Extra squeeze per object at full action (rad); 0: no squeeze actions (left out of
+    /// the printed parameters then, as `smooth`).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub squeeze_rad: f64,
 }
 
 fn is_zero(v: &f64) -> bool {
@@ -111,6 +120,7 @@ impl Default for LiftConfig {
             w_obj: 2.0,
             bonus_m: 0.15,
             smooth: 0.0,
+            squeeze_rad: 0.0,
         }
     }
 }
@@ -146,6 +156,8 @@ pub struct LiftTask {
     pub goal_objects: Vec<Vector3<f64>>,
     /// Object half extents in their own frames.
     pub extents: Vec<[f64; 3]>,
+    /// Per object, the plan's squeeze of the links touching it (hand dofs, largest 1).
+    object_squeeze: Vec<Vec<f64>>,
     /// Velocity (dof) addresses: base joints, hand dofs, objects' free joints.
     vel: Velocities,
 }
@@ -279,6 +291,7 @@ impl LiftTask {
             goal_q,
             goal_objects,
             extents,
+            object_squeeze: plan.object_squeeze.clone(),
         })
     }
 
@@ -299,8 +312,23 @@ fn dof_of(model: &MjModel, qadr: usize) -> usize {
 
 /// Observation length for a hand with `dofs` degrees of freedom.
 pub fn obs_len(dofs: usize, cfg: &LiftConfig) -> usize {
-    let applied = if cfg.smooth > 0.0 { 6 + dofs } else { 0 };
+    let applied = if cfg.smooth > 0.0 {
+        act_len(dofs, cfg)
+    } else {
+        0
+    };
     12 + 3 * dofs + 1 + OBJECT_SLOTS * OBJECT_VALUES + applied
+}
+
+/// Action length for a hand with `dofs` degrees of freedom: base offsets, joint offsets and
+/// (with `squeeze_rad` > 0) one squeeze per object slot.
+pub fn act_len(dofs: usize, cfg: &LiftConfig) -> usize {
+    let squeeze = if cfg.squeeze_rad > 0.0 {
+        OBJECT_SLOTS
+    } else {
+        0
+    };
+    6 + dofs + squeeze
 }
 
 /// The lifting environment over a set of tasks (pre-grasps) of one hand.
@@ -315,8 +343,8 @@ pub struct LiftEnv {
     dofs: usize,
     diverged: Arc<AtomicU64>,
     drive: Drive,
-    /// The residual applied at the last step, `6 + dofs` (the filter's state with
-    /// `smooth` > 0).
+    /// The residual applied at the last step, one value per action (the filter's state
+    /// with `smooth` > 0).
     applied: Vec<f64>,
 }
 
@@ -365,7 +393,7 @@ impl LiftEnv {
             dofs,
             diverged,
             drive,
-            applied: vec![0.0; 6 + dofs],
+            applied: vec![0.0; act_len(dofs, &cfg)],
         }
     }
 
@@ -545,7 +573,7 @@ impl Env for LiftEnv {
     }
 
     fn act_len(&self) -> usize {
-        6 + self.dofs
+        act_len(self.dofs, &self.cfg)
     }
 
     fn reset(&mut self, rng: &mut Rng, obs: &mut [f32]) {
@@ -596,6 +624,14 @@ impl Env for LiftEnv {
                 }
                 for (i, v) in action.q.iter_mut().enumerate() {
                     *v += cfg.q_rad * a[6 + i];
+                }
+                if cfg.squeeze_rad > 0.0 {
+                    let extra = &a[6 + self.dofs..];
+                    for (u, x) in t.object_squeeze.iter().zip(extra) {
+                        for (v, d) in action.q.iter_mut().zip(u) {
+                            *v += cfg.squeeze_rad * x * d;
+                        }
+                    }
                 }
                 write_targets(data, action);
                 data.step();

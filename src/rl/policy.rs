@@ -6,7 +6,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::lift::{LiftConfig, obs_len};
+use super::lift::{LiftConfig, act_len, obs_len};
 use super::ppo::{ObsNorm, PpoConfig};
 use crate::nn::Tensors;
 
@@ -112,7 +112,7 @@ impl PolicyConfig {
                 hash: hash.into(),
             });
         }
-        let (obs, act) = (obs_len(dofs, &self.lift), 6 + dofs);
+        let (obs, act) = (obs_len(dofs, &self.lift), act_len(dofs, &self.lift));
         if self.layout != LAYOUT || self.obs_len != obs || self.act_len != act {
             return Err(PolicyError::OtherLayout {
                 table: table.into(),

@@ -214,6 +214,7 @@ impl Stage for TrainPolicyStage {
                 format!("must be in [0, 1) (got {})", e.smooth),
             ));
         }
+        ParamError::check_closed("env.squeeze_rad", e.squeeze_rad, 0.0, 1.0)?;
         // The physics, reach and protocol as the rollout stage checks them.
         crate::sim::RolloutStage { policy: None }.check(&p.rollout())
     }
@@ -296,7 +297,7 @@ impl Stage for TrainPolicyStage {
             hand_hash: exec.content_hash(),
             dofs,
             obs_len: super::lift::obs_len(dofs, &p.env),
-            act_len: 6 + dofs,
+            act_len: super::lift::act_len(dofs, &p.env),
             lift: p.env,
             ppo: *ppo.config(),
             obs_norm: ppo.obs_norm().clone(),

@@ -58,6 +58,10 @@ pub struct Plan {
     pub controller: Scripted,
     /// Links found in contact at the pre-grasp.
     pub contact_links: usize,
+    /// Per placed object, the squeeze of the links touching it alone: a direction over the
+    /// execution model's dofs, scaled so that its largest joint moves 1 rad (all zero when
+    /// no link touches the object). The learned policy's extra squeeze moves along it.
+    pub object_squeeze: Vec<Vec<f64>>,
 }
 
 /// Maps a state of the synthesis model (`syn`) to the execution model's dofs (by name).
@@ -71,6 +75,20 @@ pub fn to_execution(exec: &HandModel, syn: &HandModel, q_syn: &[f64]) -> Vec<f64
                 .position(|s| s.name == d.name)
                 .map_or(0.0, |k| q_syn[k]);
             v.clamp(d.lower, d.upper)
+        })
+        .collect()
+}
+
+/// Maps a direction over the synthesis model's dofs to the execution model's (by name;
+/// dofs the synthesis model lacks do not move), without the joint limits' clamp.
+fn direction_to_execution(exec: &HandModel, syn: &HandModel, dq: &[f64]) -> Vec<f64> {
+    exec.dofs
+        .iter()
+        .map(|d| {
+            syn.dofs
+                .iter()
+                .position(|s| s.name == d.name)
+                .map_or(0.0, |k| dq[k])
         })
         .collect()
 }
@@ -155,7 +173,8 @@ pub fn plan(
     let threshold = opts.contact_mm / 1000.0;
     let mut pts = Vec::new();
     let mut dirs = Vec::new();
-    for b in &scene.bodies {
+    let mut body_of = Vec::new();
+    for (j, b) in scene.bodies.iter().enumerate() {
         let near = nearest_per_link(
             &syn.pen_points,
             &world,
@@ -169,11 +188,13 @@ pub fn plan(
                 let local = Vector3::from(syn.pen_points.local[p.index]);
                 pts.push((l, local, Vector3::zeros()));
                 dirs.push(-p.gradient / p.gradient.norm().max(1e-12));
+                body_of.push(j);
             }
         }
     }
     let contact_links = pts.len();
     let mut q_squeeze: Vec<f64> = state[9..].to_vec();
+    let mut per_object = vec![vec![0.0; m.dofs.len()]; scene.bodies.len()];
     if !pts.is_empty() {
         let set = PointSet::from_points(pts.clone());
         // from_points groups by link; keep the push directions in the same order.
@@ -186,9 +207,12 @@ pub fn plan(
         ws.point_jacobian(m, &set, &xw, &mut jac);
         let mut dq = vec![0.0; m.dofs.len()];
         for (i, d) in dirs.iter().enumerate() {
+            let own = &mut per_object[body_of[order[i]]];
             for k in 0..m.dofs.len() {
                 for r in 0..3 {
-                    dq[k] += jac[(3 * i + r) * n + 9 + k] * d[r];
+                    let v = jac[(3 * i + r) * n + 9 + k] * d[r];
+                    dq[k] += v;
+                    own[k] += v;
                 }
             }
         }
@@ -201,6 +225,17 @@ pub fn plan(
         }
     }
 
+    let object_squeeze = per_object
+        .iter()
+        .map(|dq| {
+            let max = dq.iter().fold(0.0f64, |a, b| a.max(b.abs()));
+            let unit: Vec<f64> = dq
+                .iter()
+                .map(|v| if max > 0.0 { v / max } else { 0.0 })
+                .collect();
+            direction_to_execution(exec, m, &unit)
+        })
+        .collect();
     let waypoints: Vec<([f64; 3], Vec<f64>)> = path
         .iter()
         .map(|s| ([s[0], s[1], s[2]], to_execution(exec, m, &s[9..])))
@@ -221,5 +256,6 @@ pub fn plan(
             protocol: *protocol,
         },
         contact_links,
+        object_squeeze,
     }
 }

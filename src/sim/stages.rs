@@ -229,6 +229,7 @@ pub fn rollout_grasp(
                         start,
                         controller: ctrl,
                         contact_links: base.contact_links,
+                        object_squeeze: base.object_squeeze.clone(),
                     };
                     pol.attempt(&world, &plan, &p.protocol, objects)
                 }

@@ -256,3 +256,25 @@ fn a_smoothing_factor_outside_zero_to_one_is_refused_naming_the_field() {
         assert!(!ds.join("policy").exists(), "nothing written");
     }
 }
+
+#[test]
+fn a_squeeze_outside_zero_to_one_rad_is_refused_naming_the_field() {
+    let s = Scratch::new("policy_bad_squeeze");
+    let ds = s.join("ds");
+    for bad in ["1.5", "-0.1"] {
+        let file = write_pipeline(
+            &s.path,
+            "p",
+            &pipeline(
+                &ds,
+                &format!("iterations = 1, env = {{ squeeze_rad = {bad} }}"),
+                "controller = \"policy\", max_grasps = 1",
+            ),
+        );
+        let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+        assert_eq!(out.status.code(), Some(2), "{bad}: {}", stderr(&out));
+        let err = stderr(&out);
+        assert!(err.contains("env.squeeze_rad"), "{err}");
+        assert!(!ds.join("policy").exists(), "nothing written");
+    }
+}

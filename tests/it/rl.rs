@@ -313,6 +313,81 @@ fn smoothed_residuals_follow_the_low_pass_filter_and_are_observed() {
     assert_ne!(plain.state().unwrap().qpos, smoothed.state().unwrap().qpos);
 }
 
+#[test]
+fn squeeze_actions_move_the_fingers_along_the_plans_squeeze_of_each_object() {
+    let (scene, state) = cylinder_grasp();
+    let (_, _, plan) = task(scene, state);
+    // One object: its own squeeze is the scripted squeeze's direction, largest joint 1.
+    assert_eq!(plan.object_squeeze.len(), 1);
+    let u = &plan.object_squeeze[0];
+    let last = &plan.controller.waypoints.last().unwrap().1;
+    let moved: Vec<f64> = plan
+        .controller
+        .squeeze
+        .iter()
+        .zip(last)
+        .map(|(s, l)| s - l)
+        .collect();
+    let max = u.iter().fold(0.0f64, |a, b| a.max(b.abs()));
+    assert!((max - 1.0).abs() < 1e-12, "largest {max}");
+    // Each joint moved by squeeze_rad (0.3) * u, or less where its limit clamped it.
+    for (k, (a, m)) in u.iter().zip(&moved).enumerate() {
+        let full = 0.3 * a;
+        let clamped = m.abs() <= full.abs() + 1e-12 && m * full >= 0.0;
+        assert!(
+            (full - m).abs() < 1e-9 || clamped,
+            "joint {k}: {m} vs {full}"
+        );
+    }
+    let exact = u
+        .iter()
+        .zip(&moved)
+        .filter(|(a, b)| (0.3 * **a - **b).abs() < 1e-9 && a.abs() > 0.1)
+        .count();
+    assert!(
+        exact > 0,
+        "no joint moved by exactly squeeze_rad * u: {u:?} vs {moved:?}"
+    );
+
+    let squeeze = LiftConfig {
+        squeeze_rad: 0.5,
+        ..LiftConfig::default()
+    };
+    let env_of = |cfg: LiftConfig| {
+        let (t, _, _) = task(scene, state);
+        LiftEnv::new(Arc::new(vec![t]), cfg, Arc::new(AtomicU64::new(0)))
+    };
+    let (mut plain, mut squeezing) = (env_of(LiftConfig::default()), env_of(squeeze));
+    // One squeeze action per object slot after the joint offsets; the observation is the same.
+    assert_eq!(squeezing.act_len(), plain.act_len() + 5);
+    assert_eq!(squeezing.obs_len(), plain.obs_len());
+    let (mut o1, mut o2) = (vec![0.0; plain.obs_len()], vec![0.0; squeezing.obs_len()]);
+    plain.reset_to(0, &mut o1);
+    squeezing.reset_to(0, &mut o2);
+    // Zero actions, and a squeeze for an absent object: the baseline bit for bit.
+    let zero = vec![0.0; plain.act_len()];
+    let mut absent = vec![0.0f32; squeezing.act_len()];
+    absent[plain.act_len() + 3] = 1.0;
+    for _ in 0..3 {
+        plain.step(&zero, &mut o1);
+        squeezing.step(&absent, &mut o2);
+    }
+    assert_eq!(plain.state().unwrap().qpos, squeezing.state().unwrap().qpos);
+    assert_eq!(o1, o2);
+    // A full squeeze on the object: the joints move further along its direction.
+    let mut full = vec![0.0f32; squeezing.act_len()];
+    full[plain.act_len()] = 1.0;
+    for _ in 0..5 {
+        plain.step(&zero, &mut o1);
+        squeezing.step(&full, &mut o2);
+    }
+    let dofs = u.len();
+    let along: f64 = (0..dofs)
+        .map(|k| u[k] * f64::from(o2[12 + k] - o1[12 + k]))
+        .sum();
+    assert!(along > 0.05, "moved {along} rad along the squeeze");
+}
+
 // ---------------------------------------------------------------------------------------
 // The learned controller in the rollout stage.
 
@@ -340,7 +415,7 @@ impl LiftPolicy for Learned {
 fn constant_policy(dofs: usize, bias: f32) -> Policy {
     let (obs, act) = (
         multigrasp::rl::lift::obs_len(dofs, &LiftConfig::default()),
-        6 + dofs,
+        multigrasp::rl::lift::act_len(dofs, &LiftConfig::default()),
     );
     let cfg = PpoConfig::default();
     let device = burn::tensor::Device::flex();
