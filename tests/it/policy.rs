@@ -232,49 +232,38 @@ fn a_killed_training_resumes_from_its_checkpoint() {
 }
 
 #[test]
-fn a_smoothing_factor_outside_zero_to_one_is_refused_naming_the_field() {
-    let s = Scratch::new("policy_bad_smooth");
+fn a_smoothing_factor_or_squeeze_out_of_range_is_refused_naming_the_field() {
+    let s = Scratch::new("policy_bad_env");
     let ds = s.join("ds");
-    for bad in ["1.0", "-0.1", "nan"] {
+    // (NaN is refused before the range check, as every NaN parameter.)
+    for (field, bad, range) in [
+        ("smooth", "1.0", "[0, 1)"),
+        ("smooth", "-0.1", "[0, 1)"),
+        ("smooth", "nan", ""),
+        ("squeeze_rad", "1.5", "[0, 1]"),
+        ("squeeze_rad", "-0.1", "[0, 1]"),
+    ] {
         let file = write_pipeline(
             &s.path,
             "p",
             &pipeline(
                 &ds,
-                &format!("iterations = 1, env = {{ smooth = {bad} }}"),
+                &format!("iterations = 1, env = {{ {field} = {bad} }}"),
                 "controller = \"policy\", max_grasps = 1",
             ),
         );
         let out = cli(&s.path, &["run", file.to_str().unwrap()]);
-        assert_eq!(out.status.code(), Some(2), "{bad}: {}", stderr(&out));
+        assert_eq!(
+            out.status.code(),
+            Some(2),
+            "{field} {bad}: {}",
+            stderr(&out)
+        );
         let err = stderr(&out);
-        // (NaN is refused before the range check, as every NaN parameter.)
         assert!(
-            err.contains("env.smooth") && (bad == "nan" || err.contains("[0, 1)")),
+            err.contains(&format!("env.{field}")) && err.contains(range),
             "{err}"
         );
-        assert!(!ds.join("policy").exists(), "nothing written");
-    }
-}
-
-#[test]
-fn a_squeeze_outside_zero_to_one_rad_is_refused_naming_the_field() {
-    let s = Scratch::new("policy_bad_squeeze");
-    let ds = s.join("ds");
-    for bad in ["1.5", "-0.1"] {
-        let file = write_pipeline(
-            &s.path,
-            "p",
-            &pipeline(
-                &ds,
-                &format!("iterations = 1, env = {{ squeeze_rad = {bad} }}"),
-                "controller = \"policy\", max_grasps = 1",
-            ),
-        );
-        let out = cli(&s.path, &["run", file.to_str().unwrap()]);
-        assert_eq!(out.status.code(), Some(2), "{bad}: {}", stderr(&out));
-        let err = stderr(&out);
-        assert!(err.contains("env.squeeze_rad"), "{err}");
         assert!(!ds.join("policy").exists(), "nothing written");
     }
 }

@@ -270,18 +270,20 @@ fn a_scripted_lift_earns_more_than_a_hand_that_grasps_air() {
     assert!(lift > air + 5.0, "{lift} vs {air}");
 }
 
+/// An environment on the one-cylinder grasp.
+fn cylinder_env(cfg: LiftConfig) -> LiftEnv {
+    let (scene, state) = cylinder_grasp();
+    let (t, _, _) = task(scene, state);
+    LiftEnv::new(Arc::new(vec![t]), cfg, Arc::new(AtomicU64::new(0)))
+}
+
 #[test]
 fn smoothed_residuals_follow_the_low_pass_filter_and_are_observed() {
-    let (scene, state) = cylinder_grasp();
     let smooth = LiftConfig {
         smooth: 0.8,
         ..LiftConfig::default()
     };
-    let env_of = |cfg: LiftConfig| {
-        let (t, _, _) = task(scene, state);
-        LiftEnv::new(Arc::new(vec![t]), cfg, Arc::new(AtomicU64::new(0)))
-    };
-    let (mut plain, mut smoothed) = (env_of(LiftConfig::default()), env_of(smooth));
+    let (mut plain, mut smoothed) = (cylinder_env(LiftConfig::default()), cylinder_env(smooth));
     let act = plain.act_len();
     // The observation ends with the applied residual (6 + dofs values) only when smoothing.
     assert_eq!(smoothed.obs_len(), plain.obs_len() + act);
@@ -353,11 +355,7 @@ fn squeeze_actions_move_the_fingers_along_the_plans_squeeze_of_each_object() {
         squeeze_rad: 0.5,
         ..LiftConfig::default()
     };
-    let env_of = |cfg: LiftConfig| {
-        let (t, _, _) = task(scene, state);
-        LiftEnv::new(Arc::new(vec![t]), cfg, Arc::new(AtomicU64::new(0)))
-    };
-    let (mut plain, mut squeezing) = (env_of(LiftConfig::default()), env_of(squeeze));
+    let (mut plain, mut squeezing) = (cylinder_env(LiftConfig::default()), cylinder_env(squeeze));
     // One squeeze action per object slot after the joint offsets; the observation is the same.
     assert_eq!(squeezing.act_len(), plain.act_len() + 5);
     assert_eq!(squeezing.obs_len(), plain.obs_len());
