@@ -66,29 +66,23 @@ pub struct Plan {
 
 /// Maps a state of the synthesis model (`syn`) to the execution model's dofs (by name).
 pub fn to_execution(exec: &HandModel, syn: &HandModel, q_syn: &[f64]) -> Vec<f64> {
-    exec.dofs
-        .iter()
-        .map(|d| {
-            let v = syn
-                .dofs
-                .iter()
-                .position(|s| s.name == d.name)
-                .map_or(0.0, |k| q_syn[k]);
-            v.clamp(d.lower, d.upper)
-        })
-        .collect()
+    let mut q = by_name(exec, syn, q_syn);
+    for (v, d) in q.iter_mut().zip(&exec.dofs) {
+        *v = v.clamp(d.lower, d.upper);
+    }
+    q
 }
 
-/// Maps a direction over the synthesis model's dofs to the execution model's (by name;
-/// dofs the synthesis model lacks do not move), without the joint limits' clamp.
-fn direction_to_execution(exec: &HandModel, syn: &HandModel, dq: &[f64]) -> Vec<f64> {
+/// Values over the synthesis model's dofs as the execution model's (by name; dofs the
+/// synthesis model lacks get 0), without the joint limits' clamp (for directions).
+fn by_name(exec: &HandModel, syn: &HandModel, v: &[f64]) -> Vec<f64> {
     exec.dofs
         .iter()
         .map(|d| {
             syn.dofs
                 .iter()
                 .position(|s| s.name == d.name)
-                .map_or(0.0, |k| dq[k])
+                .map_or(0.0, |k| v[k])
         })
         .collect()
 }
@@ -233,7 +227,7 @@ pub fn plan(
                 .iter()
                 .map(|v| if max > 0.0 { v / max } else { 0.0 })
                 .collect();
-            direction_to_execution(exec, m, &unit)
+            by_name(exec, m, &unit)
         })
         .collect();
     let waypoints: Vec<([f64; 3], Vec<f64>)> = path
