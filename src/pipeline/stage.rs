@@ -660,6 +660,13 @@ impl<'a> ShardContext<'a> {
         mix_seed(self.stage_seed, index)
     }
 
+    /// The seed stage `stage_id` of this pipeline would draw for item `index` (what
+    /// [`ShardContext::item_seed`] gives there): for stages that share a random stream with
+    /// another stage by name.
+    pub fn item_seed_of(&self, stage_id: &str, index: u64) -> u64 {
+        mix_seed(stage_seed(self.pipeline_seed, stage_id), index)
+    }
+
     /// Whether the run is being cancelled; long shards should check it now and then.
     pub fn cancelled(&self) -> bool {
         self.cancel.load(Ordering::Relaxed)

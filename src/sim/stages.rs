@@ -60,6 +60,14 @@ pub struct RolloutParams {
     /// when empty, so that older datasets stay fresh).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub splits: Vec<String>,
+    /// The name the attempts' perturbation seeds are drawn from in place of the stage id:
+    /// rollout stages of one pipeline with the same `seeds` start attempt k of a grasp from
+    /// the same perturbed reach, whatever their controller or parameters, so that their
+    /// outcomes pair attempt by attempt (another rollout stage's id gives that stage's own
+    /// perturbations). Left out: the stage id (and out of the stage key, so that older
+    /// datasets stay fresh).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub seeds: Option<String>,
     /// Standard deviation of the start and pre-grasp position perturbation (mm).
     pub perturb_mm: f64,
     /// Standard deviation of the pre-grasp joint perturbation (rad).
@@ -84,6 +92,7 @@ impl Default for RolloutParams {
             accepted_only: true,
             max_grasps: None,
             splits: Vec::new(),
+            seeds: None,
             perturb_mm: 3.0,
             perturb_rad: 0.02,
             perturb_rot_rad: 0.02,
@@ -296,6 +305,12 @@ impl Stage for RolloutStage {
                 ),
             ));
         }
+        if p.seeds.as_deref().is_some_and(|n| n.trim().is_empty()) {
+            return Err(ParamError::new(
+                "seeds",
+                "must name a seed stream (for example another rollout stage's id), or be left out",
+            ));
+        }
         above("sim.timestep", p.sim.timestep, 0.0, 0.05)?;
         // Zero or negative values here give 0-step phases, 0/0 lifts or a hand that cannot
         // move; very large ones make MuJoCo diverge or a rollout last for ever: refused
@@ -397,7 +412,11 @@ impl Stage for RolloutStage {
         } = rollout_inputs(ctx, p, &syn)?;
         let seeds: Vec<Vec<u64>> = grasps
             .iter()
-            .map(|(gid, _, _)| (0..p.attempts).map(|a| ctx_seed(ctx, *gid, a)).collect())
+            .map(|(gid, _, _)| {
+                (0..p.attempts)
+                    .map(|a| attempt_seed(ctx, p.seeds.as_deref(), *gid, a))
+                    .collect()
+            })
             .collect();
         let results: Vec<Vec<AttemptRow>> = grasps
             .par_iter()
@@ -514,8 +533,14 @@ pub fn rollout_inputs(
 #[error("{0}")]
 pub struct RolloutError(pub String);
 
-fn ctx_seed(ctx: &ShardContext<'_>, grasp: u64, attempt: usize) -> u64 {
-    ctx.item_seed(content_id("rollout", &format!("{grasp}/{attempt}")))
+/// The perturbation seed of attempt `attempt` of grasp `grasp`: from the stage's own seeds,
+/// or with `seeds` from those a stage of that id would have.
+fn attempt_seed(ctx: &ShardContext<'_>, seeds: Option<&str>, grasp: u64, attempt: usize) -> u64 {
+    let item = content_id("rollout", &format!("{grasp}/{attempt}"));
+    match seeds {
+        None => ctx.item_seed(item),
+        Some(name) => ctx.item_seed_of(name, item),
+    }
 }
 
 type Batches = (RecordBatch, RecordBatch);
