@@ -8,7 +8,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use arrow::array::{
-    Array, BooleanArray, FixedSizeListArray, Float32Array, StringArray, UInt64Array,
+    Array, BooleanArray, FixedSizeListArray, Float32Array, Int32Array, StringArray, UInt64Array,
 };
 use arrow::record_batch::RecordBatch;
 
@@ -108,9 +108,24 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
         }
         writeln!(out, "{CONTROLLER_NOTE}")?;
     }
+    if !rollouts.paired.is_empty() {
+        writeln!(out, "\npaired comparisons (the same perturbed starts)")?;
+        let line = |c: &[String]| {
+            format!(
+                "{:<16} {:<17} {:<22} {:<22} {:>8} {:>8} {:>8} {:>6} {:>6} {:>6}",
+                c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9]
+            )
+        };
+        let header: Vec<String> = PAIRED_COLUMNS.iter().map(|c| c.to_string()).collect();
+        writeln!(out, "{}", line(&header))?;
+        for row in &rollouts.paired {
+            writeln!(out, "{}", line(row))?;
+        }
+        writeln!(out, "{PAIRED_NOTE}")?;
+    }
     if let Some(dir) = &a.html {
         let index =
-            super::report_html::write_report(&ds, &snap, &a.dataset, &table, controllers, dir)?;
+            super::report_html::write_report(&ds, &snap, &a.dataset, &table, &rollouts, dir)?;
         writeln!(out, "wrote {}", index.display())?;
     }
     Ok(ExitCode::SUCCESS)
@@ -245,14 +260,24 @@ pub(crate) struct Rollouts {
     /// controller, rollouts table), so that a learned controller and the scripted baseline on
     /// the same grasps stand side by side.
     pub controllers: Vec<[String; 7]>,
+    /// The paired comparisons: one row of [`PAIRED_COLUMNS`] per learned controller's
+    /// rollouts table and scripted one that share perturbed starts.
+    pub paired: Vec<[String; 10]>,
 }
+
+/// A rollouts table's rows of one controller, grasps origin and split: (origin, split,
+/// controller, table).
+type Key = (String, String, String, String);
+
+/// Each attempt's perturbation seed and success, by (grasp id, attempt).
+type Starts = BTreeMap<(u64, i32), (u64, bool)>;
 
 /// Reads every rollouts table of `snap` once into [`Rollouts`].
 pub(crate) fn read_rollouts(ds: &Dataset, snap: &Snapshot) -> anyhow::Result<Rollouts> {
     let mut scripted: BTreeMap<String, Outcomes> = BTreeMap::new();
     // (origin, split, controller, table) -> (grasp ids, attempts, successes)
-    type Key = (String, String, String, String);
     let mut acc: BTreeMap<Key, (std::collections::BTreeSet<u64>, usize, usize)> = BTreeMap::new();
+    let mut attempts: BTreeMap<Key, Starts> = BTreeMap::new();
     for (dir, t) in snap.tables.iter().filter(|(_, t)| t.schema == "rollouts") {
         let Some(input) = snap
             .stages
@@ -272,6 +297,8 @@ pub(crate) fn read_rollouts(ds: &Dataset, snap: &Snapshot) -> anyhow::Result<Rol
             };
             let ctrl = column_of::<StringArray>(&b, "controller");
             let split = column_of::<StringArray>(&b, "split");
+            let attempt = column_of::<Int32Array>(&b, "attempt");
+            let seed = column_of::<UInt64Array>(&b, "seed");
             for i in 0..b.num_rows() {
                 if ctrl.as_ref().is_none_or(|c| c.value(i) == "scripted") {
                     let e = outcomes.entry(ids.value(i)).or_default();
@@ -285,6 +312,12 @@ pub(crate) fn read_rollouts(ds: &Dataset, snap: &Snapshot) -> anyhow::Result<Rol
                         ctrl.value(i).to_string(),
                         dir.clone(),
                     );
+                    if let (Some(attempt), Some(seed)) = (&attempt, &seed) {
+                        attempts.entry(key.clone()).or_default().insert(
+                            (ids.value(i), attempt.value(i)),
+                            (seed.value(i), ok.value(i)),
+                        );
+                    }
                     let e = acc.entry(key).or_default();
                     e.0.insert(ids.value(i));
                     e.1 += 1;
@@ -303,15 +336,105 @@ pub(crate) fn read_rollouts(ds: &Dataset, snap: &Snapshot) -> anyhow::Result<Rol
                 table,
                 ids.len().to_string(),
                 n.to_string(),
-                format!("{:.1}%", 100.0 * k as f64 / n.max(1) as f64),
+                percent(k, n),
             ]
         })
         .collect();
     Ok(Rollouts {
         scripted,
         controllers,
+        paired: paired_rows(&attempts),
     })
 }
+
+/// `k` of `n` as a percentage with one decimal.
+fn percent(k: usize, n: usize) -> String {
+    format!("{:.1}%", 100.0 * k as f64 / n.max(1) as f64)
+}
+
+/// The paired comparisons: each learned controller's rollouts table against each scripted
+/// one of the same grasps and split, over the attempts that started from the same
+/// perturbed reach (same grasp, attempt and seed).
+fn paired_rows(attempts: &BTreeMap<Key, Starts>) -> Vec<[String; 10]> {
+    let mut rows = Vec::new();
+    for ((origin, split, ctrl, table), learned) in attempts {
+        if ctrl == "scripted" {
+            continue;
+        }
+        for ((o, s, c, base), scripted) in attempts {
+            if c != "scripted" || o != origin || s != split {
+                continue;
+            }
+            let (mut n, mut wins, mut base_wins, mut gained, mut lost) = (0, 0, 0, 0, 0);
+            for (key, &(seed, ok)) in learned {
+                let Some(&(base_seed, base_ok)) = scripted.get(key) else {
+                    continue;
+                };
+                if seed != base_seed {
+                    continue;
+                }
+                n += 1;
+                wins += usize::from(ok);
+                base_wins += usize::from(base_ok);
+                gained += usize::from(ok && !base_ok);
+                lost += usize::from(!ok && base_ok);
+            }
+            if n == 0 {
+                continue;
+            }
+            rows.push([
+                origin.clone(),
+                split.clone(),
+                table.clone(),
+                base.clone(),
+                n.to_string(),
+                percent(wins, n),
+                percent(base_wins, n),
+                gained.to_string(),
+                lost.to_string(),
+                format!("{:.3}", mcnemar_p(gained, lost)),
+            ]);
+        }
+    }
+    rows
+}
+
+/// The exact two-sided McNemar test: the probability, with `gained + lost` discordant
+/// pairs each equally likely to fall either way, of a split at least as uneven as the one
+/// seen.
+pub(crate) fn mcnemar_p(gained: usize, lost: usize) -> f64 {
+    let n = gained + lost;
+    if n == 0 {
+        return 1.0;
+    }
+    // Binomial(n, 1/2) terms in logs: ln C(n, i) - n ln 2, summed up to min(gained, lost).
+    let mut ln_c = 0.0f64;
+    let mut tail = 0.0f64;
+    for i in 0..=gained.min(lost) {
+        if i > 0 {
+            ln_c += ((n - i + 1) as f64).ln() - (i as f64).ln();
+        }
+        tail += (ln_c - n as f64 * std::f64::consts::LN_2).exp();
+    }
+    (2.0 * tail).min(1.0)
+}
+
+/// The columns of the paired comparisons.
+pub(crate) const PAIRED_COLUMNS: [&str; 10] = [
+    "grasps of",
+    "split",
+    "rollouts",
+    "scripted",
+    "attempts",
+    "learned",
+    "baseline",
+    "gained",
+    "lost",
+    "p",
+];
+
+/// What the paired comparisons mean.
+pub(crate) const PAIRED_NOTE: &str = "(each learned controller's rollouts against each scripted rollouts table of the same grasps and split, over the attempts that started from the same perturbed reach, which rollout stages with the same `seeds` share: success of each, attempts only the learned controller lifted (gained) and only the scripted one (lost), and the exact two-sided McNemar p of that split)";
 
 /// The columns of the controllers table.
 pub(crate) const CONTROLLER_COLUMNS: [&str; 7] = [
@@ -448,4 +571,29 @@ fn row_cells(
             "-".into()
         },
     ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::mcnemar_p;
+
+    #[test]
+    fn the_exact_mcnemar_test_matches_the_binomial_tail() {
+        // Values of 2 * sum_{i <= min} C(n, i) / 2^n, computed with exact integers.
+        for (gained, lost, p) in [
+            (50, 42, 0.465_707_445_773_062_5),
+            (34, 55, 0.033_416_721_602_097_6),
+            (3, 0, 0.25),
+            (1200, 1100, 0.038_966_852_683_820_58),
+        ] {
+            let got = mcnemar_p(gained, lost);
+            assert!(
+                (got - p).abs() < 1e-9 * p.max(1e-3),
+                "{gained}/{lost}: {got} vs {p}"
+            );
+            assert_eq!(got, mcnemar_p(lost, gained), "symmetric");
+        }
+        assert_eq!(mcnemar_p(0, 0), 1.0);
+        assert_eq!(mcnemar_p(5, 5), 1.0, "an even split is capped at 1");
+    }
 }

@@ -96,7 +96,7 @@ pub(super) fn write_report(
     snap: &Snapshot,
     dataset: &Path,
     table_one: &TableOne,
-    controllers: &[[String; 7]],
+    rollouts: &super::report::Rollouts,
     dir: &Path,
 ) -> anyhow::Result<PathBuf> {
     let figures_dir = dir.join("figures");
@@ -182,8 +182,8 @@ pub(super) fn write_report(
     }
 
     // Success per combination and split, from every rollouts table.
-    let rollouts = tables_of(snap, "rollouts");
-    for r in &rollouts {
+    let rollout_tables = tables_of(snap, "rollouts");
+    for r in &rollout_tables {
         let f = sql(
             ds,
             &format!(
@@ -318,14 +318,23 @@ pub(super) fn write_report(
         )?;
     }
 
-    // Each controller on its grasps, side by side.
-    if !controllers.is_empty() {
+    // Each controller on its grasps, side by side, and paired where they share starts.
+    if !rollouts.controllers.is_empty() {
         tables.push(HtmlTable {
             id: "controllers".into(),
             title: "Rollouts by controller".into(),
             caption: format!("{} {snap_note}.", super::report::CONTROLLER_NOTE),
             columns: super::report::CONTROLLER_COLUMNS.map(String::from).to_vec(),
-            rows: controllers.iter().map(|r| r.to_vec()).collect(),
+            rows: rollouts.controllers.iter().map(|r| r.to_vec()).collect(),
+        });
+    }
+    if !rollouts.paired.is_empty() {
+        tables.push(HtmlTable {
+            id: "paired".into(),
+            title: "Paired comparisons".into(),
+            caption: format!("{} {snap_note}.", super::report::PAIRED_NOTE),
+            columns: super::report::PAIRED_COLUMNS.map(String::from).to_vec(),
+            rows: rollouts.paired.iter().map(|r| r.to_vec()).collect(),
         });
     }
 
@@ -414,7 +423,7 @@ pub(super) fn write_report(
             )?;
         }
     }
-    for r in &rollouts {
+    for r in &rollout_tables {
         let lifts = grasp_lifts(ds, snap, r)?;
         let mut ranked: Vec<(u64, f64)> = lifts.into_iter().collect();
         ranked.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
@@ -446,7 +455,7 @@ pub(super) fn write_report(
         }
     }
     // Reach, squeeze, lift: the frames of the rollout that lifted most (attempt 0).
-    let best = match rollouts.first() {
+    let best = match rollout_tables.first() {
         Some(r) => grasp_lifts(ds, snap, r)?
             .into_iter()
             .max_by(|a, b| a.1.total_cmp(&b.1).then(b.0.cmp(&a.0))),

@@ -1,7 +1,9 @@
 //! Stage kind `train_policy` and the learned controller of `rollout`: the same seed and
 //! thread count give the same policy table; the policy drives rollouts that the report
 //! lists as their own controller; a policy of another hand or observation layout is
-//! refused naming the mismatch; a killed training resumes from its checkpoint.
+//! refused naming the mismatch; a killed training resumes from its checkpoint; rollout
+//! stages with the same `seeds` start from the same perturbed reaches, and the report pairs
+//! a learned controller with the scripted one attempt by attempt.
 
 use std::path::Path;
 
@@ -97,6 +99,104 @@ fn the_same_seed_gives_the_same_policy_table_and_the_policy_drives_rollouts() {
         .unwrap_or_else(|| panic!("{text}"));
     let cols: Vec<&str> = row.split_whitespace().collect();
     assert_eq!(&cols[4..6], ["2", "4"], "{row}");
+}
+
+#[test]
+fn rollouts_with_the_same_seeds_share_their_starts_and_the_report_pairs_them() {
+    let s = Scratch::new("policy_paired");
+    let ds = s.join("ds");
+    // `scripted` draws its own perturbations; `again` (the same parameters) and the policy
+    // take them with `seeds = "scripted"`; `other` (no `seeds`) draws its own.
+    let rollout = |id: &str, extra: &str| {
+        format!(
+            "[[stage]]\nid = \"{id}\"\nkind = \"rollout\"\n\
+             inputs = {{ grasps = \"synth\", placements = \"placements\", objects = \"objects\"{} }}\n\
+             params = {{ attempts = 2, max_grasps = 2{extra} }}\n\
+             outputs = {{ rollouts = \"r_{id}\", trajectories = \"t_{id}\" }}\n\n",
+            if extra.contains("policy") {
+                ", policy = \"policy\""
+            } else {
+                ""
+            }
+        )
+    };
+    let text = pipeline(
+        &ds,
+        "iterations = 1",
+        "controller = \"policy\", max_grasps = 1",
+    ) + &rollout("scripted", "")
+        + &rollout("again", ", seeds = \"scripted\"")
+        + &rollout("other", "")
+        + &rollout("learned", ", controller = \"policy\", seeds = \"scripted\"");
+    let file = write_pipeline(&s.path, "p", &text);
+    run_in_process(
+        &load(&file, &multigrasp::stages::builtin()),
+        &RunOptions {
+            jobs: Some(2),
+            ..Default::default()
+        },
+    );
+    let d = Dataset::open(&ds).unwrap();
+    let same = |t: &str, on: &str| {
+        query_count(
+            &d,
+            &format!(
+                "SELECT count(*) AS n FROM r_scripted a JOIN {t} b USING (grasp_id, attempt) WHERE {on}"
+            ),
+        )
+    };
+    assert_eq!(
+        same("r_again", "a.seed = b.seed"),
+        4,
+        "2 grasps x 2 attempts"
+    );
+    assert_eq!(same("r_learned", "a.seed = b.seed"), 4);
+    assert_eq!(
+        same("r_other", "a.seed = b.seed"),
+        0,
+        "its own perturbations"
+    );
+    assert_eq!(same("r_other", "true"), 4);
+    // The same parameters from the same starts: the same rollouts.
+    assert_eq!(
+        same(
+            "r_again",
+            "a.success = b.success AND a.steps = b.steps AND a.lift = b.lift AND a.max_lift = b.max_lift"
+        ),
+        4
+    );
+
+    // The report pairs the policy with both scripted tables that share its starts, and
+    // counts what each lifted alone.
+    let out = cli(&s.path, &["report", ds.to_str().unwrap(), "--all"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let text = stdout(&out);
+    let section = text
+        .split("paired comparisons")
+        .nth(1)
+        .unwrap_or_else(|| panic!("{text}"));
+    let rows: Vec<Vec<&str>> = section
+        .lines()
+        .map(|l| l.split_whitespace().collect::<Vec<_>>())
+        .filter(|c| c.len() == 10 && c[2] == "r_learned")
+        .collect();
+    let bases: Vec<&str> = rows.iter().map(|c| c[3]).collect();
+    assert_eq!(bases, ["r_again", "r_scripted"], "{section}");
+    let gained = same("r_learned", "b.success AND NOT a.success");
+    let lost = same("r_learned", "a.success AND NOT b.success");
+    for c in &rows {
+        assert_eq!(c[4], "4", "{section}");
+        assert_eq!(c[7..9], [gained.to_string(), lost.to_string()], "{section}");
+        let p: f64 = c[9].parse().unwrap();
+        assert!((0.0..=1.0).contains(&p), "{section}");
+        if gained == lost {
+            assert_eq!(c[9], "1.000", "{section}");
+        }
+    }
+    assert!(
+        !section.lines().any(|l| l.contains("r_other")),
+        "no pairing across other starts: {section}"
+    );
 }
 
 #[test]
@@ -232,7 +332,7 @@ fn a_killed_training_resumes_from_its_checkpoint() {
 }
 
 #[test]
-fn a_smoothing_factor_or_squeeze_out_of_range_is_refused_naming_the_field() {
+fn a_smoothing_factor_squeeze_or_seed_stream_out_of_range_is_refused_naming_the_field() {
     let s = Scratch::new("policy_bad_env");
     let ds = s.join("ds");
     // (NaN is refused before the range check, as every NaN parameter.)
@@ -266,4 +366,18 @@ fn a_smoothing_factor_or_squeeze_out_of_range_is_refused_naming_the_field() {
         );
         assert!(!ds.join("policy").exists(), "nothing written");
     }
+    // An empty seed stream name for the rollouts.
+    let file = write_pipeline(
+        &s.path,
+        "p",
+        &pipeline(
+            &ds,
+            "iterations = 1",
+            "controller = \"policy\", max_grasps = 1, seeds = \" \"",
+        ),
+    );
+    let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("seeds"), "{}", stderr(&out));
+    assert!(!ds.join("policy").exists(), "nothing written");
 }
