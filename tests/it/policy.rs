@@ -37,6 +37,17 @@ fn pipeline(ds: &Path, train: &str, rollout: &str) -> String {
     )
 }
 
+/// Runs pipeline file `file` in this process on two threads.
+fn run_on_two_threads(file: &Path) {
+    run_in_process(
+        &load(file, &multigrasp::stages::builtin()),
+        &RunOptions {
+            jobs: Some(2),
+            ..Default::default()
+        },
+    );
+}
+
 #[test]
 fn the_same_seed_gives_the_same_policy_table_and_the_policy_drives_rollouts() {
     let s = Scratch::new("policy_stage");
@@ -52,13 +63,7 @@ fn the_same_seed_gives_the_same_policy_table_and_the_policy_drives_rollouts() {
                 "controller = \"policy\", max_grasps = 2",
             ),
         );
-        run_in_process(
-            &load(&file, &multigrasp::stages::builtin()),
-            &RunOptions {
-                jobs: Some(2),
-                ..Default::default()
-            },
-        );
+        run_on_two_threads(&file);
         let d = Dataset::open(&ds).unwrap();
         assert_eq!(
             query_count(&d, "SELECT count(*) AS n FROM policy_log"),
@@ -129,13 +134,7 @@ fn rollouts_with_the_same_seeds_share_their_starts_and_the_report_pairs_them() {
         + &rollout("other", "")
         + &rollout("learned", ", controller = \"policy\", seeds = \"scripted\"");
     let file = write_pipeline(&s.path, "p", &text);
-    run_in_process(
-        &load(&file, &multigrasp::stages::builtin()),
-        &RunOptions {
-            jobs: Some(2),
-            ..Default::default()
-        },
-    );
+    run_on_two_threads(&file);
     let d = Dataset::open(&ds).unwrap();
     let same = |t: &str, on: &str| {
         query_count(
@@ -335,49 +334,43 @@ fn a_killed_training_resumes_from_its_checkpoint() {
 fn a_smoothing_factor_squeeze_or_seed_stream_out_of_range_is_refused_naming_the_field() {
     let s = Scratch::new("policy_bad_env");
     let ds = s.join("ds");
-    // (NaN is refused before the range check, as every NaN parameter.)
-    for (field, bad, range) in [
-        ("smooth", "1.0", "[0, 1)"),
-        ("smooth", "-0.1", "[0, 1)"),
-        ("smooth", "nan", ""),
-        ("squeeze_rad", "1.5", "[0, 1]"),
-        ("squeeze_rad", "-0.1", "[0, 1]"),
+    // (the training's extra parameters, the rollout's, the field, the range the error gives;
+    // NaN is refused before the range check, as every NaN parameter.)
+    for (train, rollout, field, range) in [
+        (", env = { smooth = 1.0 }", "", "env.smooth", "[0, 1)"),
+        (", env = { smooth = -0.1 }", "", "env.smooth", "[0, 1)"),
+        (", env = { smooth = nan }", "", "env.smooth", ""),
+        (
+            ", env = { squeeze_rad = 1.5 }",
+            "",
+            "env.squeeze_rad",
+            "[0, 1]",
+        ),
+        (
+            ", env = { squeeze_rad = -0.1 }",
+            "",
+            "env.squeeze_rad",
+            "[0, 1]",
+        ),
+        ("", ", seeds = \" \"", "seeds", "seed stream"),
     ] {
         let file = write_pipeline(
             &s.path,
             "p",
             &pipeline(
                 &ds,
-                &format!("iterations = 1, env = {{ {field} = {bad} }}"),
-                "controller = \"policy\", max_grasps = 1",
+                &format!("iterations = 1{train}"),
+                &format!("controller = \"policy\", max_grasps = 1{rollout}"),
             ),
         );
         let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+        let err = stderr(&out);
         assert_eq!(
             out.status.code(),
             Some(2),
-            "{field} {bad}: {}",
-            stderr(&out)
+            "{field} {train}{rollout}: {err}"
         );
-        let err = stderr(&out);
-        assert!(
-            err.contains(&format!("env.{field}")) && err.contains(range),
-            "{err}"
-        );
+        assert!(err.contains(field) && err.contains(range), "{err}");
         assert!(!ds.join("policy").exists(), "nothing written");
     }
-    // An empty seed stream name for the rollouts.
-    let file = write_pipeline(
-        &s.path,
-        "p",
-        &pipeline(
-            &ds,
-            "iterations = 1",
-            "controller = \"policy\", max_grasps = 1, seeds = \" \"",
-        ),
-    );
-    let out = cli(&s.path, &["run", file.to_str().unwrap()]);
-    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
-    assert!(stderr(&out).contains("seeds"), "{}", stderr(&out));
-    assert!(!ds.join("policy").exists(), "nothing written");
 }
