@@ -166,8 +166,18 @@ fn rollouts_with_the_same_seeds_share_their_starts_and_the_report_pairs_them() {
     );
 
     // The report pairs the policy with both scripted tables that share its starts, and
-    // counts what each lifted alone.
-    let out = cli(&s.path, &["report", ds.to_str().unwrap(), "--all"]);
+    // counts what each lifted alone (in the text and in the HTML page).
+    let html = s.join("html");
+    let out = cli(
+        &s.path,
+        &[
+            "report",
+            ds.to_str().unwrap(),
+            "--all",
+            "--html",
+            html.to_str().unwrap(),
+        ],
+    );
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
     let text = stdout(&out);
     let section = text
@@ -195,6 +205,14 @@ fn rollouts_with_the_same_seeds_share_their_starts_and_the_report_pairs_them() {
     assert!(
         !section.lines().any(|l| l.contains("r_other")),
         "no pairing across other starts: {section}"
+    );
+    let page = std::fs::read_to_string(html.join("index.html")).unwrap();
+    let table = &page[page.find("id=\"paired\"").expect("a paired table")..];
+    let table = &table[..table.find("</table>").unwrap()];
+    let cells = format!("<td>{gained}</td><td>{lost}</td>");
+    assert!(
+        table.matches("<td>r_learned</td>").count() == 2 && table.matches(&cells).count() == 2,
+        "{table}"
     );
 }
 
