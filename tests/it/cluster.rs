@@ -104,7 +104,10 @@ fn running_marker(ds: &Path, within: Duration) -> serde_json::Value {
                 if let Ok(files) = std::fs::read_dir(k.path().join("shards")) {
                     for f in files.flatten() {
                         let name = f.file_name().to_string_lossy().into_owned();
+                        // Not a marker still being written (`.tmp-<pid>-<name>`): a
+                        // worker killed before its rename never had a running marker.
                         if name.ends_with(".running.json")
+                            && !name.starts_with(".tmp-")
                             && let Ok(text) = std::fs::read_to_string(f.path())
                             && let Ok(v) = serde_json::from_str::<serde_json::Value>(&text)
                         {
