@@ -269,14 +269,13 @@ pub(crate) struct Rollouts {
 /// controller, table).
 type Key = (String, String, String, String);
 
-/// Each attempt's perturbation seed and success, by (grasp id, attempt).
-type Starts = BTreeMap<(u64, i32), (u64, bool)>;
+/// Each attempt's perturbation seed (where the table has it) and success, by (grasp id,
+/// attempt).
+type Starts = BTreeMap<(u64, i32), (Option<u64>, bool)>;
 
 /// Reads every rollouts table of `snap` once into [`Rollouts`].
 pub(crate) fn read_rollouts(ds: &Dataset, snap: &Snapshot) -> anyhow::Result<Rollouts> {
     let mut scripted: BTreeMap<String, Outcomes> = BTreeMap::new();
-    // (origin, split, controller, table) -> (grasp ids, attempts, successes)
-    let mut acc: BTreeMap<Key, (std::collections::BTreeSet<u64>, usize, usize)> = BTreeMap::new();
     let mut attempts: BTreeMap<Key, Starts> = BTreeMap::new();
     for (dir, t) in snap.tables.iter().filter(|(_, t)| t.schema == "rollouts") {
         let Some(input) = snap
@@ -305,38 +304,34 @@ pub(crate) fn read_rollouts(ds: &Dataset, snap: &Snapshot) -> anyhow::Result<Rol
                     e.0 += 1;
                     e.1 += usize::from(ok.value(i));
                 }
-                if let (Some(ctrl), Some(split)) = (&ctrl, &split) {
+                if let (Some(ctrl), Some(split), Some(attempt)) = (&ctrl, &split, &attempt) {
                     let key = (
                         origin.clone(),
                         split.value(i).to_string(),
                         ctrl.value(i).to_string(),
                         dir.clone(),
                     );
-                    if let (Some(attempt), Some(seed)) = (&attempt, &seed) {
-                        attempts.entry(key.clone()).or_default().insert(
-                            (ids.value(i), attempt.value(i)),
-                            (seed.value(i), ok.value(i)),
-                        );
-                    }
-                    let e = acc.entry(key).or_default();
-                    e.0.insert(ids.value(i));
-                    e.1 += 1;
-                    e.2 += usize::from(ok.value(i));
+                    attempts.entry(key).or_default().insert(
+                        (ids.value(i), attempt.value(i)),
+                        (seed.as_ref().map(|s| s.value(i)), ok.value(i)),
+                    );
                 }
             }
         }
     }
-    let controllers = acc
-        .into_iter()
-        .map(|((origin, split, ctrl, table), (ids, n, k))| {
+    let controllers = attempts
+        .iter()
+        .map(|((origin, split, ctrl, table), starts)| {
+            let grasps: std::collections::BTreeSet<u64> = starts.keys().map(|k| k.0).collect();
+            let lifted = starts.values().filter(|v| v.1).count();
             [
-                origin,
-                split,
-                ctrl,
-                table,
-                ids.len().to_string(),
-                n.to_string(),
-                percent(k, n),
+                origin.clone(),
+                split.clone(),
+                ctrl.clone(),
+                table.clone(),
+                grasps.len().to_string(),
+                starts.len().to_string(),
+                percent(lifted, starts.len()),
             ]
         })
         .collect();
@@ -370,7 +365,7 @@ fn paired_rows(attempts: &BTreeMap<Key, Starts>) -> Vec<[String; 10]> {
                 let Some(&(base_seed, base_ok)) = scripted.get(key) else {
                     continue;
                 };
-                if seed != base_seed {
+                if seed.is_none() || seed != base_seed {
                     continue;
                 }
                 n += 1;
