@@ -66,6 +66,9 @@ impl ModuleVisitor for Collect {
     }
 }
 
+/// One float parameter: (path, shape, values), as [`parameters`] lists them.
+pub type Parameter = (String, Vec<usize>, Vec<f32>);
+
 /// Stored tensors by path: (shape, values).
 pub type Tensors = std::collections::BTreeMap<String, (Vec<usize>, Vec<f32>)>;
 

@@ -606,6 +606,15 @@ impl Stage for TrainGeneratorStage {
         ParamError::check_closed("lr_floor", t.lr_floor, 0.0, 1.0)?;
         ParamError::check_closed("weight_decay", t.weight_decay, 0.0, 1.0)?;
         ParamError::check_closed("clip_norm", t.clip_norm, 0.0, 1e6)?;
+        if !(0.0..1.0).contains(&t.ema) {
+            return Err(ParamError::new(
+                "ema",
+                format!(
+                    "must be at least 0 (no average) and below 1 (a decay), not {}",
+                    t.ema
+                ),
+            ));
+        }
         ParamError::check_count("log_every", p.log_every, 1, 10_000_000)?;
         ParamError::check_count("checkpoint_every", p.checkpoint_every, 1, 10_000_000)
     }
@@ -681,6 +690,7 @@ impl Stage for TrainGeneratorStage {
         // Resume from the last checkpoint of an interrupted run of this same stage key.
         let scratch = ctx.scratch_dir()?.to_path_buf();
         let ckpt = scratch.join("checkpoint.parquet");
+        let ckpt_average = scratch.join("checkpoint_average.parquet");
         let resumed = if ckpt.is_file() {
             let batches = crate::store::read_parquet_files(&[(ckpt.clone(), u64::MAX / 4)], None)?;
             let (stored_cfg, step, tensors) = read_model_table(&batches, "checkpoint")?;
@@ -724,6 +734,21 @@ impl Stage for TrainGeneratorStage {
         )
         .map_err(|e| StageError::area(GeneratorError::from(e)))?;
         log.rows.retain(|r| r.0 <= trainer.step_count() as i64);
+        // The weights' moving average of the checkpoint's step (without one, the average
+        // restarts from the checkpoint's weights).
+        if let Some((s, _)) = &resumed
+            && trainer.average().is_some()
+            && ckpt_average.is_file()
+        {
+            let batches =
+                crate::store::read_parquet_files(&[(ckpt_average.clone(), u64::MAX / 4)], None)?;
+            let (stored_cfg, step, tensors) = read_model_table(&batches, "checkpoint_average")?;
+            if stored_cfg == cfg && step == *s {
+                trainer
+                    .set_average(&tensors)
+                    .map_err(|e| StageError::area(GeneratorError::from(e)))?;
+            }
+        }
         if let Some((s, _)) = &resumed {
             ctx.progress(
                 *s as u64,
@@ -787,6 +812,19 @@ impl Stage for TrainGeneratorStage {
                 );
                 w.write(&model_batch(&trainer.parameters(), r.step, &config)?)?;
                 w.finish()?;
+                if let Some(avg) = trainer.average() {
+                    let mut w = crate::store::TableWriter::new(
+                        &ckpt_average,
+                        "checkpoint_average",
+                        SchemaSet::builtin()
+                            .get("generator_model")
+                            .expect("shipped")
+                            .clone(),
+                        BTreeMap::new(),
+                    );
+                    w.write(&model_batch(avg, r.step, &config)?)?;
+                    w.finish()?;
+                }
                 let st = OptimizerState {
                     step: r.step,
                     file: file.clone(),
@@ -819,7 +857,10 @@ impl Stage for TrainGeneratorStage {
             }
         }
         let step = trainer.step_count();
-        ctx.write("model", &model_batch(&trainer.parameters(), step, &config)?)?;
+        ctx.write(
+            "model",
+            &model_batch(&trainer.trained_parameters(), step, &config)?,
+        )?;
         ctx.write("training_log", &log.batch()?)
     }
 }

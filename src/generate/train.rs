@@ -21,6 +21,7 @@ use super::model::{
     load_parameters_with_ids, parameter_ids, parameters,
 };
 use crate::math::{Rng, mix_seed};
+use crate::nn::Parameter;
 
 /// What the network outputs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -163,6 +164,17 @@ pub struct TrainOptions {
     pub weight_decay: f64,
     /// Gradient norm clip (0: none).
     pub clip_norm: f64,
+    /// Decay of an exponential moving average of the weights, which is then the trained
+    /// model (Ho et al. 2020 sample from such an average); 0: none, the last step's weights.
+    /// The decay of step s is min(ema, (1 + s) / (10 + s)), so early weights fade fast.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub ema: f64,
+}
+
+/// Whether a decay is off (left out of a stage's canonical parameters, so that stage keys
+/// made before the parameter existed stay valid).
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 impl Default for TrainOptions {
@@ -176,6 +188,7 @@ impl Default for TrainOptions {
             lr_floor: 0.1,
             weight_decay: 1e-4,
             clip_norm: 1.0,
+            ema: 0.0,
         }
     }
 }
@@ -268,6 +281,8 @@ pub struct Trainer<'a> {
     optim: ModuleOptimizer,
     step: usize,
     seed: u64,
+    /// The moving average of the weights (with `ema > 0`), in [`parameters`] order.
+    average: Option<Vec<Parameter>>,
 }
 
 impl<'a> Trainer<'a> {
@@ -320,7 +335,9 @@ impl<'a> Trainer<'a> {
                 None => model = load_parameters(model, tensors)?,
             }
         }
+        let average = (opts.ema > 0.0).then(|| parameters(&model));
         Ok(Trainer {
+            average,
             set,
             schedule: cfg.diffusion.schedule(),
             seed: cfg.seed,
@@ -401,8 +418,18 @@ impl<'a> Trainer<'a> {
         }
         let lr = self.opts.lr_at(self.step);
         let grads = GradientsParams::from_grads(loss.backward(), &model);
-        self.model = Some(self.optim.step(lr, model, grads));
+        let model = self.optim.step(lr, model, grads);
         self.step += 1;
+        if let Some(avg) = &mut self.average {
+            let s = self.step as f64;
+            let d = self.opts.ema.min((1.0 + s) / (10.0 + s)) as f32;
+            for (a, (_, _, v)) in avg.iter_mut().zip(parameters(&model)) {
+                for (x, y) in a.2.iter_mut().zip(v) {
+                    *x = d * *x + (1.0 - d) * y;
+                }
+            }
+        }
+        self.model = Some(model);
         Ok(StepReport {
             step: self.step,
             loss: value,
@@ -430,9 +457,64 @@ impl<'a> Trainer<'a> {
         parameters(self.model.as_ref().expect("a model between steps"))
     }
 
-    /// The model for inference.
+    /// The moving average of the weights (with `ema > 0`): (path, shape, values).
+    pub fn average(&self) -> Option<&[Parameter]> {
+        self.average.as_deref()
+    }
+
+    /// Replaces the moving average with a stored one (a checkpoint's); refused when a
+    /// tensor is missing or mis-shaped, as a model's.
+    pub fn set_average(&mut self, stored: &Tensors) -> Result<(), TrainError> {
+        let Some(avg) = &mut self.average else {
+            return Ok(());
+        };
+        for (name, dims, values) in avg.iter_mut() {
+            let (d, v) = stored
+                .get(name.as_str())
+                .ok_or_else(|| LoadError::Missing(name.clone()))?;
+            if d != dims || v.len() != values.len() {
+                return Err(LoadError::Shape {
+                    name: name.clone(),
+                    stored: d.clone(),
+                    model: dims.clone(),
+                }
+                .into());
+            }
+            values.copy_from_slice(v);
+        }
+        if stored.len() != avg.len() {
+            let known: Vec<&str> = avg.iter().map(|(n, _, _)| n.as_str()).collect();
+            let extra: Vec<&str> = stored
+                .keys()
+                .map(String::as_str)
+                .filter(|k| !known.contains(k))
+                .collect();
+            return Err(LoadError::Extra(extra.join(", ")).into());
+        }
+        Ok(())
+    }
+
+    /// The trained weights: the moving average with `ema > 0`, else the current ones.
+    pub fn trained_parameters(&self) -> Vec<Parameter> {
+        match &self.average {
+            Some(avg) => avg.clone(),
+            None => self.parameters(),
+        }
+    }
+
+    /// The model for inference (the trained weights, see [`Trainer::trained_parameters`]).
     pub fn into_model(mut self) -> Denoiser {
-        self.model.take().expect("a model").valid()
+        let model = self.model.take().expect("a model").valid();
+        match &self.average {
+            Some(avg) => {
+                let stored: Tensors = avg
+                    .iter()
+                    .map(|(n, d, v)| (n.clone(), (d.clone(), v.clone())))
+                    .collect();
+                load_parameters(model, &stored).expect("the average has the model's tensors")
+            }
+            None => model,
+        }
     }
 }
 

@@ -2,7 +2,7 @@
 //! samples land near its grasps, an untrained model's do not), one model takes 1-3 objects and ignores the order of an
 //! object's points, the noise schedule matches its closed form, checkpoints round-trip
 //! bit-exactly and bad ones are refused naming the tensor, NaN stops training naming the
-//! batch, and the stages: staleness, determinism, resuming an interrupted training, and
+//! batch, the weights' moving average (exact, and exactly resumed), and the stages: staleness, determinism, resuming an interrupted training, and
 //! generator.toml's refinement settings (`RefineOptions::wide`, and without its force-closure
 //! term for the ablation row).
 
@@ -450,6 +450,115 @@ fn checkpoints_round_trip_and_bad_ones_are_refused() {
     }
 }
 
+#[test]
+fn the_weights_average_is_their_moving_average_and_resumes_exactly() {
+    let grasps = tiny_grasps();
+    let (mean, std) = stats(&grasps);
+    let norm = Normalisation::keypoints(&mean, &std);
+    let cond = condition(
+        &clouds("cube", "cylinder", 11),
+        &norm,
+        &tiny_net().grouping(),
+    );
+    let examples: Vec<Example> = grasps
+        .iter()
+        .enumerate()
+        .map(|(i, g)| Example {
+            grasp_id: i as u64,
+            placement: 0,
+            x0: norm.encode(g),
+        })
+        .collect();
+    let set = TrainSet::new(vec![cond], examples);
+    let cfg = model_config(norm, tiny_net()).fitted(&set);
+    let opts = TrainOptions {
+        steps: 5,
+        placements_per_batch: 1,
+        grasps_per_placement: 4,
+        ema: 0.5,
+        ..TrainOptions::default()
+    };
+    // The average, step by step: decay min(0.5, (1 + s) / (10 + s)) of the weights after
+    // step s, starting from the initial weights.
+    let mut t = Trainer::new(&set, cfg.clone(), opts, None).unwrap();
+    let mut expect = t.parameters();
+    assert_eq!(t.average().unwrap(), &expect[..]);
+    while !t.done() {
+        t.step().unwrap();
+        let s = t.step_count() as f64;
+        let d = 0.5f64.min((1.0 + s) / (10.0 + s)) as f32;
+        for (a, (_, _, v)) in expect.iter_mut().zip(t.parameters()) {
+            for (x, y) in a.2.iter_mut().zip(v) {
+                *x = d * *x + (1.0 - d) * y;
+            }
+        }
+    }
+    let avg = t.average().unwrap().to_vec();
+    assert_eq!(avg, expect);
+    assert_ne!(avg, t.parameters(), "the average is not the last weights");
+    assert_eq!(t.trained_parameters(), avg);
+    // The model for inference has the average's weights.
+    let model = t.into_model();
+    for ((n, _, a), (_, _, b)) in parameters(&model).iter().zip(&avg) {
+        assert!(
+            a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits()),
+            "{n}: the model is not the average"
+        );
+    }
+    // Without `ema` there is no average and the trained weights are the last ones.
+    let mut plain =
+        Trainer::new(&set, cfg.clone(), TrainOptions { ema: 0.0, ..opts }, None).unwrap();
+    plain.step().unwrap();
+    assert!(plain.average().is_none());
+    assert_eq!(plain.trained_parameters(), plain.parameters());
+    // An exact continuation with the average: 3 steps, the optimiser state and the
+    // average stored, 2 more = 5 straight, bit for bit.
+    let by_name =
+        |v: &[(String, Vec<usize>, Vec<f32>)]| -> BTreeMap<String, (Vec<usize>, Vec<f32>)> {
+            v.iter()
+                .map(|(n, s, x)| (n.clone(), (s.clone(), x.clone())))
+                .collect()
+        };
+    let mut first = Trainer::new(&set, cfg.clone(), opts, None).unwrap();
+    for _ in 0..3 {
+        first.step().unwrap();
+    }
+    let dir = Scratch::new("generate_average");
+    let file = dir.join("optimizer.bpk");
+    let ids = first.save_optimizer(&file).unwrap();
+    let at3 = by_name(&first.parameters());
+    let avg3 = by_name(first.average().unwrap());
+    let mut second = Trainer::resume(
+        &set,
+        cfg.clone(),
+        opts,
+        Some((3, &at3, Some((&ids, &file)))),
+    )
+    .unwrap();
+    second.set_average(&avg3).unwrap();
+    while !second.done() {
+        second.step().unwrap();
+    }
+    for ((n, _, a), (_, _, b)) in avg.iter().zip(second.average().unwrap()) {
+        assert!(
+            a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits()),
+            "{n}: the resumed average differs"
+        );
+    }
+    // A stored average without a tensor, or with another shape, is refused by name.
+    let mut missing = avg3.clone();
+    missing.remove("blocks.0.cross_attn.key.weight");
+    let e = second.set_average(&missing).err().unwrap().to_string();
+    assert!(e.contains("blocks.0.cross_attn.key.weight"), "{e}");
+    let mut wrong = avg3.clone();
+    wrong.get_mut("blocks.0.cross_attn.key.weight").unwrap().0 = vec![1, 1];
+    let e = second.set_average(&wrong).err().unwrap().to_string();
+    assert!(
+        e.contains("blocks.0.cross_attn.key.weight") && e.contains("[1, 1]"),
+        "{e}"
+    );
+}
+
 fn pipeline(ds: &Path, train: &str, generate: &str) -> String {
     format!(
         "{}[[stage]]\nid = \"objects\"\nkind = \"objects\"\nparams = {{ names = [\"cube\", \"cylinder\"], points = 256 }}\n\n\
@@ -572,6 +681,30 @@ fn the_stages_train_generate_and_recompute_only_what_changed() {
         rerun(&s, &ds, "steps = 20, lr = 0.002", "per_placement = 2"),
         vec!["generator", "generated", "gen_metrics"]
     );
+    // `ema = 0` is the default spelt out (the same stage key as before the parameter
+    // existed); an average of the weights is another model.
+    assert_eq!(
+        rerun(
+            &s,
+            &ds,
+            "steps = 20, lr = 0.002, ema = 0.0",
+            "per_placement = 2"
+        ),
+        Vec::<String>::new()
+    );
+    assert_eq!(
+        rerun(
+            &s,
+            &ds,
+            "steps = 20, lr = 0.002, ema = 0.9",
+            "per_placement = 2"
+        ),
+        vec!["generator", "generated", "gen_metrics"]
+    );
+    let (_, _, averaged) = read_model_table(&read_table(&ds, "model"), "model").unwrap();
+    rerun(&s, &ds, "steps = 20, lr = 0.002", "per_placement = 2");
+    let (_, _, last) = read_model_table(&read_table(&ds, "model"), "model").unwrap();
+    assert_ne!(averaged, last, "the averaged model is the last weights");
     let file = s.path.join("gen.toml");
     // Sampling is a function of the model and the seed: generating again from the same
     // model table gives the same rows, byte for byte.
@@ -617,6 +750,7 @@ fn bad_generator_input_is_refused() {
         ("heads", "steps = 5, heads = 3", "", "params.heads"),
         ("warmup", "steps = 5, warmup = 2.0", "", "params.warmup"),
         ("lr", "steps = 5, lr = nan", "", "params.lr"),
+        ("ema", "steps = 5, ema = 1.0", "", "params.ema"),
         ("output", "steps = 5, output = \"angles\"", "", "output"),
         (
             "split",
@@ -693,7 +827,7 @@ fn an_interrupted_training_resumes_from_its_checkpoint() {
         "gen",
         &pipeline(
             &ds,
-            "steps = 1200, checkpoint_every = 40, log_every = 20",
+            "steps = 1200, checkpoint_every = 40, log_every = 20, ema = 0.99",
             "per_placement = 1",
         ),
     );
@@ -705,8 +839,9 @@ fn an_interrupted_training_resumes_from_its_checkpoint() {
         .spawn()
         .unwrap();
     let started = Instant::now();
-    let ckpt = loop {
-        if let Some(f) = find_file(&ds, "checkpoint.parquet") {
+    // The weights' average is checkpointed after them.
+    let average = loop {
+        if let Some(f) = find_file(&ds, "checkpoint_average.parquet") {
             break f;
         }
         assert!(
@@ -722,7 +857,8 @@ fn an_interrupted_training_resumes_from_its_checkpoint() {
     std::thread::sleep(Duration::from_millis(300));
     child.kill().unwrap();
     child.wait().unwrap();
-    assert!(ckpt.is_file());
+    assert!(average.is_file());
+    assert!(average.with_file_name("checkpoint.parquet").is_file());
     // Rerun with fewer steps left than it took: it says where it resumes and finishes.
     let out = cli(&s.path, &["run", file.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
