@@ -315,8 +315,9 @@ fn the_noise_schedule_matches_its_closed_form() {
     }
 }
 
-#[test]
-fn checkpoints_round_trip_and_bad_ones_are_refused() {
+/// The tiny grasps on one cube-and-cylinder placement (grasp ids from `first_id`), and the
+/// small network's configuration fitted to them.
+fn tiny_set(first_id: u64) -> (TrainSet, ModelConfig) {
     let grasps = tiny_grasps();
     let (mean, std) = stats(&grasps);
     let norm = Normalisation::keypoints(&mean, &std);
@@ -331,13 +332,52 @@ fn checkpoints_round_trip_and_bad_ones_are_refused() {
             .iter()
             .enumerate()
             .map(|(i, g)| Example {
-                grasp_id: 100 + i as u64,
+                grasp_id: first_id + i as u64,
                 placement: 0,
                 x0: norm.encode(g),
             })
             .collect(),
     );
-    let cfg = model_config(norm.clone(), tiny_net()).fitted(&set);
+    let cfg = model_config(norm, tiny_net()).fitted(&set);
+    (set, cfg)
+}
+
+/// A run of `opts.steps` steps interrupted after 3: the weights, the optimiser state and the
+/// weights' average (when there is one) stored, then resumed from them and finished.
+fn resumed_after_three<'a>(
+    set: &'a TrainSet,
+    cfg: &ModelConfig,
+    opts: TrainOptions,
+    scratch: &str,
+) -> Trainer<'a> {
+    let by_name =
+        |v: &[(String, Vec<usize>, Vec<f32>)]| -> BTreeMap<String, (Vec<usize>, Vec<f32>)> {
+            v.iter()
+                .map(|(n, s, x)| (n.clone(), (s.clone(), x.clone())))
+                .collect()
+        };
+    let mut first = Trainer::new(set, cfg.clone(), opts, None).unwrap();
+    for _ in 0..3 {
+        first.step().unwrap();
+    }
+    let dir = Scratch::new(scratch);
+    let file = dir.join("optimizer.bpk");
+    let ids = first.save_optimizer(&file).unwrap();
+    let at3 = by_name(&first.parameters());
+    let mut second =
+        Trainer::resume(set, cfg.clone(), opts, Some((3, &at3, Some((&ids, &file))))).unwrap();
+    if let Some(avg) = first.average() {
+        second.set_average(&by_name(avg)).unwrap();
+    }
+    while !second.done() {
+        second.step().unwrap();
+    }
+    second
+}
+
+#[test]
+fn checkpoints_round_trip_and_bad_ones_are_refused() {
+    let (set, cfg) = tiny_set(100);
     let opts = TrainOptions {
         steps: 3,
         placements_per_batch: 1,
@@ -403,28 +443,7 @@ fn checkpoints_round_trip_and_bad_ones_are_refused() {
     while !straight.done() {
         straight.step().unwrap();
     }
-    let mut first = Trainer::new(&set, cfg.clone(), five_opts, None).unwrap();
-    for _ in 0..3 {
-        first.step().unwrap();
-    }
-    let dir = Scratch::new("generate_optim");
-    let file = dir.join("optimizer.bpk");
-    let ids = first.save_optimizer(&file).unwrap();
-    let at3: BTreeMap<String, (Vec<usize>, Vec<f32>)> = first
-        .parameters()
-        .into_iter()
-        .map(|(n, s, v)| (n, (s, v)))
-        .collect();
-    let mut second = Trainer::resume(
-        &set,
-        cfg.clone(),
-        five_opts,
-        Some((3, &at3, Some((&ids, &file)))),
-    )
-    .unwrap();
-    while !second.done() {
-        second.step().unwrap();
-    }
+    let second = resumed_after_three(&set, &cfg, five_opts, "generate_optim");
     for ((n, _, a), (_, _, b)) in straight.parameters().iter().zip(second.parameters().iter()) {
         assert!(
             a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits()),
@@ -452,25 +471,7 @@ fn checkpoints_round_trip_and_bad_ones_are_refused() {
 
 #[test]
 fn the_weights_average_is_their_moving_average_and_resumes_exactly() {
-    let grasps = tiny_grasps();
-    let (mean, std) = stats(&grasps);
-    let norm = Normalisation::keypoints(&mean, &std);
-    let cond = condition(
-        &clouds("cube", "cylinder", 11),
-        &norm,
-        &tiny_net().grouping(),
-    );
-    let examples: Vec<Example> = grasps
-        .iter()
-        .enumerate()
-        .map(|(i, g)| Example {
-            grasp_id: i as u64,
-            placement: 0,
-            x0: norm.encode(g),
-        })
-        .collect();
-    let set = TrainSet::new(vec![cond], examples);
-    let cfg = model_config(norm, tiny_net()).fitted(&set);
+    let (set, cfg) = tiny_set(0);
     let opts = TrainOptions {
         steps: 5,
         placements_per_batch: 1,
@@ -513,32 +514,7 @@ fn the_weights_average_is_their_moving_average_and_resumes_exactly() {
     assert_eq!(plain.trained_parameters(), plain.parameters());
     // An exact continuation with the average: 3 steps, the optimiser state and the
     // average stored, 2 more = 5 straight, bit for bit.
-    let by_name =
-        |v: &[(String, Vec<usize>, Vec<f32>)]| -> BTreeMap<String, (Vec<usize>, Vec<f32>)> {
-            v.iter()
-                .map(|(n, s, x)| (n.clone(), (s.clone(), x.clone())))
-                .collect()
-        };
-    let mut first = Trainer::new(&set, cfg.clone(), opts, None).unwrap();
-    for _ in 0..3 {
-        first.step().unwrap();
-    }
-    let dir = Scratch::new("generate_average");
-    let file = dir.join("optimizer.bpk");
-    let ids = first.save_optimizer(&file).unwrap();
-    let at3 = by_name(&first.parameters());
-    let avg3 = by_name(first.average().unwrap());
-    let mut second = Trainer::resume(
-        &set,
-        cfg.clone(),
-        opts,
-        Some((3, &at3, Some((&ids, &file)))),
-    )
-    .unwrap();
-    second.set_average(&avg3).unwrap();
-    while !second.done() {
-        second.step().unwrap();
-    }
+    let mut second = resumed_after_three(&set, &cfg, opts, "generate_average");
     for ((n, _, a), (_, _, b)) in avg.iter().zip(second.average().unwrap()) {
         assert!(
             a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits()),
@@ -546,6 +522,10 @@ fn the_weights_average_is_their_moving_average_and_resumes_exactly() {
         );
     }
     // A stored average without a tensor, or with another shape, is refused by name.
+    let avg3: BTreeMap<String, (Vec<usize>, Vec<f32>)> = avg
+        .iter()
+        .map(|(n, s, x)| (n.clone(), (s.clone(), x.clone())))
+        .collect();
     let mut missing = avg3.clone();
     missing.remove("blocks.0.cross_attn.key.weight");
     let e = second.set_average(&missing).err().unwrap().to_string();
