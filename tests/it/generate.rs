@@ -522,15 +522,15 @@ fn the_weights_average_is_their_moving_average_and_resumes_exactly() {
         );
     }
     // A stored average without a tensor, or with another shape, is refused by name.
-    let avg3: BTreeMap<String, (Vec<usize>, Vec<f32>)> = avg
+    let stored: BTreeMap<String, (Vec<usize>, Vec<f32>)> = avg
         .iter()
         .map(|(n, s, x)| (n.clone(), (s.clone(), x.clone())))
         .collect();
-    let mut missing = avg3.clone();
+    let mut missing = stored.clone();
     missing.remove("blocks.0.cross_attn.key.weight");
     let e = second.set_average(&missing).err().unwrap().to_string();
     assert!(e.contains("blocks.0.cross_attn.key.weight"), "{e}");
-    let mut wrong = avg3.clone();
+    let mut wrong = stored.clone();
     wrong.get_mut("blocks.0.cross_attn.key.weight").unwrap().0 = vec![1, 1];
     let e = second.set_average(&wrong).err().unwrap().to_string();
     assert!(
