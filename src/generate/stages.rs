@@ -501,6 +501,37 @@ fn model_batch(
     tensor_batch("generator_model", tensors, step, config)
 }
 
+/// A checkpoint file's model table (`table` in errors): configuration, step, tensors.
+fn read_checkpoint(
+    file: &std::path::Path,
+    table: &str,
+) -> Result<(ModelConfig, usize, TensorMap), StageError> {
+    let batches = crate::store::read_parquet_files(&[(file.to_path_buf(), u64::MAX / 4)], None)?;
+    read_model_table(&batches, table)
+}
+
+/// Writes `tensors` of `step` to a checkpoint file as a model table.
+fn write_checkpoint(
+    file: &std::path::Path,
+    table: &str,
+    tensors: &[(String, Vec<usize>, Vec<f32>)],
+    step: usize,
+    config: &str,
+) -> Result<(), StageError> {
+    let mut w = crate::store::TableWriter::new(
+        file,
+        table,
+        SchemaSet::builtin()
+            .get("generator_model")
+            .expect("shipped")
+            .clone(),
+        BTreeMap::new(),
+    );
+    w.write(&model_batch(tensors, step, config)?)?;
+    w.finish()?;
+    Ok(())
+}
+
 /// Parameters of `train_generator`.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -606,15 +637,7 @@ impl Stage for TrainGeneratorStage {
         ParamError::check_closed("lr_floor", t.lr_floor, 0.0, 1.0)?;
         ParamError::check_closed("weight_decay", t.weight_decay, 0.0, 1.0)?;
         ParamError::check_closed("clip_norm", t.clip_norm, 0.0, 1e6)?;
-        if !(0.0..1.0).contains(&t.ema) {
-            return Err(ParamError::new(
-                "ema",
-                format!(
-                    "must be at least 0 (no average) and below 1 (a decay), not {}",
-                    t.ema
-                ),
-            ));
-        }
+        ParamError::check_below("ema", t.ema, 0.0, 1.0)?;
         ParamError::check_count("log_every", p.log_every, 1, 10_000_000)?;
         ParamError::check_count("checkpoint_every", p.checkpoint_every, 1, 10_000_000)
     }
@@ -692,8 +715,7 @@ impl Stage for TrainGeneratorStage {
         let ckpt = scratch.join("checkpoint.parquet");
         let ckpt_average = scratch.join("checkpoint_average.parquet");
         let resumed = if ckpt.is_file() {
-            let batches = crate::store::read_parquet_files(&[(ckpt.clone(), u64::MAX / 4)], None)?;
-            let (stored_cfg, step, tensors) = read_model_table(&batches, "checkpoint")?;
+            let (stored_cfg, step, tensors) = read_checkpoint(&ckpt, "checkpoint")?;
             (stored_cfg == cfg).then_some((step, tensors))
         } else {
             None
@@ -740,9 +762,7 @@ impl Stage for TrainGeneratorStage {
             && trainer.average().is_some()
             && ckpt_average.is_file()
         {
-            let batches =
-                crate::store::read_parquet_files(&[(ckpt_average.clone(), u64::MAX / 4)], None)?;
-            let (stored_cfg, step, tensors) = read_model_table(&batches, "checkpoint_average")?;
+            let (stored_cfg, step, tensors) = read_checkpoint(&ckpt_average, "checkpoint_average")?;
             if stored_cfg == cfg && step == *s {
                 trainer
                     .set_average(&tensors)
@@ -801,29 +821,9 @@ impl Stage for TrainGeneratorStage {
                 let ids = trainer
                     .save_optimizer(&scratch.join(&file))
                     .map_err(|e| StageError::area(GeneratorError::from(e)))?;
-                let mut w = crate::store::TableWriter::new(
-                    &ckpt,
-                    "checkpoint",
-                    SchemaSet::builtin()
-                        .get("generator_model")
-                        .expect("shipped")
-                        .clone(),
-                    BTreeMap::new(),
-                );
-                w.write(&model_batch(&trainer.parameters(), r.step, &config)?)?;
-                w.finish()?;
+                write_checkpoint(&ckpt, "checkpoint", &trainer.parameters(), r.step, &config)?;
                 if let Some(avg) = trainer.average() {
-                    let mut w = crate::store::TableWriter::new(
-                        &ckpt_average,
-                        "checkpoint_average",
-                        SchemaSet::builtin()
-                            .get("generator_model")
-                            .expect("shipped")
-                            .clone(),
-                        BTreeMap::new(),
-                    );
-                    w.write(&model_batch(avg, r.step, &config)?)?;
-                    w.finish()?;
+                    write_checkpoint(&ckpt_average, "checkpoint_average", avg, r.step, &config)?;
                 }
                 let st = OptimizerState {
                     step: r.step,

@@ -462,34 +462,12 @@ impl<'a> Trainer<'a> {
         self.average.as_deref()
     }
 
-    /// Replaces the moving average with a stored one (a checkpoint's); refused when a
-    /// tensor is missing or mis-shaped, as a model's.
+    /// Replaces the moving average with a stored one (a checkpoint's); refused as a model's
+    /// tensors are ([`load_parameters`]: a missing, mis-shaped or extra tensor by name).
     pub fn set_average(&mut self, stored: &Tensors) -> Result<(), TrainError> {
-        let Some(avg) = &mut self.average else {
-            return Ok(());
-        };
-        for (name, dims, values) in avg.iter_mut() {
-            let (d, v) = stored
-                .get(name.as_str())
-                .ok_or_else(|| LoadError::Missing(name.clone()))?;
-            if d != dims || v.len() != values.len() {
-                return Err(LoadError::Shape {
-                    name: name.clone(),
-                    stored: d.clone(),
-                    model: dims.clone(),
-                }
-                .into());
-            }
-            values.copy_from_slice(v);
-        }
-        if stored.len() != avg.len() {
-            let known: Vec<&str> = avg.iter().map(|(n, _, _)| n.as_str()).collect();
-            let extra: Vec<&str> = stored
-                .keys()
-                .map(String::as_str)
-                .filter(|k| !known.contains(k))
-                .collect();
-            return Err(LoadError::Extra(extra.join(", ")).into());
+        if self.average.is_some() {
+            let model = self.model.as_ref().expect("a model between steps").valid();
+            self.average = Some(parameters(&load_parameters(model, stored)?));
         }
         Ok(())
     }

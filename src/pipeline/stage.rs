@@ -119,6 +119,18 @@ impl ParamError {
         }
     }
 
+    /// `v` is finite and in [lo, hi): at least `lo`, below `hi`.
+    pub fn check_below(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), ParamError> {
+        if v.is_finite() && v >= lo && v < hi {
+            Ok(())
+        } else {
+            Err(ParamError::new(
+                field,
+                format!("must be in [{lo}, {hi}), got {v}"),
+            ))
+        }
+    }
+
     /// A count in lo..=hi.
     pub fn check_count(field: &str, v: usize, lo: usize, hi: usize) -> Result<(), ParamError> {
         if (lo..=hi).contains(&v) {

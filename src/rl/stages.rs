@@ -208,12 +208,7 @@ impl Stage for TrainPolicyStage {
             ParamError::check_closed(name, v, 0.0, 1e6)?;
         }
         ParamError::check_closed("env.bonus_m", e.bonus_m, 0.0, 10.0)?;
-        if !(0.0..1.0).contains(&e.smooth) {
-            return Err(ParamError::new(
-                "env.smooth",
-                format!("must be in [0, 1) (got {})", e.smooth),
-            ));
-        }
+        ParamError::check_below("env.smooth", e.smooth, 0.0, 1.0)?;
         ParamError::check_closed("env.squeeze_rad", e.squeeze_rad, 0.0, 1.0)?;
         // The physics, reach and protocol as the rollout stage checks them.
         crate::sim::RolloutStage { policy: None }.check(&p.rollout())

@@ -342,6 +342,13 @@ fn tiny_set(first_id: u64) -> (TrainSet, ModelConfig) {
     (set, cfg)
 }
 
+/// Parameters as (path, shape, values) -> stored tensors by path.
+fn by_name(v: &[(String, Vec<usize>, Vec<f32>)]) -> BTreeMap<String, (Vec<usize>, Vec<f32>)> {
+    v.iter()
+        .map(|(n, s, x)| (n.clone(), (s.clone(), x.clone())))
+        .collect()
+}
+
 /// A run of `opts.steps` steps interrupted after 3: the weights, the optimiser state and the
 /// weights' average (when there is one) stored, then resumed from them and finished.
 fn resumed_after_three<'a>(
@@ -350,12 +357,6 @@ fn resumed_after_three<'a>(
     opts: TrainOptions,
     scratch: &str,
 ) -> Trainer<'a> {
-    let by_name =
-        |v: &[(String, Vec<usize>, Vec<f32>)]| -> BTreeMap<String, (Vec<usize>, Vec<f32>)> {
-            v.iter()
-                .map(|(n, s, x)| (n.clone(), (s.clone(), x.clone())))
-                .collect()
-        };
     let mut first = Trainer::new(set, cfg.clone(), opts, None).unwrap();
     for _ in 0..3 {
         first.step().unwrap();
@@ -388,11 +389,7 @@ fn checkpoints_round_trip_and_bad_ones_are_refused() {
     while !t.done() {
         t.step().unwrap();
     }
-    let stored: BTreeMap<String, (Vec<usize>, Vec<f32>)> = t
-        .parameters()
-        .into_iter()
-        .map(|(n, s, v)| (n, (s, v)))
-        .collect();
+    let stored = by_name(&t.parameters());
     // Bit-exact round trip.
     let g = Generator::load(cfg.clone(), &stored).unwrap();
     for (n, s, v) in parameters(&g.model) {
@@ -522,10 +519,7 @@ fn the_weights_average_is_their_moving_average_and_resumes_exactly() {
         );
     }
     // A stored average without a tensor, or with another shape, is refused by name.
-    let stored: BTreeMap<String, (Vec<usize>, Vec<f32>)> = avg
-        .iter()
-        .map(|(n, s, x)| (n.clone(), (s.clone(), x.clone())))
-        .collect();
+    let stored = by_name(&avg);
     let mut missing = stored.clone();
     missing.remove("blocks.0.cross_attn.key.weight");
     let e = second.set_average(&missing).err().unwrap().to_string();
