@@ -6,13 +6,15 @@
 //! - [`cli`]: the `multigrasp` command line; [`bench`]: the benchmarks of `multigrasp bench`;
 //! - [`stages`]: the registry of every shipped stage kind, assembled from the areas;
 //! - areas, each with one `stages.rs` adapter to the engine and the store:
-//!   [`synth`] (multi-object grasp synthesis: augmented DFC energy, annealed Langevin),
+//!   [`synth`] (multi-object grasp synthesis: annealed Langevin over the augmented DFC energy),
 //!   [`metrics`] (Q1 through an exact 6-D hull, penetration, diversity),
 //!   [`sim`] (physics rollouts in MuJoCo: reach, squeeze, lift, success),
 //!   [`refine`] (grasp refinement, Eq. 3, and the perturbations it is tested on),
 //!   [`generate`] (the generator: training set, diffusion model, training, sampling),
 //!   [`rl`] (environments and PPO for the lifting policy),
 //!   [`synthetic`] (grasp-like tables for benchmarks and smoke tests);
+//! - [`energy`]: the energy of a posed hand in a scene (Eq. 1's terms and gradients, the
+//!   contact pull of Eq. 3), shared by synthesis, refinement, reaching and generation;
 //! - [`scene`]: the posed world of one placement (prepared hand, placed objects);
 //! - [`hand`]: URDF hands, batched forward kinematics with analytic gradients, surface points;
 //!   [`ik`]: keypoint inverse kinematics (Levenberg-Marquardt on the keypoint Jacobian);
@@ -24,14 +26,16 @@
 //! - [`viz`]: pictures (rasterised grasps, contact sheets, rollout strips, glTF, plots);
 //! - [`math`], [`text`]: shared building blocks (random streams, seeds, ids; line numbers).
 //!
-//! Modules depend downward only: `cli -> stages -> areas -> scene -> hand, object -> math`,
-//! and `areas' stages.rs -> pipeline -> store`; geometry and kinematics know no tables.
+//! Modules depend downward only: `cli -> stages -> areas -> energy -> scene -> hand, object
+//! -> math`, and `areas' stages.rs -> pipeline -> store`; geometry and kinematics know no
+//! tables.
 #![warn(missing_docs)]
 // Numeric kernels index several arrays by one loop variable; iterator chains read worse there.
 #![allow(clippy::needless_range_loop)]
 
 pub mod bench;
 pub mod cli;
+pub mod energy;
 pub mod generate;
 pub mod hand;
 pub mod ik;

@@ -20,8 +20,9 @@ use rayon::prelude::*;
 
 use super::synth::{default_models, scenes};
 use super::{BenchOptions, Figure, median};
+use crate::energy::Weights;
 use crate::metrics::{MetricsParams, grasp_metrics, joint_diversity_deg};
-use crate::synth::{Measures, SynthParams, Thresholds, Weights, synthesize_one};
+use crate::synth::{Measures, SynthParams, Thresholds, synthesize_one};
 
 /// The variants compared, by name.
 fn variants() -> Vec<(&'static str, SynthParams)> {

@@ -1184,8 +1184,8 @@ impl Stage for GenerateStage {
         let chosen = choose_placements(&placements, p);
         let range = ctx.shard.split(chosen.len() as u64);
         let stage_id = ctx.stage_id.to_string();
-        let per_slot = crate::synth::SynthParams::default().contacts_per_object;
-        let rescore = crate::synth::SynthParams::default().energy_options();
+        let per_slot = crate::energy::DEFAULT_CONTACTS_PER_OBJECT;
+        let rescore = crate::energy::EnergyOptions::default();
         let solver = crate::ik::Solver::new(&hand.model, &hand.keypoints, Default::default());
         let refine_opts = p.refinement;
         let done_total = range.end - range.start;

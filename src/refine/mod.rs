@@ -30,10 +30,10 @@ mod stages;
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
+use crate::energy::{ContactPull, EnergyOptions, Evaluator, Terms, Weights};
 use crate::hand::{axis_angle, matrix_to_rot6d, rot6d_to_matrix};
 use crate::math::Rng;
 use crate::scene::{HandSetup, Scene};
-use crate::synth::{ContactPull, EnergyOptions, Evaluator, Terms, Weights};
 
 pub use stages::{
     Derived, HandParams, PerturbStage, RefineStage, check_refine_options, register, score,

@@ -15,6 +15,7 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::{Perturbation, RefineOptions, perturb, refine};
+use crate::energy::{EnergyOptions, Evaluator, Terms, select_contacts, term_columns};
 use crate::math::{Rng, content_id};
 use crate::object::{MAX_OBJECTS, StoredObject, load_object_defs, load_placements};
 use crate::pipeline::{
@@ -25,7 +26,6 @@ use crate::scene::{
     decode_grasp_states, grasp_scene_inputs, grasp_scenes, hand_files, synthesis_hand,
 };
 use crate::store::{SchemaSet, vector_column};
-use crate::synth::{Evaluator, Proposal, SynthParams, Terms, select_contacts, term_columns};
 
 /// Adds this area's stage kinds.
 pub fn register(registry: &mut Registry) {
@@ -299,7 +299,7 @@ fn derive(
         .map(|b| keep_accepted(b, accepted_only))
         .collect::<Result<_, _>>()?;
     let scenes = grasp_scenes(&batches, &placements, &objects, hp.object_points)?;
-    let rescore = SynthParams::default().energy_options();
+    let rescore = EnergyOptions::default();
     let n_cand = hand.contacts.len();
     for b in batches.iter().filter(|b| b.num_rows() > 0) {
         if ctx.cancelled() {
@@ -471,7 +471,7 @@ pub fn score(
     per_slot: usize,
     n_cand: usize,
     k: usize,
-    opts: crate::synth::EnergyOptions,
+    opts: EnergyOptions,
 ) -> (Terms, Vec<f64>, Vec<i32>) {
     let mut eval = Evaluator::new(hand, scene, opts);
     let used = &stored[..k * per_slot];
@@ -479,9 +479,19 @@ pub fn score(
     let contacts: Vec<u16> = if valid {
         used.iter().map(|&c| c as u16).collect()
     } else {
-        let mut p = Proposal::new(&mut eval, state.to_vec(), vec![0; k * per_slot]);
-        select_contacts(&mut eval, &mut p, k, n_cand);
-        p.contacts
+        let mut contacts = vec![0; k * per_slot];
+        let mut grad = vec![0.0; state.len()];
+        let mut terms = eval.evaluate(state, &contacts, Some(&mut grad));
+        select_contacts(
+            &mut eval,
+            state,
+            &mut contacts,
+            &mut terms,
+            &mut grad,
+            k,
+            n_cand,
+        );
+        contacts
     };
     let terms = eval.evaluate(state, &contacts, None);
     let kp = eval.keypoints().iter().flatten().copied().collect();

@@ -13,9 +13,9 @@ use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::rollout::{Protocol, Scripted, Start};
+use crate::energy::{EnergyOptions, Evaluator, Weights};
 use crate::hand::{HandModel, PointSet, rot6d_to_matrix};
 use crate::scene::{HandSetup, Scene, Within, nearest_per_link};
-use crate::synth::{EnergyOptions, Evaluator, Weights};
 
 /// Planning settings.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

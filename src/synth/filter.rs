@@ -4,7 +4,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::energy::Terms;
+use crate::energy::Terms;
 
 /// Acceptance thresholds.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]

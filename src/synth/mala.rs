@@ -24,7 +24,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::energy::{Evaluator, Terms};
+use crate::energy::{Evaluator, Terms, select_contacts};
 use crate::math::Rng;
 
 /// Step-size and temperature schedules and the switching rate.
@@ -179,12 +179,12 @@ pub fn optimize(
         p.trace.push((p.terms.total as f32, accept));
         p.steps += 1;
         if sched.select_every > 0 && (t + 1) % sched.select_every == 0 {
-            select_contacts(eval, p, n_objects, n_candidates);
+            choose_contacts(eval, p, n_objects, n_candidates);
         }
     }
     // Eq. (1) takes, for each object, the contacts that minimise its force-closure error:
     // choose them by coordinate descent over the candidates at the final pose.
-    select_contacts(eval, p, n_objects, n_candidates);
+    choose_contacts(eval, p, n_objects, n_candidates);
     // Adam refinement on fixed contacts, monotone.
     let refine = steps.saturating_sub(mala_steps);
     if refine == 0 {
@@ -218,50 +218,24 @@ pub fn optimize(
         p.trace.push((p.terms.total as f32, accept));
         p.steps += 1;
     }
-    select_contacts(eval, p, n_objects, n_candidates);
+    choose_contacts(eval, p, n_objects, n_candidates);
 }
 
-/// For each object in turn, each contact slot takes the candidate that minimises the
-/// object's weighted force-closure + contact-distance energy (three sweeps at most).
-pub fn select_contacts(
+/// Eq. (1)'s minimum over contact sets at the proposal's state ([`select_contacts`]): kept
+/// when the energy does not rise.
+fn choose_contacts(
     eval: &mut Evaluator<'_>,
     p: &mut Proposal,
     n_objects: usize,
     n_candidates: usize,
 ) {
-    let per = p.contacts.len() / n_objects.max(1);
-    let old = p.contacts.clone();
-    // Forward kinematics at the proposal's state.
-    eval.evaluate(&p.state, &p.contacts, None);
-    for j in 0..n_objects {
-        let cs = &mut p.contacts[j * per..(j + 1) * per];
-        let mut best = eval.contact_energy(j, cs);
-        for _ in 0..3 {
-            let mut improved = false;
-            for k in 0..per {
-                let mut best_c = cs[k];
-                for c in 0..n_candidates as u16 {
-                    cs[k] = c;
-                    let e = eval.contact_energy(j, cs);
-                    if e < best - 1e-12 {
-                        best = e;
-                        best_c = c;
-                        improved = true;
-                    }
-                }
-                cs[k] = best_c;
-            }
-            if !improved {
-                break;
-            }
-        }
-    }
-    let mut grad = vec![0.0; p.state.len()];
-    let terms = eval.evaluate(&p.state, &p.contacts, Some(&mut grad));
-    if terms.total <= p.terms.total {
-        p.terms = terms;
-        p.grad = grad;
-    } else {
-        p.contacts = old;
-    }
+    select_contacts(
+        eval,
+        &p.state,
+        &mut p.contacts,
+        &mut p.terms,
+        &mut p.grad,
+        n_objects,
+        n_candidates,
+    );
 }

@@ -13,10 +13,12 @@ use arrow::record_batch::RecordBatch;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::energy::{EnergyOptions, Evaluator, Terms, Weights};
 use super::filter::{Measures, Thresholds};
 use super::init::{InitOptions, initial_proposal};
 use super::mala::{Proposal, Schedule, optimize};
+use crate::energy::{
+    DEFAULT_CONTACTS_PER_OBJECT, EnergyOptions, Evaluator, Terms, Weights, term_columns,
+};
 use crate::hand::{HandError, HandModel};
 use crate::math::{Rng, content_id};
 use crate::object::{MAX_OBJECTS, PlacementRow, StoredObject, decode_placements, load_object_defs};
@@ -97,19 +99,20 @@ fn is_false(b: &bool) -> bool {
 
 impl Default for SynthParams {
     fn default() -> Self {
+        let energy = EnergyOptions::default();
         SynthParams {
             hand: "shadow".into(),
             proposals: 64,
             steps: 7500,
             mala_steps: 6000,
-            contacts_per_object: 4,
+            contacts_per_object: DEFAULT_CONTACTS_PER_OBJECT,
             pen_points: DEFAULT_PEN_POINTS,
             object_points: DEFAULT_OBJECT_POINTS,
             contacts_per_link: DEFAULT_CONTACTS_PER_LINK,
-            weights: Weights::default(),
-            fc_margin: 0.0,
-            spen_distance: 0.015,
-            fc_normalize_torque: true,
+            weights: energy.weights,
+            fc_margin: energy.fc_margin,
+            spen_distance: energy.spen_distance,
+            fc_normalize_torque: energy.fc_normalize_torque,
             schedule: Schedule::default(),
             init: InitOptions::default(),
             n_objects: Vec::new(),
@@ -570,38 +573,6 @@ fn grasp_batch(
         ],
     );
     RecordBatch::try_new(schema, columns).map_err(StageError::batch("grasps"))
-}
-
-/// The energy columns of a grasps table (`energy` to `contact_mm`, in schema order) for
-/// grasps with these terms and object counts.
-pub fn term_columns(terms: &[(Terms, usize)]) -> Vec<ArrayRef> {
-    let f32s = |f: &dyn Fn(&Terms, usize) -> f64| -> ArrayRef {
-        Arc::new(Float32Array::from(
-            terms
-                .iter()
-                .map(|(t, n)| f(t, *n) as f32)
-                .collect::<Vec<_>>(),
-        ))
-    };
-    vec![
-        f32s(&|t, _| t.total),
-        f32s(&|t, n| t.fc_max(n)),
-        Arc::new(vector_column(
-            terms
-                .iter()
-                .flat_map(|(t, _)| t.fc.map(|v| v as f32))
-                .collect(),
-            MAX_OBJECTS,
-        )),
-        f32s(&|t, _| t.dis_m),
-        f32s(&|t, _| t.pen_hand_m + t.pen_object_m),
-        f32s(&|t, _| t.table_m),
-        f32s(&|t, _| t.spen_m),
-        f32s(&|t, _| t.joints_rad),
-        f32s(&|t, _| t.max_pen_m * 1000.0),
-        f32s(&|t, _| t.max_table_m * 1000.0),
-        f32s(&|t, _| t.contact_mean_m * 1000.0),
-    ]
 }
 
 /// Stage kind `filter`.

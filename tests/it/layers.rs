@@ -1,5 +1,5 @@
 //! The module layering of ARCHITECTURE.md, checked on the sources: `cli -> stages ->
-//! areas -> scene -> hand, object -> math`, with each area's `stages.rs` the only file that
+//! areas -> energy -> scene -> hand, object -> math`, with each area's `stages.rs` the only file that
 //! reaches the engine (`pipeline`) and the store, and the engine knowing no stage kind.
 //! A `use` (or a `crate::` path in code) that breaks a rule fails here with the file and line.
 
@@ -66,12 +66,15 @@ fn allowed(module: &str) -> &'static [&'static str] {
         "ik" => &["hand", "math"],
         "object" => &["hand", "math"],
         "scene" => &["hand", "object", "math"],
-        "synth" => &["scene", "hand", "object", "math"],
+        // The energy of a posed hand in a scene (Eq. 1): below every area that uses it, so
+        // that rollouts and refinement need a scene and an energy, never synthesis.
+        "energy" => &["scene", "hand", "object", "math"],
+        "synth" => &["energy", "scene", "hand", "object", "math"],
         "metrics" => &["scene", "hand", "object", "math"],
-        "sim" => &["synth", "scene", "hand", "object", "math"],
-        "refine" => &["synth", "scene", "hand", "object", "math"],
+        "sim" => &["energy", "scene", "hand", "object", "math"],
+        "refine" => &["energy", "scene", "hand", "object", "math"],
         "generate" => &[
-            "refine", "synth", "ik", "scene", "hand", "object", "math", "nn",
+            "refine", "energy", "ik", "scene", "hand", "object", "math", "nn",
         ],
         "rl" => &["sim", "scene", "hand", "object", "math", "nn"],
         "viz" => &["sim", "scene", "hand", "object", "math"],
@@ -92,6 +95,7 @@ fn allowed(module: &str) -> &'static [&'static str] {
             "stages",
             "pipeline",
             "store",
+            "energy",
             "synth",
             "metrics",
             "sim",
@@ -158,4 +162,18 @@ fn the_rule_catches_an_upward_import() {
     let names: Vec<&str> = refs.iter().map(|(_, n)| n.as_str()).collect();
     assert_eq!(names, ["synth", "math", "scene"]);
     assert!(!allowed("hand").contains(&"synth"));
+}
+
+#[test]
+fn rollouts_and_refinement_need_an_energy_not_synthesis() {
+    // The energy of Eq. (1) is its own module below synthesis, refinement and reaching.
+    for user in ["sim", "refine", "generate", "energy"] {
+        assert!(!allowed(user).contains(&"synth"), "{user} may name synth");
+    }
+    for user in ["synth", "sim", "refine", "generate"] {
+        assert!(
+            allowed(user).contains(&"energy"),
+            "{user} may not name energy"
+        );
+    }
 }

@@ -8,12 +8,13 @@
 use std::sync::{Arc, OnceLock};
 
 use arrow::array::{ArrayRef, RecordBatch, UInt64Array};
+use multigrasp::energy::Evaluator;
 use multigrasp::math::Rng;
 use multigrasp::metrics::{MetricsParams, grasp_geometry, grasp_metrics};
 use multigrasp::refine::{Perturbation, RefineOptions, perturb, refine};
 use multigrasp::scene::{HandSetup, Scene, Within, decode_grasp_states};
 use multigrasp::store::{Dataset, query_dataset};
-use multigrasp::synth::{Evaluator, Measures, SynthParams, Thresholds, synthesize_one};
+use multigrasp::synth::{Measures, SynthParams, Thresholds, synthesize_one};
 
 use crate::common::*;
 

@@ -3,14 +3,12 @@
 
 use std::path::Path;
 
+use multigrasp::energy::{EnergyOptions, Evaluator, Weights, force_closure_error};
 use multigrasp::math::Rng;
 use multigrasp::pipeline::RunOptions;
 use multigrasp::scene::{HandSetup, Scene};
 use multigrasp::store::{Dataset, query_dataset};
-use multigrasp::synth::{
-    EnergyOptions, Evaluator, SynthParams, Weights, force_closure_error, initial_proposal,
-    synthesize_one,
-};
+use multigrasp::synth::{SynthParams, initial_proposal, synthesize_one};
 use nalgebra::Vector3;
 
 use crate::common::*;

@@ -1,5 +1,5 @@
-//! The synthesis energy of the paper's Eq. (1), for any number of objects, with its
-//! analytic gradient with respect to the hand state (p, rot6d, q):
+//! The energy of the paper's Eq. (1), for any number of objects, with its analytic gradient
+//! with respect to the hand state (p, rot6d, q):
 //!
 //!   E = w_fc sum_j E_FC(x_j) + w_dis sum_j sum_i |d_j(x_ji)|
 //!     + w_pen (sum_points sum_j relu(-d_j(x)) + sum_j sum_{s in O_j} relu(-d_hand(s)))
@@ -11,7 +11,8 @@
 //! hand's collision geometry, s are surface samples of the objects, k are keypoints of
 //! different fingers. The contact normals of E_FC are the objects' SDF gradients at the
 //! contacts; their derivative is a Hessian-vector product of the SDF, taken as a central
-//! difference of its analytic gradient. Each term is reported separately.
+//! difference of its analytic gradient. Each term is reported separately. Refinement adds
+//! the contact pull of Eq. (3) ([`ContactPull`]).
 
 use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
@@ -54,6 +55,10 @@ impl Default for Weights {
     }
 }
 
+/// Contacts per object of Eq. (1) (synthesis's default; what refinement and generation
+/// rescore with).
+pub const DEFAULT_CONTACTS_PER_OBJECT: usize = 4;
+
 /// Settings of the energy besides the weights.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EnergyOptions {
@@ -68,6 +73,21 @@ pub struct EnergyOptions {
     pub fc_normalize_torque: bool,
     /// The contact pull of the refinement energy (Eq. 3); `None` in synthesis.
     pub pull: Option<ContactPull>,
+}
+
+impl Default for EnergyOptions {
+    /// Eq. (1) as synthesis takes it by default (default weights, no margin, dimensionless
+    /// torques, no contact pull): the energy that refined and generated grasps are scored
+    /// with.
+    fn default() -> Self {
+        EnergyOptions {
+            weights: Weights::default(),
+            fc_margin: 0.0,
+            spen_distance: 0.015,
+            fc_normalize_torque: true,
+            pull: None,
+        }
+    }
 }
 
 /// The contact term of the refinement energy (the paper's Eq. 3): for each object, the mean
