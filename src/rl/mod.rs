@@ -1,17 +1,21 @@
 //! Reinforcement learning for the lifting policy (the paper's Sec. III-A): environments
 //! stepped in parallel ([`env`]) and a PPO trainer in burn ([`ppo`]). The MuJoCo lifting
-//! environment and the `train_policy` stage build on these; the toy task [`env::PointReach`]
-//! checks that the trainer learns.
+//! environment ([`lift`]) and the `train_policy` stage build on these; the toy task
+//! [`env::PointReach`] checks that the trainer learns. The environment's settings and its
+//! observation and action layout ([`layout`]) are shared by the environment and the trained
+//! policy ([`policy`]).
 
 pub mod env;
+pub mod layout;
 pub mod lift;
 pub mod policy;
 pub mod ppo;
 mod stages;
 
 pub use env::{Env, Envs, Episodes, Outcome, PointReach};
-pub use lift::{LiftConfig, LiftEnv, LiftTask, Snapshot, policy_attempt};
-pub use policy::{LAYOUT, Policy, PolicyConfig, PolicyError};
+pub use layout::{LAYOUT, LiftConfig};
+pub use lift::{LiftEnv, LiftTask, Snapshot, policy_attempt};
+pub use policy::{Policy, PolicyConfig, PolicyError};
 pub use ppo::{ActorCritic, Iteration, ObsNorm, Ppo, PpoConfig, Restore};
 pub use stages::{
     TrainPolicyError, TrainPolicyParams, TrainPolicyStage, load_policy, read_policy, register,

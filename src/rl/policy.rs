@@ -6,13 +6,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::lift::{LiftConfig, act_len, obs_len};
+use super::layout::{LAYOUT, LiftConfig, act_len, obs_len};
 use super::ppo::{ObsNorm, PpoConfig};
 use crate::nn::Tensors;
-
-/// The observation and action layout of [`super::LiftEnv`] (its doc comment): a policy
-/// table records it, and a table of another layout is refused.
-pub const LAYOUT: &str = "lift-v1: hand pose/velocity, q, qdot, q - q_goal, time left; 5 object slots x 20; actions: base offsets (6) + joint offsets";
 
 /// What a policy table's `config` column holds.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

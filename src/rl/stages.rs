@@ -20,8 +20,9 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::env::Envs;
-use super::lift::{LiftConfig, LiftEnv, LiftTask, policy_attempt};
-use super::policy::{LAYOUT, Policy, PolicyConfig, PolicyError};
+use super::layout::{LAYOUT, LiftConfig, act_len, obs_len};
+use super::lift::{LiftEnv, LiftTask, policy_attempt};
+use super::policy::{Policy, PolicyConfig, PolicyError};
 use super::ppo::{Ppo, PpoConfig, Restore};
 use crate::hand::HandModel;
 use crate::math::content_id;
@@ -291,8 +292,8 @@ impl Stage for TrainPolicyStage {
             hand: exec.name.clone(),
             hand_hash: exec.content_hash(),
             dofs,
-            obs_len: super::lift::obs_len(dofs, &p.env),
-            act_len: super::lift::act_len(dofs, &p.env),
+            obs_len: obs_len(dofs, &p.env),
+            act_len: act_len(dofs, &p.env),
             lift: p.env,
             ppo: *ppo.config(),
             obs_norm: ppo.obs_norm().clone(),

@@ -412,8 +412,8 @@ impl LiftPolicy for Learned {
 /// weights and biases zeroed), or a constant `bias` on every action value.
 fn constant_policy(dofs: usize, bias: f32) -> Policy {
     let (obs, act) = (
-        multigrasp::rl::lift::obs_len(dofs, &LiftConfig::default()),
-        multigrasp::rl::lift::act_len(dofs, &LiftConfig::default()),
+        multigrasp::rl::layout::obs_len(dofs, &LiftConfig::default()),
+        multigrasp::rl::layout::act_len(dofs, &LiftConfig::default()),
     );
     let cfg = PpoConfig::default();
     let device = burn::tensor::Device::flex();
