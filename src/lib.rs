@@ -5,7 +5,8 @@
 //!
 //! - [`cli`]: the `multigrasp` command line; [`bench`]: the benchmarks of `multigrasp bench`;
 //! - [`stages`]: the registry of every shipped stage kind, assembled from the areas;
-//! - areas, each with one `stages.rs` adapter to the engine and the store:
+//! - areas, each with one `stages` adapter to the engine and the store (`stages.rs`, or
+//!   `stages/` with a file per stage kind):
 //!   [`synth`] (multi-object grasp synthesis: annealed Langevin over the augmented DFC energy),
 //!   [`metrics`] (Q1 through an exact 6-D hull, penetration, diversity),
 //!   [`sim`] (physics rollouts in MuJoCo: reach, squeeze, lift, success),
@@ -27,7 +28,7 @@
 //! - [`math`], [`text`]: shared building blocks (random streams, seeds, ids; line numbers).
 //!
 //! Modules depend downward only: `cli -> stages -> areas -> energy -> scene -> hand, object
-//! -> math`, and `areas' stages.rs -> pipeline -> store`; geometry and kinematics know no
+//! -> math`, and `areas' stages -> pipeline -> store`; geometry and kinematics know no
 //! tables.
 #![warn(missing_docs)]
 // Numeric kernels index several arrays by one loop variable; iterator chains read worse there.

@@ -7,7 +7,7 @@
 //! - `ddpm`: the diffusion schedule and the reverse step;
 //! - `model`: the denoising network in burn (`flex` CPU backend);
 //! - `train`: training and sampling;
-//! - `stages`: stage kinds `assemble`, `train_generator`, `generate`.
+//! - `stages`: stage kinds `assemble`, `train_generator`, `generate` (a file each).
 
 mod assemble;
 mod cloud;

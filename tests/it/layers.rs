@@ -1,6 +1,7 @@
 //! The module layering of ARCHITECTURE.md, checked on the sources: `cli -> stages ->
-//! areas -> energy -> scene -> hand, object -> math`, with each area's `stages.rs` the only file that
-//! reaches the engine (`pipeline`) and the store, and the engine knowing no stage kind.
+//! areas -> energy -> scene -> hand, object -> math`, with each area's `stages` adapter
+//! (`stages.rs`, or the files of a `stages/` folder) the only code that reaches the engine
+//! (`pipeline`) and the store, and the engine knowing no stage kind.
 //! A `use` (or a `crate::` path in code) that breaks a rule fails here with the file and line.
 
 use std::path::{Path, PathBuf};
@@ -55,7 +56,7 @@ fn sources(dir: &Path) -> Vec<PathBuf> {
     out
 }
 
-/// Modules each module may name (besides itself). An area's `stages.rs` may also name
+/// Modules each module may name (besides itself). An area's `stages` adapter may also name
 /// `pipeline` and `store`.
 fn allowed(module: &str) -> &'static [&'static str] {
     match module {
@@ -117,6 +118,16 @@ fn allowed(module: &str) -> &'static [&'static str] {
     }
 }
 
+/// Whether a file is its area's adapter: `stages.rs`, or a file of the area's `stages/`.
+fn is_adapter(rel: &Path) -> bool {
+    rel.file_name().is_some_and(|f| f == "stages.rs")
+        || rel
+            .components()
+            .nth(1)
+            .is_some_and(|c| c.as_os_str() == "stages")
+            && rel.components().count() > 2
+}
+
 #[test]
 fn modules_depend_downward_only() {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
@@ -134,7 +145,7 @@ fn modules_depend_downward_only() {
         if ["lib", "main"].contains(&module.as_str()) {
             continue;
         }
-        let adapter = rel.file_name().is_some_and(|f| f == "stages.rs");
+        let adapter = is_adapter(rel);
         for (line, name) in crate_refs(&file) {
             let ok = name == module
                 || allowed(&module).contains(&name.as_str())
