@@ -29,7 +29,7 @@
 //!
 //! Modules depend downward only: `cli -> stages -> areas -> energy -> scene -> hand, object
 //! -> math`, and `areas' stages -> pipeline -> store`; geometry and kinematics know no
-//! tables.
+//! tables, and no file or module imports one that imports it back.
 #![warn(missing_docs)]
 // Numeric kernels index several arrays by one loop variable; iterator chains read worse there.
 #![allow(clippy::needless_range_loop)]
