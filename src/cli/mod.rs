@@ -10,7 +10,6 @@ mod lineage;
 mod query;
 mod render;
 mod report;
-mod report_html;
 mod run;
 mod show;
 mod stages;

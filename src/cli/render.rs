@@ -129,19 +129,18 @@ fn single(a: &RenderArgs, ds: &Dataset, snap: &Snapshot) -> anyhow::Result<PathB
     }
     let id = chosen_id(a, ds)?;
     let table = stages::grasps_table_of(snap, &a.table)?;
-    let grasps = Grasps::load(ds, snap, &table)?;
-    let picture = grasps.picture(id)?;
     let out = a
         .output
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("{}-{id}.png", file_stem(&table))));
     match extension(&out).as_str() {
-        "glb" => write_file(&out, &gltf::glb(&picture))?,
+        "glb" => {
+            let picture = Grasps::load(ds, snap, &table)?.picture(id)?;
+            write_file(&out, &gltf::glb(&picture))?
+        }
         "png" => {
             let opts = options(a, (640, 480))?;
-            let state = &grasps.row(id)?.state;
-            let cam = camera_for(&picture, a.view, approach_of(&grasps.hand, state), &opts);
-            write_png(&out, &render(&picture, &cam, &opts))?;
+            write_png(&out, &grasp_image(ds, snap, &a.table, id, a.view, &opts)?)?;
         }
         other => bail!(
             "-o {}: unknown image type {other:?} (use .png or .glb)",
@@ -149,6 +148,23 @@ fn single(a: &RenderArgs, ds: &Dataset, snap: &Snapshot) -> anyhow::Result<PathB
         ),
     }
     Ok(out)
+}
+
+/// Grasp `id` of `table` (its hand state in `table` or in the grasps its stage read) drawn
+/// from `view`.
+pub(crate) fn grasp_image(
+    ds: &Dataset,
+    snap: &Snapshot,
+    table: &str,
+    id: u64,
+    view: View,
+    opts: &RenderOptions,
+) -> anyhow::Result<Image> {
+    let grasps = Grasps::load(ds, snap, &stages::grasps_table_of(snap, table)?)?;
+    let picture = grasps.picture(id)?;
+    let state = &grasps.row(id)?.state;
+    let cam = camera_for(&picture, view, approach_of(&grasps.hand, state), opts);
+    Ok(render(&picture, &cam, opts))
 }
 
 /// The grasp to draw: --id, or the first row of the table in --order-by order.

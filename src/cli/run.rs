@@ -1,7 +1,7 @@
 //! `multigrasp run` (in this process, in worker processes, or on Slurm), `run-shard`,
 //! `commit`, and the commit step of a Slurm submission.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use crate::pipeline::executor::{self, SlurmOptions, Submitted};
@@ -96,6 +96,9 @@ pub(super) fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
                 p.spec.dataset.display(),
                 s.snapshot
             ));
+            if !quiet {
+                eprint!("{}", next_steps(&p.spec.dataset, &p.spec.name));
+            }
             return Ok(ExitCode::SUCCESS);
         }
         ExecutorArg::Slurm => {
@@ -126,8 +129,66 @@ pub(super) fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
             summary.snapshot,
             summary.log.display()
         );
+        eprint!("{}", next_steps(&p.spec.dataset, &p.spec.name));
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// What to type next to look at a dataset a run wrote: its report in the terminal and as
+/// HTML, and a picture of its best grasp when it has a metrics table; each command on a
+/// line of its own under a shell comment that says what it does (so the lines can be pasted
+/// as they are). The commands name this binary as it can be typed here (`multigrasp` when
+/// it is on PATH, else its path).
+pub(super) fn next_steps(dataset: &Path, name: &str) -> String {
+    let ds = crate::text::shell_word(&dataset.display().to_string());
+    let bin = typed_binary();
+    let html = crate::text::shell_word(&format!("{name}-report"));
+    let mut lines = vec![
+        (
+            format!("{bin} report {ds}"),
+            "Table I: quality, time and success per source and split".to_string(),
+        ),
+        (
+            format!("{bin} report {ds} --html {html}"),
+            format!("the same with plots and pictures: then open {html}/index.html"),
+        ),
+    ];
+    let best = crate::store::Dataset::open(dataset)
+        .and_then(|d| d.latest())
+        .ok()
+        .and_then(|snap| super::report::synthesis_metrics_table(&snap));
+    if let Some(table) = best {
+        lines.push((
+            format!(
+                "{bin} render {ds} --table {table} --order-by \"q1 DESC NULLS LAST\" -o best.png"
+            ),
+            "the grasp with the highest Q1, as a picture (best.png)".to_string(),
+        ));
+    }
+    let mut out = format!("next, to look at {ds}:\n");
+    for (cmd, what) in lines {
+        out.push_str(&format!("  # {what}\n  {cmd}\n"));
+    }
+    out
+}
+
+/// This binary as a user would type it from the current directory.
+fn typed_binary() -> String {
+    let Ok(exe) = std::env::current_exe() else {
+        return "multigrasp".into();
+    };
+    let on_path = exe.parent().is_some_and(|dir| {
+        std::env::var_os("PATH").is_some_and(|p| std::env::split_paths(&p).any(|d| d == dir))
+    });
+    let name = exe.file_name().map(|n| n.to_string_lossy().into_owned());
+    if on_path && let Some(n) = name {
+        return n;
+    }
+    let shown = std::env::current_dir()
+        .ok()
+        .and_then(|cwd| exe.strip_prefix(&cwd).ok().map(Path::to_path_buf))
+        .unwrap_or(exe);
+    crate::text::shell_word(&shown.display().to_string())
 }
 
 /// Arguments of `multigrasp run-shard`.

@@ -27,6 +27,7 @@ use super::exec::{
 use super::plan::{Pipeline, StageState};
 use super::shards::{LOG_ENV, ShardState};
 use crate::store::{Dataset, StoreError, now_rfc3339, write_atomic};
+use crate::text::sh_quote;
 
 /// Errors of the process and Slurm executors.
 #[derive(Debug, thiserror::Error)]
@@ -473,11 +474,6 @@ fn save(path: &Path, sub: &mut Submission) -> Result<(), ExecError> {
     Ok(())
 }
 
-/// Quotes a word for `sh`.
-fn sh_quote(s: &str) -> String {
-    format!("'{}'", s.replace('\'', r"'\''"))
-}
-
 /// `0-3,5,7-8`: Slurm's array index list.
 fn index_list(shards: &[u32]) -> String {
     let mut out: Vec<String> = Vec::new();
@@ -876,11 +872,5 @@ mod tests {
         assert_eq!(index_list(&[0, 1, 2, 3]), "0-3");
         assert_eq!(index_list(&[3]), "3");
         assert_eq!(index_list(&[0, 1, 3, 5, 6, 7]), "0-1,3,5-7");
-    }
-
-    #[test]
-    fn shell_quoting_survives_quotes_and_spaces() {
-        assert_eq!(sh_quote("a b"), "'a b'");
-        assert_eq!(sh_quote("it's"), r"'it'\''s'");
     }
 }

@@ -1,5 +1,7 @@
 //! Plots as SVG, drawn with `plotters` (its SVG backend only: text stays text, so no font
 //! files are needed): overlaid histograms, grouped bars with category labels, and lines.
+//! Axes span the data. Data that would draw an empty or one-point plot (no values, one
+//! value, one logged point) gives a sentence that says what there is instead ([`Drawn`]).
 
 use plotters::prelude::*;
 
@@ -11,6 +13,36 @@ pub struct PlotError {
     pub title: String,
     /// What plotters said.
     pub message: String,
+}
+
+/// A plot, or the sentence that stands in for one with too little to draw.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Drawn {
+    /// The SVG text.
+    Svg(String),
+    /// What the data holds, when a plot of it would be empty or a single point.
+    Sentence(String),
+}
+
+impl Drawn {
+    /// The SVG text, if a plot was drawn.
+    pub fn svg(&self) -> Option<&str> {
+        match self {
+            Drawn::Svg(s) => Some(s),
+            Drawn::Sentence(_) => None,
+        }
+    }
+}
+
+/// A number as a plot's sentence prints it.
+fn shown(v: f64) -> String {
+    if v.fract() == 0.0 && v.abs() < 1e15 {
+        format!("{v:.0}")
+    } else if v.abs() < 1e-3 || v.abs() >= 1e5 {
+        format!("{v:.3e}")
+    } else {
+        format!("{v:.4}")
+    }
 }
 
 /// Plot size in pixels.
@@ -45,19 +77,45 @@ fn span(values: impl Iterator<Item = f64>) -> (f64, f64) {
     if lo > hi {
         return (0.0, 1.0);
     }
-    if hi - lo < 1e-12 {
-        return (lo - 0.5, hi + 0.5);
+    if hi - lo <= 1e-12 * hi.abs().max(lo.abs()).max(1e-300) {
+        // One value: a small window around it (never reached by the plots below, which
+        // say so in a sentence instead, but kept sane for any caller).
+        let pad = (0.1 * lo.abs()).max(1e-9);
+        return (lo - pad, hi + pad);
     }
     (lo, hi)
 }
 
-/// Histograms of several groups over shared bins, overlaid half transparent.
+/// Histograms of several groups over shared bins, overlaid half transparent; with fewer
+/// than two distinct finite values, a sentence saying what they are.
 pub fn histogram_svg(
     title: &str,
     x_label: &str,
     groups: &[(String, Vec<f64>)],
     bins: usize,
-) -> Result<String, PlotError> {
+) -> Result<Drawn, PlotError> {
+    let finite = || {
+        groups
+            .iter()
+            .flat_map(|(_, v)| v.iter().copied().filter(|x| x.is_finite()))
+    };
+    let n = finite().count();
+    let first = finite().next();
+    if let Some(v) = first.filter(|v| finite().all(|x| x == *v)) {
+        let names: Vec<&str> = groups
+            .iter()
+            .filter(|(_, v)| !v.is_empty())
+            .map(|(g, _)| g.as_str())
+            .collect();
+        return Ok(Drawn::Sentence(format!(
+            "Every one of the {n} values ({}) is {x_label} = {}: nothing to plot.",
+            names.join(", "),
+            shown(v)
+        )));
+    }
+    if first.is_none() {
+        return Ok(Drawn::Sentence("No values to plot.".into()));
+    }
     let bins = bins.max(1);
     let (lo, hi) = span(groups.iter().flat_map(|(_, v)| v.iter().copied()));
     let width = (hi - lo) / bins as f64;
@@ -115,16 +173,19 @@ pub fn histogram_svg(
             .map_err(|x| fail(title)(e(&x)))?;
         root.present().map_err(|x| fail(title)(e(&x)))?;
     }
-    Ok(svg)
+    Ok(Drawn::Svg(svg))
 }
 
 /// Grouped bars: for each category, one bar per group (`None`: no bar), values in 0..=1
-/// drawn as percentages.
+/// drawn as percentages; with no bar at all, a sentence.
 pub fn rate_bars_svg(
     title: &str,
     categories: &[String],
     groups: &[(String, Vec<Option<f64>>)],
-) -> Result<String, PlotError> {
+) -> Result<Drawn, PlotError> {
+    if groups.iter().all(|(_, v)| v.iter().all(Option::is_none)) {
+        return Ok(Drawn::Sentence("No rates to plot.".into()));
+    }
     let n = categories.len().max(1);
     let per = groups.len().max(1);
     let width = 0.8 / per as f64;
@@ -180,19 +241,35 @@ pub fn rate_bars_svg(
         }
         root.present().map_err(|x| fail(title)(e(&x)))?;
     }
-    Ok(svg)
+    Ok(Drawn::Svg(svg))
 }
 
 /// Lines through (x, y) points, one per named series; `log_y` for a logarithmic y axis
-/// (non-positive values are left out there).
+/// (non-positive values are left out there). With fewer than two points to draw, a
+/// sentence giving the one there is.
 pub fn lines_svg(
     title: &str,
     x_label: &str,
     y_label: &str,
     series: &[(String, Vec<(f64, f64)>)],
     log_y: bool,
-) -> Result<String, PlotError> {
+) -> Result<Drawn, PlotError> {
     let keep = |y: f64| y.is_finite() && (!log_y || y > 0.0);
+    let points: Vec<(f64, f64)> = series
+        .iter()
+        .flat_map(|(_, p)| p.iter().copied().filter(|q| q.0.is_finite() && keep(q.1)))
+        .collect();
+    match points.as_slice() {
+        [] => return Ok(Drawn::Sentence("No points to plot.".into())),
+        [(x, y)] => {
+            return Ok(Drawn::Sentence(format!(
+                "One point only: {x_label} {}, {y_label} {}.",
+                shown(*x),
+                shown(*y)
+            )));
+        }
+        _ => {}
+    }
     let (x0, x1) = span(series.iter().flat_map(|(_, p)| p.iter().map(|q| q.0)));
     let (y0, y1) = span(
         series
@@ -249,7 +326,7 @@ pub fn lines_svg(
         }
         root.present().map_err(|x| fail(title)(e(&x)))?;
     }
-    Ok(svg)
+    Ok(Drawn::Svg(svg))
 }
 
 #[cfg(test)]
@@ -265,6 +342,7 @@ mod tests {
             4,
         )
         .unwrap();
+        let h = h.svg().unwrap();
         assert!(
             h.starts_with("<svg") && h.contains("\nQ1\n</text>"),
             "{}",
@@ -277,7 +355,7 @@ mod tests {
             &[("train".into(), vec![Some(0.5)])],
         )
         .unwrap();
-        assert!(b.contains("cube+pear"));
+        assert!(b.svg().unwrap().contains("cube+pear"));
         let l = lines_svg(
             "loss",
             "step",
@@ -286,6 +364,63 @@ mod tests {
             true,
         )
         .unwrap();
+        let l = l.svg().unwrap();
         assert!(l.contains("<polyline") || l.contains("<path"), "{l}");
+    }
+
+    /// The numbers on the x axis of a plotters SVG: its tick labels.
+    fn tick_values(svg: &str) -> Vec<f64> {
+        svg.split("</text>")
+            .filter_map(|t| t.rsplit('>').next()?.trim().parse::<f64>().ok())
+            .collect()
+    }
+
+    #[test]
+    fn axes_span_the_data() {
+        // Q1 values in 0..0.05 get an axis over 0..0.05, not -0.5..0.5.
+        let q1: Vec<f64> = (0..50).map(|i| i as f64 * 0.001).collect();
+        let h = histogram_svg("Q1", "Q1", &[("synthesis".into(), q1)], 10).unwrap();
+        let ticks = tick_values(h.svg().unwrap());
+        assert!(!ticks.is_empty());
+        assert!(
+            ticks
+                .iter()
+                .all(|t| (-1e-9..=0.06).contains(t) || *t >= 1.0),
+            "{ticks:?}"
+        );
+        assert!(ticks.iter().any(|t| *t > 0.0 && *t < 0.05), "{ticks:?}");
+    }
+
+    #[test]
+    fn too_little_data_is_a_sentence_not_an_empty_plot() {
+        let flat = histogram_svg(
+            "Q1 by source",
+            "Q1",
+            &[("generated".into(), vec![0.0; 16])],
+            20,
+        )
+        .unwrap();
+        assert_eq!(
+            flat,
+            Drawn::Sentence(
+                "Every one of the 16 values (generated) is Q1 = 0: nothing to plot.".into()
+            )
+        );
+        let none = histogram_svg("PN", "PN", &[("a".into(), vec![f64::NAN])], 20).unwrap();
+        assert_eq!(none, Drawn::Sentence("No values to plot.".into()));
+        let one = lines_svg(
+            "success",
+            "environment steps",
+            "success rate",
+            &[("success".into(), vec![(512.0, 0.25)])],
+            false,
+        )
+        .unwrap();
+        assert_eq!(
+            one,
+            Drawn::Sentence("One point only: environment steps 512, success rate 0.2500.".into())
+        );
+        let bars = rate_bars_svg("lift", &["a".into()], &[("train".into(), vec![None])]).unwrap();
+        assert!(matches!(bars, Drawn::Sentence(_)));
     }
 }

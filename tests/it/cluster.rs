@@ -49,9 +49,10 @@ fn local_tables() -> &'static BTreeMap<String, String> {
     })
 }
 
-/// `SLURM_CONF` of a running single-node Slurm; starts one when there is none.
-fn slurm_conf() -> &'static str {
-    static CONF: OnceLock<String> = OnceLock::new();
+/// `SLURM_CONF` of a running single-node Slurm; starts one when there is none (Debian's
+/// slurm-wlm, as root: `tools/slurm/slurm-up.sh`), or says why it cannot.
+fn slurm_conf() -> Result<&'static str, String> {
+    static CONF: OnceLock<Result<String, String>> = OnceLock::new();
     CONF.get_or_init(|| {
         let base = std::env::var("SLURM_BASE").unwrap_or_else(|_| "/tmp/slurm-ci".into());
         let conf = format!("{base}/slurm.conf");
@@ -71,25 +72,31 @@ fn slurm_conf() -> &'static str {
                 .arg(&script)
                 .env("SLURM_BASE", &base)
                 .output()
-                .expect("bash runs");
-            assert!(
-                out.status.success() && up(),
-                "these tests need Slurm: {} failed (it installs Debian's slurm-wlm and starts \
-                 slurmctld + slurmd as root; .ci/run runs it):\n{}{}",
-                script.display(),
-                stdout(&out),
-                stderr(&out)
-            );
+                .map_err(|e| format!("cannot run bash: {e}"))?;
+            if !(out.status.success() && up()) {
+                return Err(format!(
+                    "these tests need Slurm: {} could not start one (it installs Debian's \
+                     slurm-wlm and starts slurmctld + slurmd as root):\n{}{}",
+                    script.display(),
+                    stdout(&out),
+                    stderr(&out)
+                ));
+            }
         }
-        conf
+        Ok(conf)
     })
+    .as_deref()
+    .map_err(Clone::clone)
 }
 
 fn mg(cwd: &Path, args: &[&str]) -> Output {
     Command::new(bin())
         .args(args)
         .current_dir(cwd)
-        .env("SLURM_CONF", slurm_conf())
+        .env(
+            "SLURM_CONF",
+            slurm_conf().expect("the test checked for Slurm"),
+        )
         .output()
         .expect("the binary runs")
 }
@@ -154,6 +161,10 @@ fn submission_records(ds: &Path) -> Vec<PathBuf> {
 
 #[test]
 fn slurm_runs_the_pipeline_as_job_arrays_with_the_tables_of_a_local_run() {
+    require!(
+        "cluster::slurm_runs_the_pipeline_as_job_arrays_with_the_tables_of_a_local_run",
+        slurm_conf()
+    );
     let s = Scratch::new("slurm");
     let ds = s.join("ds");
     let file = write_pipeline(&s.path, "p", &pipeline_text(&ds));
@@ -205,6 +216,10 @@ fn slurm_runs_the_pipeline_as_job_arrays_with_the_tables_of_a_local_run() {
 
 #[test]
 fn slurm_detects_a_cancelled_shard_and_resume_computes_only_it() {
+    require!(
+        "cluster::slurm_detects_a_cancelled_shard_and_resume_computes_only_it",
+        slurm_conf()
+    );
     let s = Scratch::new("slurm-kill");
     let ds = s.join("ds");
     let file = write_pipeline(&s.path, "p", &pipeline_text(&ds));
@@ -229,7 +244,10 @@ fn slurm_detects_a_cancelled_shard_and_resume_computes_only_it() {
     );
     let c = Command::new("scancel")
         .arg(&job)
-        .env("SLURM_CONF", slurm_conf())
+        .env(
+            "SLURM_CONF",
+            slurm_conf().expect("the test checked for Slurm"),
+        )
         .status()
         .unwrap();
     assert!(c.success());

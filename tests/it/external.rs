@@ -41,6 +41,10 @@ print(json.dumps(out))
 
 #[test]
 fn duckdb_and_polars_read_committed_tables_by_glob() {
+    let python = require!(
+        "external::duckdb_and_polars_read_committed_tables_by_glob",
+        crate::provision::python_readers()
+    );
     let s = Scratch::new("external");
     let ds = s.join("ds");
     let file = write_pipeline(&s.path, "p", &gen_and_summary("ext", &ds, 4000, 3));
@@ -65,7 +69,6 @@ fn duckdb_and_polars_read_committed_tables_by_glob() {
         other => panic!("{other:?}"),
     };
 
-    let python = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
     let out = Command::new(&python)
         .args(["-c", SCRIPT, ds.to_str().unwrap()])
         .output()

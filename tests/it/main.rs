@@ -2,6 +2,8 @@
 #![allow(clippy::needless_range_loop)]
 
 mod common;
+#[macro_use]
+mod provision;
 
 mod assemble;
 mod bad_input;

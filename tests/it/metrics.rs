@@ -220,6 +220,10 @@ fn q1_of_four_equatorial_contacts_is_mu_over_sqrt_3() {
 
 #[test]
 fn q1_agrees_with_qhull_within_1e_6() {
+    let python = require!(
+        "metrics::q1_agrees_with_qhull_within_1e_6",
+        crate::provision::python_readers()
+    );
     let r = 0.04;
     let c = Vector3::new(0.0, 0.0, 0.01);
     let mut rng = multigrasp::math::Rng::new(3);
@@ -248,7 +252,6 @@ fn q1_agrees_with_qhull_within_1e_6() {
         ours.push(inscribed_radius(&w));
         sets.push(w.iter().map(|p| p.to_vec()).collect::<Vec<_>>());
     }
-    let python = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
     let mut child = Command::new(&python)
         .args(["-c", QHULL])
         .stdin(std::process::Stdio::piped())
@@ -549,6 +552,10 @@ print(json.dumps({"compared": compared, "worst": worst, "miscounted": miscounted
 
 #[test]
 fn grasp_contacts_let_scipy_recompute_q1_and_all_points_q1_is_never_lower() {
+    let python = require!(
+        "metrics::grasp_contacts_let_scipy_recompute_q1_and_all_points_q1_is_never_lower",
+        crate::provision::python_readers()
+    );
     let s = Scratch::new("metricscontacts");
     let ds = s.join("ds");
     let file = write_pipeline(&s.path, "m", &metrics_pipeline(&ds, 0.5));
@@ -562,7 +569,6 @@ fn grasp_contacts_let_scipy_recompute_q1_and_all_points_q1_is_never_lower() {
         "SELECT count(*) AS n FROM metrics WHERE q1_all IS NULL OR q1_all < q1 - 0.000001",
     );
     assert_eq!(lower, 0);
-    let python = std::env::var("PYTHON").unwrap_or_else(|_| "python3".into());
     let out = Command::new(&python)
         .args(["-c", RECOMPUTE_Q1, ds.to_str().unwrap(), "0.5", "8"])
         .output()

@@ -1,10 +1,12 @@
 //! The README's commands and snippets, run against the dataset its first command makes
-//! (`multigrasp run pipelines/quick.toml`), so the docs cannot drift from the program.
+//! (`cargo run --release -- run pipelines/quick.toml`: this checkout's `datasets/quick`),
+//! so the docs cannot drift from the program; and the two commands CI runs are the README's.
 //!
 //! Every indented line that starts with `multigrasp ` runs through `sh -c` with the built
-//! binary first on PATH; every ```python block runs with `python3` (DuckDB and polars, as
-//! .ci/run installs them). Each must exit 0 and print something that is not an error; a
-//! query must return rows.
+//! binary first on PATH, and so do the commands a run prints as its next steps; every
+//! ```python block runs with `python3` (DuckDB and polars, installed by `provision` when
+//! missing). Each must exit 0 and print something that is not an error; a query must
+//! return rows.
 
 use std::path::Path;
 use std::process::Command;
@@ -47,22 +49,58 @@ fn readme_blocks() -> (Vec<String>, std::collections::BTreeMap<String, Vec<Strin
     (commands, blocks)
 }
 
-#[test]
-fn every_readme_command_and_snippet_runs_on_the_quick_dataset() {
-    let (commands, python) = readme_snippets();
-    assert!(commands.len() >= 5, "{commands:?}");
-    assert!(python.len() >= 2, "{python:?}");
-    let s = Scratch::new("readme");
-    // The README's first command, in a folder of its own: the shipped pipeline file.
+/// A scratch folder laid out as the README's commands expect — `pipelines/quick.toml` and
+/// `datasets/quick` — where `datasets/quick` is this checkout's, the dataset the README's
+/// first command (`cargo run --release -- run pipelines/quick.toml`, from the checkout)
+/// writes; the files the commands write (report folders, pictures, CSV) stay in scratch.
+fn readme_folder() -> Scratch {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dataset = root.join("datasets/quick");
+    std::fs::create_dir_all(&dataset).unwrap();
+    let s = Scratch::new("readme");
     std::fs::create_dir_all(s.join("pipelines")).unwrap();
+    std::fs::create_dir_all(s.join("datasets")).unwrap();
     std::fs::copy(
         root.join("pipelines/quick.toml"),
         s.join("pipelines/quick.toml"),
     )
     .unwrap();
+    std::os::unix::fs::symlink(&dataset, s.join("datasets/quick")).unwrap();
+    s
+}
+
+/// The commands a run prints after `next, to look at ...:` (each under a `#` comment).
+fn next_steps(stderr: &str) -> Vec<String> {
+    stderr
+        .lines()
+        .skip_while(|l| !l.starts_with("next, to look at "))
+        .skip(1)
+        .take_while(|l| l.starts_with("  "))
+        .filter(|l| !l.trim_start().starts_with('#'))
+        .map(|l| l.trim().to_string())
+        .collect()
+}
+
+#[test]
+fn every_readme_command_and_snippet_runs_on_the_quick_dataset() {
+    let python = require!(
+        "readme::every_readme_command_and_snippet_runs_on_the_quick_dataset",
+        crate::provision::python_readers()
+    );
+    let (commands, blocks) = readme_snippets();
+    assert!(commands.len() >= 5, "{commands:?}");
+    assert!(blocks.len() >= 2, "{blocks:?}");
+    let s = readme_folder();
+    // The README's first command made the dataset (CI runs it first): every stage is fresh
+    // and this run only checks so. Without it, this run makes it.
     let out = cli(&s.path, &["run", "pipelines/quick.toml"]);
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    // It ends with what to type next: the report, the HTML report and the best grasp.
+    let next = next_steps(&stderr(&out));
+    assert_eq!(next.len(), 3, "{}", stderr(&out));
+    assert!(next[0].ends_with(" report datasets/quick"), "{next:?}");
+    assert!(next[1].ends_with(" report datasets/quick --html quick-report"), "{next:?}");
+    assert!(next[2].contains(" render datasets/quick --table metrics "), "{next:?}");
     let bin_dir = Path::new(bin()).parent().unwrap().to_path_buf();
     let path = format!(
         "{}:{}",
@@ -71,7 +109,7 @@ fn every_readme_command_and_snippet_runs_on_the_quick_dataset() {
     );
     // The binary is built as `multigrasp`; the commands call it by that name.
     assert!(bin_dir.join("multigrasp").is_file());
-    for cmd in &commands {
+    for cmd in next.iter().chain(&commands) {
         let out = Command::new("sh")
             .args(["-c", cmd])
             .current_dir(&s.path)
@@ -91,12 +129,13 @@ fn every_readme_command_and_snippet_runs_on_the_quick_dataset() {
             assert!(!o.trim().is_empty(), "{cmd} printed nothing");
         }
     }
-    for (i, code) in python.iter().enumerate() {
-        let out = Command::new("python3")
+    assert!(s.join("best.png").is_file() && s.join("quick-report/index.html").is_file());
+    for (i, code) in blocks.iter().enumerate() {
+        let out = Command::new(&python)
             .args(["-c", code])
             .current_dir(&s.path)
             .output()
-            .expect("python3 runs (.ci/run installs duckdb and polars)");
+            .expect("python runs");
         let (o, e) = (stdout(&out), stderr(&out));
         assert_eq!(
             out.status.code(),
@@ -183,4 +222,61 @@ fn every_readme_toml_example_runs() {
             assert_eq!(names, 4, "block {i}");
         }
     }
+}
+
+/// The README's two commands as `.ci/readme-commands` reads them out of `readme`.
+fn ci_commands(readme: &Path) -> Vec<String> {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join(".ci/readme-commands");
+    let out = Command::new("bash")
+        .arg(&script)
+        .arg(readme)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    stdout(&out).lines().map(str::to_string).collect()
+}
+
+#[test]
+fn ci_runs_the_two_commands_as_the_readme_writes_them() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let readme = std::fs::read_to_string(root.join("README.md")).unwrap();
+    let ours = ci_commands(&root.join("README.md"));
+    assert_eq!(ours.len(), 2, "{ours:?}");
+    assert!(ours[0].contains("cargo run --release -- run pipelines/quick.toml"));
+    assert!(ours[1].contains("cargo test --release"));
+    // Each is a line of the README's section, as it stands there.
+    let section = &readme[readme.find("## The two commands").unwrap()..];
+    for c in &ours {
+        assert!(section.contains(&format!("\n    {c}\n")), "{c}");
+    }
+    // Editing the README's command changes what CI runs, and nothing else does.
+    let s = Scratch::new("ci-commands");
+    let edited = readme.replacen(
+        &format!("    {}\n", ours[1]),
+        &format!("    {} --no-fail-fast\n", ours[1]),
+        1,
+    );
+    assert_ne!(edited, readme);
+    std::fs::write(s.join("README.md"), edited).unwrap();
+    let theirs = ci_commands(&s.join("README.md"));
+    assert_eq!(
+        theirs,
+        [ours[0].clone(), format!("{} --no-fail-fast", ours[1])]
+    );
+    // .ci/run takes its commands from there and has no copy of its own.
+    let ci = std::fs::read_to_string(root.join(".ci/run")).unwrap();
+    let code: Vec<&str> = ci
+        .lines()
+        .filter(|l| !l.trim_start().starts_with('#'))
+        .collect();
+    assert!(
+        code.iter()
+            .any(|l| l.contains(".ci/readme-commands README.md"))
+    );
+    assert!(
+        !code.iter().any(|l| l.contains("cargo test")
+            || l.contains("cargo run")
+            || l.contains("cargo build")),
+        "{code:?}"
+    );
 }

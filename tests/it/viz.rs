@@ -423,22 +423,9 @@ fn the_render_command_writes_pngs_sheets_strips_gifs_and_gltf_that_read_back() {
     );
 }
 
-/// A headless Chromium from Debian (`chromium-headless-shell` or `chromium`).
-fn chromium() -> PathBuf {
-    for name in ["chromium-headless-shell", "chromium", "chromium-browser"] {
-        for dir in std::env::var("PATH").unwrap_or_default().split(':') {
-            let p = Path::new(dir).join(name);
-            if p.is_file() {
-                return p;
-            }
-        }
-    }
-    panic!("no chromium on PATH: .ci/run installs Debian's chromium-headless-shell");
-}
-
-fn browser(args: &[&str]) -> std::process::Output {
+fn browser(chromium: &Path, args: &[&str]) -> std::process::Output {
     let home = Scratch::new("chromium-home");
-    Command::new(chromium())
+    Command::new(chromium)
         .args([
             "--headless",
             "--no-sandbox",
@@ -454,6 +441,10 @@ fn browser(args: &[&str]) -> std::process::Output {
 
 #[test]
 fn the_html_report_opens_in_chromium_with_every_image_and_the_table_i_numbers() {
+    let chromium = require!(
+        "viz::the_html_report_opens_in_chromium_with_every_image_and_the_table_i_numbers",
+        crate::provision::chromium()
+    );
     let ds_path = dataset();
     let s = Scratch::new("report-html");
     let out = s.join("report");
@@ -471,23 +462,32 @@ fn the_html_report_opens_in_chromium_with_every_image_and_the_table_i_numbers() 
     let index = out.join("index.html");
     assert!(index.is_file());
     let html = std::fs::read_to_string(&index).unwrap();
+    // Q1 of this tiny set may be one value: a sentence stands in for that histogram.
+    assert!(
+        html.contains("-q1.svg") || html.contains("is Q1 = "),
+        "the report has Q1's histogram or its sentence"
+    );
     for needle in [
-        "-q1.svg",
         "-pn.svg",
         "-success.svg",
         "synthesis_log-energy.svg",
         "-best-q1.png",
         "-worst-lift.png",
         "trajectories-strip.png",
+        "figures/lead.png",
     ] {
         assert!(html.contains(needle), "the report has {needle}");
     }
+    // The first screen: the best synthesized grasp, then Table I.
+    let lead = html.find("id=\"lead\"").expect("a lead picture");
+    assert!(lead < html.find("id=\"table-i\"").unwrap());
+    assert!(out.join("figures/lead.png").is_file());
     assert!(
         !html.contains("http://") && !html.contains("https://"),
         "no network"
     );
     let url = format!("file://{}", index.display());
-    let dom = browser(&["--dump-dom", &url]);
+    let dom = browser(&chromium, &["--dump-dom", &url]);
     let dom = String::from_utf8_lossy(&dom.stdout).into_owned();
     let attr = |name: &str| -> usize {
         let at = dom
@@ -522,11 +522,14 @@ fn the_html_report_opens_in_chromium_with_every_image_and_the_table_i_numbers() 
     assert_eq!(page_rows, text_rows);
     // The screenshot is a page, not a blank.
     let shot = s.join("shot.png");
-    let o = browser(&[
-        &format!("--screenshot={}", shot.display()),
-        "--window-size=1200,1600",
-        &url,
-    ]);
+    let o = browser(
+        &chromium,
+        &[
+            &format!("--screenshot={}", shot.display()),
+            "--window-size=1200,1600",
+            &url,
+        ],
+    );
     assert!(shot.is_file(), "{}", String::from_utf8_lossy(&o.stderr));
     let (w, _, buf) = png_size(&shot);
     assert_eq!(w, 1200);

@@ -1,11 +1,11 @@
-//! `multigrasp report`: the paper's Table I columns per source and split, from every
-//! metrics table of a dataset: Q1, PN, diversity, time per grasp (and success rate once
-//! rollouts exist).
+//! The report's data, computed once from a snapshot and shown by both the text report
+//! (`mod.rs`) and the HTML one (`html`): the paper's Table I columns per source and split,
+//! from every metrics table (Q1, PN, diversity, time per grasp, success once rollouts
+//! exist); the rollouts by controller; the paired comparisons of a learned controller with
+//! the scripted one on shared starts.
 
 use std::collections::BTreeMap;
-use std::io::Write;
 use std::path::PathBuf;
-use std::process::ExitCode;
 
 use arrow::array::{
     Array, BooleanArray, FixedSizeListArray, Float32Array, Int32Array, StringArray, UInt64Array,
@@ -14,20 +14,6 @@ use arrow::record_batch::RecordBatch;
 
 use crate::metrics::joint_diversity_deg;
 use crate::store::{Dataset, Snapshot, StoreError, TableEntry, read_parquet_files};
-
-/// Arguments of `multigrasp report`.
-#[derive(Debug, clap::Args)]
-pub struct ReportArgs {
-    /// Dataset directory.
-    dataset: PathBuf,
-    /// Include rejected grasps (default: accepted only, as in Table I).
-    #[arg(long)]
-    all: bool,
-    /// Also write the report as a self-contained HTML folder (index.html, plots, contact
-    /// sheets) into this directory.
-    #[arg(long, value_name = "DIR")]
-    html: Option<PathBuf>,
-}
 
 #[derive(Default)]
 struct Group {
@@ -62,73 +48,6 @@ fn read_table(ds: &Dataset, t: &TableEntry) -> anyhow::Result<Vec<RecordBatch>> 
         .map(|f| (ds.root().join(&f.path), f.rows))
         .collect();
     Ok(read_parquet_files(&files, None)?)
-}
-
-pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
-    let ds = Dataset::open(&a.dataset)?;
-    let snap = ds.latest()?;
-    let rollouts = read_rollouts(&ds, &snap)?;
-    let table = table_one(&ds, &snap, a.all, &rollouts.scripted)?;
-    let mut out = std::io::stdout().lock();
-    writeln!(
-        out,
-        "dataset {} (snapshot {}){}",
-        a.dataset.display(),
-        snap.id,
-        if a.all { "" } else { ", accepted grasps" }
-    )?;
-    let line = |c: &[String]| {
-        format!(
-            "{:<12} {:<17} {:>8} {:>8} {:>8} {:>8} {:>8} {:>10} {:>10} {:>8}",
-            c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9]
-        )
-    };
-    let header: Vec<String> = TABLE_ONE_COLUMNS.iter().map(|c| c.to_string()).collect();
-    writeln!(out, "{}", line(&header))?;
-    for row in &table.rows {
-        writeln!(out, "{}", line(row))?;
-    }
-    if table.unjudged {
-        writeln!(out, "{UNJUDGED_NOTE}")?;
-    }
-    writeln!(out, "{TABLE_ONE_NOTE}")?;
-    let controllers = &rollouts.controllers;
-    if !controllers.is_empty() {
-        writeln!(out, "\nrollouts by controller")?;
-        let line = |c: &[String]| {
-            format!(
-                "{:<16} {:<17} {:<10} {:<22} {:>7} {:>9} {:>8}",
-                c[0], c[1], c[2], c[3], c[4], c[5], c[6]
-            )
-        };
-        let header: Vec<String> = CONTROLLER_COLUMNS.iter().map(|c| c.to_string()).collect();
-        writeln!(out, "{}", line(&header))?;
-        for row in controllers {
-            writeln!(out, "{}", line(row))?;
-        }
-        writeln!(out, "{CONTROLLER_NOTE}")?;
-    }
-    if !rollouts.paired.is_empty() {
-        writeln!(out, "\npaired comparisons (the same perturbed starts)")?;
-        let line = |c: &[String]| {
-            format!(
-                "{:<16} {:<17} {:<22} {:<22} {:>8} {:>8} {:>8} {:>6} {:>6} {:>6}",
-                c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9]
-            )
-        };
-        let header: Vec<String> = PAIRED_COLUMNS.iter().map(|c| c.to_string()).collect();
-        writeln!(out, "{}", line(&header))?;
-        for row in &rollouts.paired {
-            writeln!(out, "{}", line(row))?;
-        }
-        writeln!(out, "{PAIRED_NOTE}")?;
-    }
-    if let Some(dir) = &a.html {
-        let index =
-            super::report_html::write_report(&ds, &snap, &a.dataset, &table, &rollouts, dir)?;
-        writeln!(out, "wrote {}", index.display())?;
-    }
-    Ok(ExitCode::SUCCESS)
 }
 
 /// The columns of Table I as the report prints them.
@@ -246,6 +165,35 @@ pub(crate) fn grasps_origin(snap: &Snapshot, table: &str) -> String {
         }
     }
     dir
+}
+
+/// The metrics table a dataset's pictures lead with: the one of synthesized grasps when there
+/// is one (a table of generated grasps may sort first by name but is not the dataset's
+/// point), else the first metrics table by name.
+pub(crate) fn synthesis_metrics_table(snap: &Snapshot) -> Option<String> {
+    let mut names: Vec<&str> = snap
+        .tables
+        .values()
+        .filter(|t| t.schema == "metrics")
+        .map(|t| t.table.as_str())
+        .collect();
+    names.sort();
+    names.dedup();
+    let synthesized = |table: &str| {
+        let grasps = snap
+            .tables
+            .get(table)
+            .and_then(|t| snap.stages.get(&t.stage))
+            .and_then(|rec| rec.inputs.get("grasps"))?;
+        let origin = grasps_origin(snap, &grasps.table);
+        let kind = &snap.stages.get(&snap.tables.get(&origin)?.stage)?.kind;
+        Some(kind == "synthesize")
+    };
+    names
+        .iter()
+        .find(|t| synthesized(t) == Some(true))
+        .or(names.first())
+        .map(|t| t.to_string())
 }
 
 /// Rollout attempts and successes by grasp id.

@@ -12,18 +12,22 @@ use anyhow::Context;
 use arrow::array::{Array, FixedSizeListArray, Float32Array, Int32Array, UInt64Array};
 use polars::prelude::{AnyValue, DataFrame};
 
-use super::render::{rollout_images, sheet_of};
-use super::report::{TABLE_ONE_COLUMNS, TABLE_ONE_NOTE, TableOne, UNJUDGED_NOTE};
+use super::tables::{
+    CONTROLLER_COLUMNS, CONTROLLER_NOTE, PAIRED_COLUMNS, PAIRED_NOTE, Rollouts, TABLE_ONE_COLUMNS,
+    TABLE_ONE_NOTE, TableOne, UNJUDGED_NOTE, synthesis_metrics_table,
+};
+use crate::cli::render::{grasp_image, rollout_images, sheet_of};
 use crate::store::{Dataset, Snapshot, query_dataset};
 use crate::viz::encode::{write_file, write_png};
-use crate::viz::plot::{histogram_svg, lines_svg, rate_bars_svg};
+use crate::viz::plot::{Drawn, histogram_svg, lines_svg, rate_bars_svg};
 use crate::viz::sheet::strip;
 use crate::viz::{RenderOptions, View, rollout_frames};
 
 /// A figure of the report.
 struct Figure {
-    /// File under the folder.
-    file: String,
+    /// File under the folder; `None` for a plot with too little data, whose sentence
+    /// (`Drawn::Sentence`) stands in the caption's place.
+    file: Option<String>,
     /// Heading.
     title: String,
     /// What it shows and where from.
@@ -96,7 +100,7 @@ pub(super) fn write_report(
     snap: &Snapshot,
     dataset: &Path,
     table_one: &TableOne,
-    rollouts: &super::report::Rollouts,
+    rollouts: &Rollouts,
     dir: &Path,
 ) -> anyhow::Result<PathBuf> {
     let figures_dir = dir.join("figures");
@@ -105,13 +109,22 @@ pub(super) fn write_report(
     let snap_note = format!("snapshot {}", snap.id);
     let mut figures: Vec<Figure> = Vec::new();
     let mut tables: Vec<HtmlTable> = Vec::new();
-    let mut svg = |name: &str, text: String, title: String, caption: String| {
-        write_file(&figures_dir.join(name), text.as_bytes())?;
-        figures.push(Figure {
-            file: format!("figures/{name}"),
-            title,
-            caption,
-        });
+    let mut svg = |name: &str, drawn: Drawn, title: String, caption: String| {
+        match drawn {
+            Drawn::Svg(text) => {
+                write_file(&figures_dir.join(name), text.as_bytes())?;
+                figures.push(Figure {
+                    file: Some(format!("figures/{name}")),
+                    title,
+                    caption,
+                });
+            }
+            Drawn::Sentence(sentence) => figures.push(Figure {
+                file: None,
+                title,
+                caption: format!("{sentence} {caption}"),
+            }),
+        }
         anyhow::Ok(())
     };
 
@@ -323,8 +336,8 @@ pub(super) fn write_report(
         tables.push(HtmlTable {
             id: "controllers".into(),
             title: "Rollouts by controller".into(),
-            caption: format!("{} {snap_note}.", super::report::CONTROLLER_NOTE),
-            columns: super::report::CONTROLLER_COLUMNS.map(String::from).to_vec(),
+            caption: format!("{} {snap_note}.", CONTROLLER_NOTE),
+            columns: CONTROLLER_COLUMNS.map(String::from).to_vec(),
             rows: rollouts.controllers.iter().map(|r| r.to_vec()).collect(),
         });
     }
@@ -332,8 +345,8 @@ pub(super) fn write_report(
         tables.push(HtmlTable {
             id: "paired".into(),
             title: "Paired comparisons".into(),
-            caption: format!("{} {snap_note}.", super::report::PAIRED_NOTE),
-            columns: super::report::PAIRED_COLUMNS.map(String::from).to_vec(),
+            caption: format!("{} {snap_note}.", PAIRED_NOTE),
+            columns: PAIRED_COLUMNS.map(String::from).to_vec(),
             rows: rollouts.paired.iter().map(|r| r.to_vec()).collect(),
         });
     }
@@ -392,7 +405,7 @@ pub(super) fn write_report(
     let mut png = |name: &str, img: &crate::viz::Image, title: String, caption: String| {
         write_png(&figures_dir.join(name), img)?;
         figures.push(Figure {
-            file: format!("figures/{name}"),
+            file: Some(format!("figures/{name}")),
             title,
             caption,
         });
@@ -486,10 +499,51 @@ pub(super) fn write_report(
         }
     }
 
-    let html = page(dataset, snap, table_one, &tables, &figures);
+    let lead = lead_picture(ds, snap, &figures_dir, &snap_note)?;
+    let html = page(dataset, snap, table_one, lead.as_ref(), &tables, &figures);
     let index = dir.join("index.html");
     write_file(&index, html.as_bytes())?;
     Ok(index)
+}
+
+/// The picture the report opens with: the synthesized grasp with the highest Q1 among the
+/// accepted (or unjudged) ones, from [`synthesis_metrics_table`], with its numbers.
+fn lead_picture(
+    ds: &Dataset,
+    snap: &Snapshot,
+    figures_dir: &Path,
+    snap_note: &str,
+) -> anyhow::Result<Option<Figure>> {
+    let Some(m) = synthesis_metrics_table(snap) else {
+        return Ok(None);
+    };
+    let f = sql(
+        ds,
+        &format!(
+            "SELECT grasp_id, combo_id, q1, pen_mm FROM {m} WHERE (accepted IS NULL OR accepted) AND q1 IS NOT NULL ORDER BY q1 DESC, grasp_id LIMIT 1"
+        ),
+    )?;
+    let Some(AnyValue::UInt64(id)) = f.column("grasp_id").ok().and_then(|c| c.get(0).ok()) else {
+        return Ok(None);
+    };
+    let opts = RenderOptions {
+        width: 640,
+        height: 480,
+        ..RenderOptions::default()
+    };
+    let img = grasp_image(ds, snap, &m, id, View::Front, &opts)?;
+    let file = "figures/lead.png";
+    write_png(&figures_dir.join("lead.png"), &img)?;
+    Ok(Some(Figure {
+        file: Some(file.into()),
+        title: "The best synthesized grasp".into(),
+        caption: format!(
+            "Grasp {id} ({}): Q1 {}, PN {} mm, the highest Q1 of the grasps Table I uses. Table {m}, {snap_note}.",
+            text_at(&f, "combo_id", 0),
+            num_at(&f, "q1", 0).map_or("-".into(), |v| format!("{v:.4}")),
+            num_at(&f, "pen_mm", 0).map_or("-".into(), |v| format!("{v:.2}")),
+        ),
+    }))
 }
 
 /// The mean over attempts of each grasp's lowest object lift, from a rollouts table.
@@ -539,7 +593,7 @@ const STYLE: &str = "body{font-family:sans-serif;margin:2em auto;max-width:1100p
 table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #bbb;padding:2px 8px;text-align:right}\
 td:first-child,td:nth-child(2),th{text-align:left}th{background:#eee}\
 figure{margin:1.5em 0}figcaption,.caption{color:#555;font-size:0.9em}\
-img{max-width:100%;border:1px solid #ddd}.warn{background:#fdd;padding:0.5em}";
+img{max-width:100%;border:1px solid #ddd}figure.lead{margin:0.5em 0}figure.lead img{width:480px}.warn{background:#fdd;padding:0.5em}";
 
 const SCRIPT: &str = "window.addEventListener('load',function(){var im=Array.prototype.slice.call(document.images);\
 var ok=im.filter(function(i){return i.complete&&i.naturalWidth>0;}).length;\
@@ -566,6 +620,7 @@ fn page(
     dataset: &Path,
     snap: &Snapshot,
     table_one: &TableOne,
+    lead: Option<&Figure>,
     tables: &[HtmlTable],
     figures: &[Figure],
 ) -> String {
@@ -580,6 +635,15 @@ fn page(
         snap.tables.len(),
         env!("CARGO_PKG_VERSION")
     );
+    if let Some(f) = lead {
+        let _ = writeln!(
+            h,
+            "<figure id=\"lead\" class=\"lead\"><img src=\"{}\" alt=\"{}\"><figcaption>{}</figcaption></figure>",
+            esc(f.file.as_deref().unwrap_or_default()),
+            esc(&f.title),
+            esc(&f.caption)
+        );
+    }
     h.push_str("<h2>Table I</h2>\n");
     let _ = writeln!(
         h,
@@ -609,11 +673,13 @@ fn page(
     }
     h.push_str("<h2>Figures</h2>\n");
     for (k, f) in figures.iter().enumerate() {
+        let body = match &f.file {
+            Some(file) => format!("<img src=\"{}\" alt=\"{}\">", esc(file), esc(&f.title)),
+            None => String::new(),
+        };
         let _ = writeln!(
             h,
-            "<figure id=\"figure-{n}\"><h3>Figure {n}. {}</h3><img src=\"{}\" alt=\"{}\"><figcaption>Figure {n}. {}</figcaption></figure>",
-            esc(&f.title),
-            esc(&f.file),
+            "<figure id=\"figure-{n}\"><h3>Figure {n}. {}</h3>{body}<figcaption>Figure {n}. {}</figcaption></figure>",
             esc(&f.title),
             esc(&f.caption),
             n = k + 1

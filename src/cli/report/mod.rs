@@ -1,0 +1,102 @@
+//! `multigrasp report`: the paper's Table I columns per source and split, from every
+//! metrics table of a dataset: Q1, PN, diversity, time per grasp (and success rate once
+//! rollouts exist), the rollouts by controller and the paired comparisons, as text, and
+//! with `--html` as a folder with plots and pictures.
+//!
+//! - `tables`: the report's data (Table I, the rollouts), read once from the snapshot;
+//! - `html`: the HTML report drawn from that data and the dataset's tables.
+
+mod html;
+mod tables;
+
+pub(super) use tables::synthesis_metrics_table;
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use crate::store::Dataset;
+use tables::{
+    CONTROLLER_COLUMNS, CONTROLLER_NOTE, PAIRED_COLUMNS, PAIRED_NOTE, TABLE_ONE_COLUMNS,
+    TABLE_ONE_NOTE, UNJUDGED_NOTE, read_rollouts, table_one,
+};
+
+/// Arguments of `multigrasp report`.
+#[derive(Debug, clap::Args)]
+pub struct ReportArgs {
+    /// Dataset directory.
+    dataset: PathBuf,
+    /// Include rejected grasps (default: accepted only, as in Table I).
+    #[arg(long)]
+    all: bool,
+    /// Also write the report as a self-contained HTML folder (index.html, plots, contact
+    /// sheets) into this directory.
+    #[arg(long, value_name = "DIR")]
+    html: Option<PathBuf>,
+}
+
+pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
+    let ds = Dataset::open(&a.dataset)?;
+    let snap = ds.latest()?;
+    let rollouts = read_rollouts(&ds, &snap)?;
+    let table = table_one(&ds, &snap, a.all, &rollouts.scripted)?;
+    let mut out = std::io::stdout().lock();
+    writeln!(
+        out,
+        "dataset {} (snapshot {}){}",
+        a.dataset.display(),
+        snap.id,
+        if a.all { "" } else { ", accepted grasps" }
+    )?;
+    let line = |c: &[String]| {
+        format!(
+            "{:<12} {:<17} {:>8} {:>8} {:>8} {:>8} {:>8} {:>10} {:>10} {:>8}",
+            c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9]
+        )
+    };
+    let header: Vec<String> = TABLE_ONE_COLUMNS.iter().map(|c| c.to_string()).collect();
+    writeln!(out, "{}", line(&header))?;
+    for row in &table.rows {
+        writeln!(out, "{}", line(row))?;
+    }
+    if table.unjudged {
+        writeln!(out, "{UNJUDGED_NOTE}")?;
+    }
+    writeln!(out, "{TABLE_ONE_NOTE}")?;
+    let controllers = &rollouts.controllers;
+    if !controllers.is_empty() {
+        writeln!(out, "\nrollouts by controller")?;
+        let line = |c: &[String]| {
+            format!(
+                "{:<16} {:<17} {:<10} {:<22} {:>7} {:>9} {:>8}",
+                c[0], c[1], c[2], c[3], c[4], c[5], c[6]
+            )
+        };
+        let header: Vec<String> = CONTROLLER_COLUMNS.iter().map(|c| c.to_string()).collect();
+        writeln!(out, "{}", line(&header))?;
+        for row in controllers {
+            writeln!(out, "{}", line(row))?;
+        }
+        writeln!(out, "{CONTROLLER_NOTE}")?;
+    }
+    if !rollouts.paired.is_empty() {
+        writeln!(out, "\npaired comparisons (the same perturbed starts)")?;
+        let line = |c: &[String]| {
+            format!(
+                "{:<16} {:<17} {:<22} {:<22} {:>8} {:>8} {:>8} {:>6} {:>6} {:>6}",
+                c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7], c[8], c[9]
+            )
+        };
+        let header: Vec<String> = PAIRED_COLUMNS.iter().map(|c| c.to_string()).collect();
+        writeln!(out, "{}", line(&header))?;
+        for row in &rollouts.paired {
+            writeln!(out, "{}", line(row))?;
+        }
+        writeln!(out, "{PAIRED_NOTE}")?;
+    }
+    if let Some(dir) = &a.html {
+        let index = html::write_report(&ds, &snap, &a.dataset, &table, &rollouts, dir)?;
+        writeln!(out, "wrote {}", index.display())?;
+    }
+    Ok(ExitCode::SUCCESS)
+}
