@@ -5,7 +5,7 @@
 
 use std::sync::Arc;
 
-use arrow::array::{ArrayRef, Float32Array};
+use arrow_array::{ArrayRef, Float32Array};
 
 use super::evaluator::Terms;
 use crate::object::MAX_OBJECTS;

@@ -5,10 +5,10 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, OnceLock};
 
-use arrow::array::{
+use arrow_array::{
     Array, ArrayRef, BooleanArray, Float32Array, Int32Array, StringArray, UInt64Array,
 };
-use arrow::record_batch::RecordBatch;
+use arrow_array::RecordBatch;
 use serde::{Deserialize, Serialize};
 
 use super::ObjectError;
@@ -836,8 +836,8 @@ pub fn decode_placements(b: &RecordBatch) -> Result<Vec<PlacementRow>, StageErro
     let n = column::<Int32Array>(b, "n_objects")?;
     let index = column::<Int32Array>(b, "index")?;
     let split = column::<StringArray>(b, "split")?;
-    let objs = column::<arrow::array::FixedSizeListArray>(b, "object_ids")?;
-    let poses = column::<arrow::array::FixedSizeListArray>(b, "poses")?;
+    let objs = column::<arrow_array::FixedSizeListArray>(b, "object_ids")?;
+    let poses = column::<arrow_array::FixedSizeListArray>(b, "poses")?;
     let ov = objs
         .values()
         .as_any()

@@ -14,7 +14,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use arrow::record_batch::RecordBatch;
+use arrow_array::RecordBatch;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use toml::Spanned;
@@ -233,7 +233,7 @@ pub enum StageError {
         /// The output table.
         table: &'static str,
         /// Arrow's error.
-        source: arrow::error::ArrowError,
+        source: arrow_schema::ArrowError,
     },
     /// The stage's code panicked; the message is the panic's.
     #[error("panicked: {message}")]
@@ -253,7 +253,7 @@ impl StageError {
     }
 
     /// A [`StageError::Batch`] maker for output `table`, for `map_err`.
-    pub fn batch(table: &'static str) -> impl Fn(arrow::error::ArrowError) -> StageError {
+    pub fn batch(table: &'static str) -> impl Fn(arrow_schema::ArrowError) -> StageError {
         move |source| StageError::Batch { table, source }
     }
 
@@ -285,11 +285,11 @@ pub fn f32_vectors(
     table: &str,
     name: &str,
 ) -> Result<(Vec<f32>, usize), StageError> {
-    let a = column::<arrow::array::FixedSizeListArray>(b, name)?;
+    let a = column::<arrow_array::FixedSizeListArray>(b, name)?;
     let v = a
         .values()
         .as_any()
-        .downcast_ref::<arrow::array::Float32Array>()
+        .downcast_ref::<arrow_array::Float32Array>()
         .ok_or_else(|| StageError::column(table, name, "FixedSizeList<Float32>"))?;
     Ok((v.values().to_vec(), a.value_length() as usize))
 }
@@ -727,15 +727,15 @@ mod tests {
     #[test]
     fn type_names_in_messages_lose_their_paths() {
         assert_eq!(
-            short_type_name::<arrow::array::Float32Array>(),
+            short_type_name::<arrow_array::Float32Array>(),
             "PrimitiveArray<Float32Type>"
         );
         assert_eq!(
-            short_type_name::<arrow::array::FixedSizeListArray>(),
+            short_type_name::<arrow_array::FixedSizeListArray>(),
             "FixedSizeListArray"
         );
-        let b = RecordBatch::new_empty(Arc::new(arrow::datatypes::Schema::empty()));
-        let e = column::<arrow::array::StringArray>(&b, "split").unwrap_err();
+        let b = RecordBatch::new_empty(Arc::new(arrow_schema::Schema::empty()));
+        let e = column::<arrow_array::StringArray>(&b, "split").unwrap_err();
         assert_eq!(
             e.to_string(),
             "input has no column split of type GenericByteArray<GenericStringType<i32>>"

@@ -7,10 +7,10 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use arrow::array::{
+use arrow_array::{
     Array, ArrayRef, BooleanArray, FixedSizeListArray, Int32Array, StringArray, UInt64Array,
 };
-use arrow::record_batch::RecordBatch;
+use arrow_array::RecordBatch;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -457,7 +457,7 @@ fn keep_accepted(b: RecordBatch, accepted_only: bool) -> Result<RecordBatch, Sta
     let mask: BooleanArray = (0..acc.len())
         .map(|i| Some(acc.is_valid(i) && acc.value(i)))
         .collect();
-    arrow::compute::filter_record_batch(&b, &mask).map_err(StageError::batch("grasps"))
+    arrow_select::filter::filter_record_batch(&b, &mask).map_err(StageError::batch("grasps"))
 }
 
 /// The synthesis energy (Eq. 1, default weights) at `state` with the stored contacts (the

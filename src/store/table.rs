@@ -8,8 +8,8 @@ use std::ops::Range;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use arrow::datatypes::{DataType, Schema};
-use arrow::record_batch::RecordBatch;
+use arrow_schema::{DataType, Schema};
+use arrow_array::RecordBatch;
 use parquet::arrow::ArrowWriter;
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
 use parquet::basic::{Compression, ZstdLevel};
@@ -277,43 +277,43 @@ pub fn read_parquet_files(
 
 /// A `FixedSizeList<Float32, len>` column from row-major values (`values.len()` must be a
 /// multiple of `len`).
-pub fn vector_column(values: Vec<f32>, len: usize) -> arrow::array::FixedSizeListArray {
+pub fn vector_column(values: Vec<f32>, len: usize) -> arrow_array::FixedSizeListArray {
     assert!(
         len > 0 && values.len().is_multiple_of(len),
         "values must fill whole vectors"
     );
-    arrow::array::FixedSizeListArray::new(
+    arrow_array::FixedSizeListArray::new(
         Arc::new(super::schema::vector_item_field()),
         len as i32,
-        Arc::new(arrow::array::Float32Array::from(values)),
+        Arc::new(arrow_array::Float32Array::from(values)),
         None,
     )
 }
 
 /// A `FixedSizeList<UInt64, len>` column from row-major values.
-pub fn uint64_vector_column(values: Vec<u64>, len: usize) -> arrow::array::FixedSizeListArray {
+pub fn uint64_vector_column(values: Vec<u64>, len: usize) -> arrow_array::FixedSizeListArray {
     assert!(
         len > 0 && values.len().is_multiple_of(len),
         "values must fill whole vectors"
     );
-    arrow::array::FixedSizeListArray::new(
+    arrow_array::FixedSizeListArray::new(
         Arc::new(super::schema::item_field(DataType::UInt64)),
         len as i32,
-        Arc::new(arrow::array::UInt64Array::from(values)),
+        Arc::new(arrow_array::UInt64Array::from(values)),
         None,
     )
 }
 
 /// A `FixedSizeList<Int32, len>` column from row-major values.
-pub fn int32_vector_column(values: Vec<i32>, len: usize) -> arrow::array::FixedSizeListArray {
+pub fn int32_vector_column(values: Vec<i32>, len: usize) -> arrow_array::FixedSizeListArray {
     assert!(
         len > 0 && values.len().is_multiple_of(len),
         "values must fill whole vectors"
     );
-    arrow::array::FixedSizeListArray::new(
+    arrow_array::FixedSizeListArray::new(
         Arc::new(super::schema::item_field(DataType::Int32)),
         len as i32,
-        Arc::new(arrow::array::Int32Array::from(values)),
+        Arc::new(arrow_array::Int32Array::from(values)),
         None,
     )
 }

@@ -6,10 +6,10 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use arrow::array::{
+use arrow_array::{
     Array, ArrayRef, BooleanArray, Float32Array, Int32Array, StringArray, UInt64Array,
 };
-use arrow::record_batch::RecordBatch;
+use arrow_array::RecordBatch;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -476,10 +476,10 @@ fn synthesis_log(
     RecordBatch::try_new(
         SchemaSet::shipped_arrow("synthesis_log", &[]),
         vec![
-            Arc::new(arrow::array::Int32Array::from(vec![shard as i32; rows])),
-            Arc::new(arrow::array::Int32Array::from(step)),
-            Arc::new(arrow::array::StringArray::from(phase)),
-            Arc::new(arrow::array::Int32Array::from(proposals)),
+            Arc::new(arrow_array::Int32Array::from(vec![shard as i32; rows])),
+            Arc::new(arrow_array::Int32Array::from(step)),
+            Arc::new(arrow_array::StringArray::from(phase)),
+            Arc::new(arrow_array::Int32Array::from(proposals)),
             Arc::new(Float32Array::from(mean_e)),
             Arc::new(Float32Array::from(median_e)),
             Arc::new(Float32Array::from(rate)),
@@ -641,7 +641,7 @@ impl Stage for FilterStage {
             // The grasps columns of the input (a derived table's own columns are left out),
             // then the verdict.
             let mut cols: Vec<ArrayRef> = Vec::with_capacity(schema.columns.len());
-            let mut fields: Vec<arrow::datatypes::FieldRef> = Vec::with_capacity(cols.capacity());
+            let mut fields: Vec<arrow_schema::FieldRef> = Vec::with_capacity(cols.capacity());
             for c in &schema.columns[..schema.columns.len() - 2] {
                 let (i, f) = b
                     .schema()
@@ -657,7 +657,7 @@ impl Stage for FilterStage {
             let k = extra.fields().len();
             fields.push(extra.fields()[k - 2].clone());
             fields.push(extra.fields()[k - 1].clone());
-            let out = RecordBatch::try_new(Arc::new(arrow::datatypes::Schema::new(fields)), cols)
+            let out = RecordBatch::try_new(Arc::new(arrow_schema::Schema::new(fields)), cols)
                 .map_err(StageError::batch("filtered"))?;
             ctx.write("filtered", &out)?;
         }

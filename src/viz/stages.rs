@@ -6,8 +6,8 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
-use arrow::array::{Array, FixedSizeListArray, Float32Array, Int32Array, UInt64Array};
-use arrow::record_batch::RecordBatch;
+use arrow_array::{Array, FixedSizeListArray, Float32Array, Int32Array, UInt64Array};
+use arrow_array::RecordBatch;
 use nalgebra::{Matrix3, Vector3};
 
 use super::picture::Picture;
@@ -213,7 +213,7 @@ fn read_objects(
         let ids = u64_column(&b, table, "object_id")?;
         let params = b
             .column_by_name("params")
-            .and_then(|c| c.as_any().downcast_ref::<arrow::array::StringArray>())
+            .and_then(|c| c.as_any().downcast_ref::<arrow_array::StringArray>())
             .with_context(|| format!("table {table:?} has no utf8 column \"params\""))?;
         for i in 0..b.num_rows() {
             let stored: StoredObject = serde_json::from_str(params.value(i))

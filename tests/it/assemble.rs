@@ -4,7 +4,7 @@
 
 use std::path::Path;
 
-use arrow::array::{Array, FixedSizeListArray, Float32Array, RecordBatch, UInt64Array};
+use arrow_array::{Array, FixedSizeListArray, Float32Array, RecordBatch, UInt64Array};
 use multigrasp::generate::{Candidate, keypoint_stats, select};
 use multigrasp::store::Dataset;
 

@@ -42,7 +42,7 @@ impl Drop for Scratch {
 }
 
 /// The rows of a table of the dataset's latest snapshot, read back from its Parquet files.
-pub fn read_table(ds: &Path, table: &str) -> Vec<arrow::array::RecordBatch> {
+pub fn read_table(ds: &Path, table: &str) -> Vec<arrow_array::RecordBatch> {
     let d = Dataset::open(ds).unwrap();
     let snap = d.latest().unwrap();
     let t = &snap.tables[table];

@@ -11,7 +11,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use arrow::array::Array;
+use arrow_array::Array;
 use multigrasp::generate::{
     Condition, Diffusion, Example, Generator, LoadError, ModelConfig, NetConfig, Normalisation,
     SampleOptions, Schedule, TrainError, TrainOptions, TrainSet, Trainer, condition, parameters,
@@ -612,16 +612,16 @@ fn the_stages_train_generate_and_recompute_only_what_changed() {
         .column_by_name("chunk")
         .unwrap()
         .as_any()
-        .downcast_ref::<arrow::array::Int32Array>()
+        .downcast_ref::<arrow_array::Int32Array>()
         .unwrap();
     let drop = (0..b.num_rows()).find(|&i| chunks.value(i) == 1).unwrap();
-    let keep: arrow::array::BooleanArray = (0..b.num_rows()).map(|i| Some(i != drop)).collect();
-    let cut = arrow::compute::filter_record_batch(b, &keep).unwrap();
+    let keep: arrow_array::BooleanArray = (0..b.num_rows()).map(|i| Some(i != drop)).collect();
+    let cut = arrow_select::filter::filter_record_batch(b, &keep).unwrap();
     let name = b
         .column_by_name("tensor")
         .unwrap()
         .as_any()
-        .downcast_ref::<arrow::array::StringArray>()
+        .downcast_ref::<arrow_array::StringArray>()
         .unwrap()
         .value(drop)
         .to_string();

@@ -446,43 +446,14 @@ fn circles(
     out
 }
 
-/// Circles known and on their way out. Each must still be a circle: delete its entry with
-/// the change that breaks it.
-const KNOWN_CIRCLES: &[&[&str]] = &[
-    // The HTML report takes the text report's tables and column sets, and the text report
-    // calls `write_report`: removed by the HTML-report work.
-    &["cli/report.rs", "cli/report_html.rs"],
-];
-
 #[test]
 fn no_file_imports_one_that_imports_it_back() {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
-    let graph = import_graph(&src);
-    let found = circles(&graph.files);
-    let mut broken = Vec::new();
-    for (members, why) in &found {
-        if !KNOWN_CIRCLES
-            .iter()
-            .any(|k| k.iter().copied().eq(members.iter().map(String::as_str)))
-        {
-            broken.push(format!(
-                "{}:\n  {}",
-                members.join(" <-> "),
-                why.join("\n  ")
-            ));
-        }
-    }
-    for known in KNOWN_CIRCLES {
-        if !found
-            .iter()
-            .any(|(m, _)| known.iter().copied().eq(m.iter().map(String::as_str)))
-        {
-            broken.push(format!(
-                "{} is no longer a circle: delete its entry in KNOWN_CIRCLES",
-                known.join(" <-> ")
-            ));
-        }
-    }
+    let found = circles(&import_graph(&src).files);
+    let broken: Vec<String> = found
+        .iter()
+        .map(|(members, why)| format!("{}:\n  {}", members.join(" <-> "), why.join("\n  ")))
+        .collect();
     assert!(broken.is_empty(), "import circles:\n{}", broken.join("\n"));
 }
 

@@ -7,7 +7,7 @@
 
 use std::sync::{Arc, OnceLock};
 
-use arrow::array::{ArrayRef, RecordBatch, UInt64Array};
+use arrow_array::{ArrayRef, RecordBatch, UInt64Array};
 use multigrasp::energy::Evaluator;
 use multigrasp::math::Rng;
 use multigrasp::metrics::{MetricsParams, grasp_geometry, grasp_metrics};

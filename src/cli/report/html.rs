@@ -9,7 +9,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use arrow::array::{Array, FixedSizeListArray, Float32Array, Int32Array, UInt64Array};
+use arrow_array::{Array, FixedSizeListArray, Float32Array, Int32Array, UInt64Array};
 use polars::prelude::{AnyValue, DataFrame};
 
 use super::tables::{

@@ -5,10 +5,10 @@
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::sync::Arc;
 
-use arrow::array::{
+use arrow_array::{
     Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, StringArray, UInt64Array,
 };
-use arrow::record_batch::RecordBatch;
+use arrow_array::RecordBatch;
 use serde::{Deserialize, Serialize};
 
 use super::common::{check_splits, object_clouds};
@@ -160,12 +160,12 @@ impl Stage for AssembleStage {
         for (bi, rows) in rows_of {
             let b = &batches[bi];
             let idx =
-                arrow::array::UInt32Array::from(rows.iter().map(|&i| i as u32).collect::<Vec<_>>());
+                arrow_array::UInt32Array::from(rows.iter().map(|&i| i as u32).collect::<Vec<_>>());
             let take = |name: &str| -> Result<ArrayRef, StageError> {
                 let c = b
                     .column_by_name(name)
                     .ok_or_else(|| StageError::column("grasps", name, "its schema's type"))?;
-                arrow::compute::take(c, &idx, None).map_err(StageError::batch("trainset"))
+                arrow_select::take::take(c, &idx, None).map_err(StageError::batch("trainset"))
             };
             let ids = column::<UInt64Array>(b, "grasp_id")?;
             let pids = column::<UInt64Array>(b, "placement_id")?;
@@ -263,7 +263,7 @@ impl Stage for AssembleStage {
             SchemaSet::shipped_arrow("trainset_points", &[("points", 3 * k), ("normals", 3 * k)]),
             vec![
                 Arc::new(UInt64Array::from(pid)),
-                Arc::new(arrow::array::Int32Array::from(slot)),
+                Arc::new(arrow_array::Int32Array::from(slot)),
                 Arc::new(UInt64Array::from(oid)),
                 Arc::new(StringArray::from(name)),
                 Arc::new(vector_column(pts, 3 * k)),

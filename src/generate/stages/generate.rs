@@ -5,8 +5,8 @@
 use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
 
-use arrow::array::{BooleanArray, Float32Array, StringArray, UInt64Array};
-use arrow::record_batch::RecordBatch;
+use arrow_array::{BooleanArray, Float32Array, StringArray, UInt64Array};
+use arrow_array::RecordBatch;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -244,7 +244,7 @@ impl Stage for GenerateStage {
             );
             out.insert(
                 "n_objects",
-                Arc::new(arrow::array::Int32Array::from(vec![k as i32; n])),
+                Arc::new(arrow_array::Int32Array::from(vec![k as i32; n])),
             );
             out.insert(
                 "split",
@@ -252,7 +252,7 @@ impl Stage for GenerateStage {
             );
             out.insert(
                 "proposal",
-                Arc::new(arrow::array::Int32Array::from(
+                Arc::new(arrow_array::Int32Array::from(
                     (0..n as i32).collect::<Vec<_>>(),
                 )),
             );

@@ -6,8 +6,8 @@
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-use arrow::array::{ArrayRef, Float32Array, StringArray, UInt64Array};
-use arrow::record_batch::RecordBatch;
+use arrow_array::{ArrayRef, Float32Array, StringArray, UInt64Array};
+use arrow_array::RecordBatch;
 use serde::{Deserialize, Serialize};
 
 use super::common::{GeneratorError, PosedClouds, check_splits, model_batch, read_model_table};
@@ -410,7 +410,7 @@ impl LogRows {
         RecordBatch::try_new(
             SchemaSet::shipped_arrow("training_log", &[]),
             vec![
-                Arc::new(arrow::array::Int64Array::from(
+                Arc::new(arrow_array::Int64Array::from(
                     self.rows.iter().map(|r| r.0).collect::<Vec<_>>(),
                 )),
                 col(|r| r.1),
@@ -425,7 +425,7 @@ impl LogRows {
     fn read(batches: &[RecordBatch]) -> Result<LogRows, StageError> {
         let mut rows = Vec::new();
         for b in batches {
-            let s = column::<arrow::array::Int64Array>(b, "step")?;
+            let s = column::<arrow_array::Int64Array>(b, "step")?;
             let f = |n: &str| column::<Float32Array>(b, n);
             let (l, r, t, x) = (f("loss")?, f("lr")?, f("seconds")?, f("samples_per_s")?);
             for i in 0..b.num_rows() {
@@ -527,7 +527,7 @@ fn read_trainset_points(ctx: &ShardContext<'_>) -> Result<BTreeMap<u64, PosedClo
     let mut by: BTreeMap<u64, Vec<SlotCloud>> = BTreeMap::new();
     for b in ctx.input("trainset_points")?.read_all()? {
         let pids = column::<UInt64Array>(&b, "placement_id")?;
-        let slots = column::<arrow::array::Int32Array>(&b, "slot")?;
+        let slots = column::<arrow_array::Int32Array>(&b, "slot")?;
         let oids = column::<UInt64Array>(&b, "object_id")?;
         let (pts, n3) = f32_vectors(&b, "trainset_points", "points")?;
         for i in 0..b.num_rows() {
