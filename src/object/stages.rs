@@ -5,10 +5,10 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, OnceLock};
 
+use arrow_array::RecordBatch;
 use arrow_array::{
     Array, ArrayRef, BooleanArray, Float32Array, Int32Array, StringArray, UInt64Array,
 };
-use arrow_array::RecordBatch;
 use serde::{Deserialize, Serialize};
 
 use super::ObjectError;

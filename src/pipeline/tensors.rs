@@ -7,8 +7,8 @@
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-use arrow_array::{FixedSizeListArray, Int32Array, Int64Array, StringArray};
 use arrow_array::RecordBatch;
+use arrow_array::{FixedSizeListArray, Int32Array, Int64Array, StringArray};
 
 use super::stage::{StageError, column, f32_vectors};
 use crate::store::{SchemaSet, int32_vector_column, vector_column};

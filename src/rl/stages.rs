@@ -14,8 +14,8 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use arrow_array::{ArrayRef, Float32Array, Int32Array, Int64Array};
 use arrow_array::RecordBatch;
+use arrow_array::{ArrayRef, Float32Array, Int32Array, Int64Array};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 

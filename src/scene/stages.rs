@@ -3,8 +3,8 @@
 
 use std::collections::{BTreeMap, HashMap};
 
-use arrow_array::{Array, StringArray, UInt64Array};
 use arrow_array::RecordBatch;
+use arrow_array::{Array, StringArray, UInt64Array};
 use nalgebra::{UnitQuaternion, Vector3};
 
 use super::{PlacedBody, Scene};

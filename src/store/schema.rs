@@ -14,8 +14,8 @@
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-use arrow_schema::{DataType, Field, Schema};
 use arrow_array::RecordBatch;
+use arrow_schema::{DataType, Field, Schema};
 use serde::Deserialize;
 
 use super::StoreError;

@@ -11,10 +11,10 @@
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
+use arrow_array::RecordBatch;
 use arrow_array::{
     ArrayRef, BooleanArray, Float32Array, Float64Array, Int32Array, StringArray, UInt64Array,
 };
-use arrow_array::RecordBatch;
 use serde::{Deserialize, Serialize};
 
 use crate::math::Rng;

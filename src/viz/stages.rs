@@ -6,8 +6,8 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
-use arrow_array::{Array, FixedSizeListArray, Float32Array, Int32Array, UInt64Array};
 use arrow_array::RecordBatch;
+use arrow_array::{Array, FixedSizeListArray, Float32Array, Int32Array, UInt64Array};
 use nalgebra::{Matrix3, Vector3};
 
 use super::picture::Picture;

@@ -99,8 +99,14 @@ fn every_readme_command_and_snippet_runs_on_the_quick_dataset() {
     let next = next_steps(&stderr(&out));
     assert_eq!(next.len(), 3, "{}", stderr(&out));
     assert!(next[0].ends_with(" report datasets/quick"), "{next:?}");
-    assert!(next[1].ends_with(" report datasets/quick --html quick-report"), "{next:?}");
-    assert!(next[2].contains(" render datasets/quick --table metrics "), "{next:?}");
+    assert!(
+        next[1].ends_with(" report datasets/quick --html quick-report"),
+        "{next:?}"
+    );
+    assert!(
+        next[2].contains(" render datasets/quick --table metrics "),
+        "{next:?}"
+    );
     let bin_dir = Path::new(bin()).parent().unwrap().to_path_buf();
     let path = format!(
         "{}:{}",

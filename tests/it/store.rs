@@ -4,9 +4,9 @@
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
+use arrow_array::RecordBatch;
 use arrow_array::{Array, FixedSizeListArray, Float32Array, UInt64Array};
 use arrow_schema::DataType;
-use arrow_array::RecordBatch;
 use multigrasp::pipeline::RunOptions;
 use multigrasp::store::{
     Dataset, Problem, SchemaSet, StoreError, TableSchema, TableWriter, query_dataset,

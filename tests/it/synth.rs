@@ -393,8 +393,8 @@ fn a_sliced_grasps_batch_decodes_its_own_rows() {
     // arrow-rs slices a FixedSizeList's child with it, so `.values()` of a sliced column
     // starts at the slice: the decoder must give rows 1..3, not rows 0..2.
     use arrow_array::ArrayRef;
-    use arrow_schema::{Field, Schema};
     use arrow_array::RecordBatch;
+    use arrow_schema::{Field, Schema};
     use std::sync::Arc;
     let hand = multigrasp::hand::HandModel::shadow_for_synthesis();
     let n_dof = hand.dofs.len();
@@ -421,9 +421,9 @@ fn a_sliced_grasps_batch_decodes_its_own_rows() {
 
 #[test]
 fn grasps_of_another_hand_are_refused_naming_both() {
+    use arrow_array::RecordBatch;
     use arrow_array::{ArrayRef, StringArray};
     use arrow_schema::{Field, Schema};
-    use arrow_array::RecordBatch;
     use std::sync::Arc;
     let hand = multigrasp::hand::HandModel::shadow_for_synthesis();
     let n_dof = hand.dofs.len();

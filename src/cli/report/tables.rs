@@ -7,10 +7,10 @@
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 
+use arrow_array::RecordBatch;
 use arrow_array::{
     Array, BooleanArray, FixedSizeListArray, Float32Array, Int32Array, StringArray, UInt64Array,
 };
-use arrow_array::RecordBatch;
 
 use crate::metrics::joint_diversity_deg;
 use crate::store::{Dataset, Snapshot, StoreError, TableEntry, read_parquet_files};

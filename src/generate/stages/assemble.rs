@@ -5,10 +5,10 @@
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::sync::Arc;
 
+use arrow_array::RecordBatch;
 use arrow_array::{
     Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, StringArray, UInt64Array,
 };
-use arrow_array::RecordBatch;
 use serde::{Deserialize, Serialize};
 
 use super::common::{check_splits, object_clouds};

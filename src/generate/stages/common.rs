@@ -4,8 +4,8 @@
 
 use std::collections::HashMap;
 
-use arrow_array::{StringArray, UInt64Array};
 use arrow_array::RecordBatch;
+use arrow_array::{StringArray, UInt64Array};
 use nalgebra::Vector3;
 
 use crate::generate::train::{ModelConfig, TrainError};

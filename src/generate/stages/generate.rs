@@ -5,8 +5,8 @@
 use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
 
-use arrow_array::{BooleanArray, Float32Array, StringArray, UInt64Array};
 use arrow_array::RecordBatch;
+use arrow_array::{BooleanArray, Float32Array, StringArray, UInt64Array};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 

@@ -6,8 +6,8 @@
 use std::collections::BTreeMap;
 use std::sync::Arc;
 
-use arrow_array::{ArrayRef, Float32Array, StringArray, UInt64Array};
 use arrow_array::RecordBatch;
+use arrow_array::{ArrayRef, Float32Array, StringArray, UInt64Array};
 use serde::{Deserialize, Serialize};
 
 use super::common::{GeneratorError, PosedClouds, check_splits, model_batch, read_model_table};
