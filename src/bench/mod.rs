@@ -20,6 +20,7 @@ mod sdf;
 mod sim;
 mod store;
 mod synth;
+mod trace;
 
 /// One measured figure.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
@@ -85,7 +86,11 @@ pub const BENCHES: &[(&str, &str)] = &[
     ),
     (
         "synth",
-        "grasp synthesis: hand-steps/s at batch 1,024; yield of a full 7,500-step run; memory",
+        "grasp synthesis: accepted grasps per CPU-hour and their quality (default and paper schedules); hand-steps/s; memory",
+    ),
+    (
+        "synth-trace",
+        "experiment: per-proposal energies at checkpoints and final verdicts, as JSON lines",
     ),
     (
         "ik",
@@ -117,14 +122,26 @@ pub const BENCHES: &[(&str, &str)] = &[
     ),
 ];
 
-/// Runs benchmark `name`.
+/// Runs benchmark `name`, on `opts.jobs` worker threads when set (its own pool; the
+/// global one otherwise).
 pub fn run(name: &str, opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
+    match opts.jobs {
+        Some(n) => rayon::ThreadPoolBuilder::new()
+            .num_threads(n.max(1))
+            .build()?
+            .install(|| run_here(name, opts)),
+        None => run_here(name, opts),
+    }
+}
+
+fn run_here(name: &str, opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
     match name {
         "store" => store::bench(opts),
         "kinematics" => kinematics::bench(opts),
         "sdf" => sdf::bench(opts),
         "decompose" => decompose::bench(opts),
         "synth" => synth::bench(opts),
+        "synth-trace" => trace::bench(opts),
         "metrics" => metrics::bench(opts),
         "defaults" => defaults::bench(opts),
         "ik" => ik::bench(opts),

@@ -4,7 +4,7 @@
 //! its contacts this way during and after the optimisation; refinement and generation
 //! score a grasp without stored contacts with the contacts it gives.
 
-use super::evaluator::{Evaluator, Terms};
+use super::evaluator::{Candidates, Evaluator, Terms};
 
 /// Chooses each object's contacts for `state` by coordinate descent over the
 /// `n_candidates` candidates, starting from `contacts` (`contacts.len() / n_objects` per
@@ -24,23 +24,22 @@ pub fn select_contacts(
     let old = contacts.to_vec();
     // Forward kinematics at the state.
     eval.evaluate(state, contacts, None);
+    let mut cands = Candidates::default();
     for j in 0..n_objects {
+        eval.candidates(j, &mut cands);
         let cs = &mut contacts[j * per..(j + 1) * per];
-        let mut best = eval.contact_energy(j, cs);
+        let mut best = cands.energy(cs);
         for _ in 0..3 {
             let mut improved = false;
             for k in 0..per {
-                let mut best_c = cs[k];
-                for c in 0..n_candidates as u16 {
+                // The slot's best candidate with the others fixed: sums of the others plus
+                // each candidate's own force, torque and distance.
+                let (c, e) = cands.best_for_slot(cs, k, n_candidates);
+                if e < best - 1e-12 {
+                    best = e;
                     cs[k] = c;
-                    let e = eval.contact_energy(j, cs);
-                    if e < best - 1e-12 {
-                        best = e;
-                        best_c = c;
-                        improved = true;
-                    }
+                    improved = true;
                 }
-                cs[k] = best_c;
             }
             if !improved {
                 break;

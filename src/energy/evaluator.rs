@@ -168,6 +168,65 @@ impl Default for ContactPoints {
     }
 }
 
+/// Every contact candidate of one object at one state ([`Evaluator::candidates`]): its unit
+/// normal n, torque ((x - c) / r) x n and |d|, so that the contact energy of any choice of
+/// candidates, w_fc relu(|sum n|^2 + |sum torque|^2 - margin) + w_dis sum |d|, is sums.
+#[derive(Debug, Clone, Default)]
+pub struct Candidates {
+    normal: Vec<Vector3<f64>>,
+    torque: Vec<Vector3<f64>>,
+    distance: Vec<f64>,
+    /// (w_fc, w_dis, margin).
+    weights: (f64, f64, f64),
+}
+
+impl Candidates {
+    /// The contact energy of candidates `cs`.
+    pub fn energy(&self, cs: &[u16]) -> f64 {
+        let (mut f, mut t, mut dis) = (Vector3::zeros(), Vector3::zeros(), 0.0);
+        for &c in cs {
+            let c = c as usize;
+            f += self.normal[c];
+            t += self.torque[c];
+            dis += self.distance[c];
+        }
+        self.of(&f, &t, dis)
+    }
+
+    /// The energy of summed force `f`, torque `t` and distance `dis`.
+    #[inline]
+    fn of(&self, f: &Vector3<f64>, t: &Vector3<f64>, dis: f64) -> f64 {
+        let (w_fc, w_dis, margin) = self.weights;
+        w_fc * (f.norm_squared() + t.norm_squared() - margin).max(0.0) + w_dis * dis
+    }
+
+    /// For slot `k` of `cs`, the candidate (of the first `n`) that gives the lowest contact
+    /// energy with the other slots as they are, and that energy.
+    pub fn best_for_slot(&self, cs: &[u16], k: usize, n: usize) -> (u16, f64) {
+        let (mut f, mut t, mut dis) = (Vector3::zeros(), Vector3::zeros(), 0.0);
+        for (i, &c) in cs.iter().enumerate() {
+            if i != k {
+                let c = c as usize;
+                f += self.normal[c];
+                t += self.torque[c];
+                dis += self.distance[c];
+            }
+        }
+        let mut best = (cs[k], f64::INFINITY);
+        for c in 0..n.min(self.normal.len()) {
+            let e = self.of(
+                &(f + self.normal[c]),
+                &(t + self.torque[c]),
+                dis + self.distance[c],
+            );
+            if e < best.1 {
+                best = (c as u16, e);
+            }
+        }
+        best
+    }
+}
+
 /// Evaluates the energy for one placement; holds the scratch buffers of one proposal.
 pub struct Evaluator<'a> {
     hand: &'a HandSetup,
@@ -182,7 +241,13 @@ pub struct Evaluator<'a> {
     x_c: Vec<[f64; 3]>,
     g_c: Vec<[f64; 3]>,
     near: Vec<(usize, f64, Vector3<f64>)>,
-    near_links: Vec<usize>,
+    /// The links near the object being tested: (link, world centre, radius) of their
+    /// bounding spheres.
+    near_links: Vec<(usize, Vector3<f64>, f64)>,
+    /// Per group of penetration points (one link's): whether it was tested this evaluation.
+    live: Vec<bool>,
+    /// Per surface sample of the object being tested: the near links whose spheres hold it.
+    mask: Vec<u64>,
 }
 
 impl<'a> Evaluator<'a> {
@@ -198,6 +263,8 @@ impl<'a> Evaluator<'a> {
             g_c: Vec::new(),
             near: Vec::new(),
             near_links: Vec::with_capacity(hand.model.links.len()),
+            live: Vec::with_capacity(hand.pen_points.ranges.len()),
+            mask: Vec::new(),
             hand,
             scene,
             opts,
@@ -215,29 +282,26 @@ impl<'a> Evaluator<'a> {
         self.ws.rot[l] * Vector3::from(self.hand.contacts.local[c]) + self.ws.pos[l]
     }
 
-    /// The contact part of the energy for object `j` (weighted force closure + contact
-    /// distance) with candidates `cs`, at the last evaluated state.
-    pub fn contact_energy(&self, j: usize, cs: &[u16]) -> f64 {
+    /// Every contact candidate's force, torque and distance contribution for object `j` at
+    /// the last evaluated state, into `out`: what choosing contacts reads, one SDF
+    /// evaluation per candidate rather than one per candidate tried in each slot.
+    pub fn candidates(&self, j: usize, out: &mut Candidates) {
         let b = &self.scene.bodies[j];
-        let w = self.opts.weights;
-        let c = self.contact_points(b, cs);
-        let mut dis = 0.0;
-        for k in 0..cs.len() {
-            dis += c.d[k].abs();
+        let inv_r = 1.0 / self.torque_arm_scale(b);
+        let n = self.hand.contacts.len();
+        out.normal.clear();
+        out.torque.clear();
+        out.distance.clear();
+        for c in 0..n {
+            let x = self.contact_position(c);
+            let (d, g) = b.sdf_world(&x);
+            let normal = g / g.norm().max(1e-12);
+            out.normal.push(normal);
+            out.torque.push(((x - b.centre) * inv_r).cross(&normal));
+            out.distance.push(d.abs());
         }
-        let mut gx = [Vector3::zeros(); MAX_CONTACTS];
-        let mut gn = [Vector3::zeros(); MAX_CONTACTS];
-        let fc = force_closure_error(
-            &c.x[..cs.len()],
-            &c.n[..cs.len()],
-            &b.centre,
-            self.torque_arm_scale(b),
-            self.opts.fc_margin,
-            0.0,
-            &mut gx[..cs.len()],
-            &mut gn[..cs.len()],
-        );
-        w.fc * fc + w.dis * dis
+        let w = self.opts.weights;
+        out.weights = (w.fc, w.dis, self.opts.fc_margin);
     }
 
     /// Positions, SDF gradients, unit normals and signed distances of object `b`'s contact
@@ -351,37 +415,62 @@ impl<'a> Evaluator<'a> {
     fn hand_points_inside(&mut self, t: &mut Terms, want_grad: bool) {
         let w = self.opts.weights;
         let hand = self.hand;
-        self.ws.transform(&hand.pen_points, &mut self.x_pen);
+        let bodies = &self.scene.bodies;
         let mut any_pen_grad = false;
-        for (x, g) in self.x_pen.iter().zip(self.g_pen.iter_mut()) {
-            *g = [0.0; 3];
-            if x[2] < 0.0 {
-                t.table_m -= x[2];
-                t.max_table_m = t.max_table_m.max(-x[2]);
-                g[2] -= w.table;
-                any_pen_grad = true;
+        self.live.clear();
+        for (r, &(l, a, b)) in hand.pen_points.ranges.iter().enumerate() {
+            // A link whose points all lie above the table and outside every object's
+            // bounding sphere contributes nothing: skip its points (they are neither moved
+            // nor tested, and their gradient is not accumulated).
+            let (c, reach) = hand.pen_bounds[r];
+            let cw = self.ws.rot[l] * Vector3::from(c) + self.ws.pos[l];
+            // (A nanometre of slack keeps the skip exact under rounding.)
+            let far = cw.z > reach + 1e-9
+                && bodies
+                    .iter()
+                    .all(|body| (cw - body.centre).norm() > reach + body.radius + 1e-9);
+            self.live.push(!far);
+            if far {
+                continue;
             }
-            for b in &self.scene.bodies {
-                let dx = x[0] - b.centre.x;
-                let dy = x[1] - b.centre.y;
-                let dz = x[2] - b.centre.z;
-                if dx * dx + dy * dy + dz * dz > b.radius * b.radius {
-                    continue;
-                }
-                let (d, gd) = b.sdf_world(&Vector3::from(*x));
-                if d < 0.0 {
-                    t.pen_hand_m -= d;
-                    t.max_pen_m = t.max_pen_m.max(-d);
-                    g[0] -= w.pen * gd.x;
-                    g[1] -= w.pen * gd.y;
-                    g[2] -= w.pen * gd.z;
+            self.ws
+                .transform_link(l, &hand.pen_points.local[a..b], &mut self.x_pen[a..b]);
+            for (x, g) in self.x_pen[a..b].iter().zip(self.g_pen[a..b].iter_mut()) {
+                *g = [0.0; 3];
+                if x[2] < 0.0 {
+                    t.table_m -= x[2];
+                    t.max_table_m = t.max_table_m.max(-x[2]);
+                    g[2] -= w.table;
                     any_pen_grad = true;
+                }
+                for body in bodies {
+                    let dx = x[0] - body.centre.x;
+                    let dy = x[1] - body.centre.y;
+                    let dz = x[2] - body.centre.z;
+                    if dx * dx + dy * dy + dz * dz > body.radius * body.radius {
+                        continue;
+                    }
+                    let Some((d, gd)) = body.sdf_world_unless_outside(&Vector3::from(*x)) else {
+                        continue;
+                    };
+                    if d < 0.0 {
+                        t.pen_hand_m -= d;
+                        t.max_pen_m = t.max_pen_m.max(-d);
+                        g[0] -= w.pen * gd.x;
+                        g[1] -= w.pen * gd.y;
+                        g[2] -= w.pen * gd.z;
+                        any_pen_grad = true;
+                    }
                 }
             }
         }
         if want_grad && any_pen_grad {
-            self.ws
-                .accumulate(&hand.pen_points, &self.x_pen, &self.g_pen);
+            for (r, &(l, a, b)) in hand.pen_points.ranges.iter().enumerate() {
+                if self.live[r] {
+                    self.ws
+                        .accumulate_link(l, &self.x_pen[a..b], &self.g_pen[a..b]);
+                }
+            }
         }
     }
 
@@ -392,6 +481,7 @@ impl<'a> Evaluator<'a> {
         let hand = self.hand;
         let model = &hand.model;
         for b in &self.scene.bodies {
+            // The links whose bounding spheres reach the object, with their world centres.
             self.near_links.clear();
             for (l, (c, r)) in hand.link_bounds.iter().enumerate() {
                 if *r < 0.0 {
@@ -399,19 +489,44 @@ impl<'a> Evaluator<'a> {
                 }
                 let cw = self.ws.rot[l] * Vector3::from(*c) + self.ws.pos[l];
                 if (cw - b.centre).norm() < r + b.radius {
-                    self.near_links.push(l);
+                    self.near_links.push((l, cw, *r));
                 }
             }
             if self.near_links.is_empty() {
                 continue;
             }
-            for s in &b.surface {
+            // Which near links' spheres each sample lies in (bit j: near link j), found
+            // through the samples' grid; then the samples in order, as a scan of every
+            // (sample, link) pair would take them.
+            let by_mask = self.near_links.len() <= 64;
+            self.mask.clear();
+            self.mask
+                .resize(b.surface.len(), if by_mask { 0 } else { u64::MAX });
+            if by_mask {
+                for (j, &(_, cw, r)) in self.near_links.iter().enumerate() {
+                    let mask = &mut self.mask;
+                    b.buckets.near(&cw, r, |i| {
+                        let sw = Vector3::from(b.surface[i]);
+                        if (sw - cw).norm_squared() <= r * r {
+                            mask[i] |= 1 << j;
+                        }
+                    });
+                }
+            }
+            for (si, s) in b.surface.iter().enumerate() {
+                let mut bits = self.mask[si];
+                if bits == 0 {
+                    continue;
+                }
                 let sw = Vector3::from(*s);
                 let mut best: Option<(f64, Vector3<f64>, usize)> = None;
-                for &l in &self.near_links {
-                    let (c, r) = hand.link_bounds[l];
-                    let cw = self.ws.rot[l] * Vector3::from(c) + self.ws.pos[l];
-                    if (sw - cw).norm_squared() > r * r {
+                for (j, &(l, cw, r)) in self.near_links.iter().enumerate() {
+                    if by_mask {
+                        if bits & (1 << j) == 0 {
+                            continue;
+                        }
+                        bits &= !(1 << j);
+                    } else if (sw - cw).norm_squared() > r * r {
                         continue;
                     }
                     let local = self.ws.rot[l].transpose() * (sw - self.ws.pos[l]);
@@ -420,6 +535,9 @@ impl<'a> Evaluator<'a> {
                         if d < 0.0 && best.is_none_or(|bb| d < bb.0) {
                             best = Some((d, self.ws.rot[l] * g, l));
                         }
+                    }
+                    if by_mask && bits == 0 {
+                        break;
                     }
                 }
                 if let Some((d, g, l)) = best {

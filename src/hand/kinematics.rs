@@ -156,16 +156,22 @@ impl Workspace {
     pub fn transform(&self, set: &PointSet, out: &mut [[f64; 3]]) {
         debug_assert_eq!(out.len(), set.len());
         for &(l, a, b) in &set.ranges {
-            let r = &self.rot[l];
-            let t = &self.pos[l];
-            let (r00, r01, r02) = (r[(0, 0)], r[(0, 1)], r[(0, 2)]);
-            let (r10, r11, r12) = (r[(1, 0)], r[(1, 1)], r[(1, 2)]);
-            let (r20, r21, r22) = (r[(2, 0)], r[(2, 1)], r[(2, 2)]);
-            for (o, p) in out[a..b].iter_mut().zip(&set.local[a..b]) {
-                o[0] = r00 * p[0] + r01 * p[1] + r02 * p[2] + t.x;
-                o[1] = r10 * p[0] + r11 * p[1] + r12 * p[2] + t.y;
-                o[2] = r20 * p[0] + r21 * p[1] + r22 * p[2] + t.z;
-            }
+            self.transform_link(l, &set.local[a..b], &mut out[a..b]);
+        }
+    }
+
+    /// World positions of points `local` rigidly attached to link `l`.
+    #[inline]
+    pub fn transform_link(&self, l: usize, local: &[[f64; 3]], out: &mut [[f64; 3]]) {
+        let r = &self.rot[l];
+        let t = &self.pos[l];
+        let (r00, r01, r02) = (r[(0, 0)], r[(0, 1)], r[(0, 2)]);
+        let (r10, r11, r12) = (r[(1, 0)], r[(1, 1)], r[(1, 2)]);
+        let (r20, r21, r22) = (r[(2, 0)], r[(2, 1)], r[(2, 2)]);
+        for (o, p) in out.iter_mut().zip(local) {
+            o[0] = r00 * p[0] + r01 * p[1] + r02 * p[2] + t.x;
+            o[1] = r10 * p[0] + r11 * p[1] + r12 * p[2] + t.y;
+            o[2] = r20 * p[0] + r21 * p[1] + r22 * p[2] + t.z;
         }
     }
 
@@ -183,19 +189,25 @@ impl Workspace {
     /// Adds dE/dx of a point set's world points `world` to the link accumulators.
     pub fn accumulate(&mut self, set: &PointSet, world: &[[f64; 3]], grad: &[[f64; 3]]) {
         for &(l, a, b) in &set.ranges {
-            let (mut fx, mut fy, mut fz) = (0.0, 0.0, 0.0);
-            let (mut tx, mut ty, mut tz) = (0.0, 0.0, 0.0);
-            for (x, g) in world[a..b].iter().zip(&grad[a..b]) {
-                fx += g[0];
-                fy += g[1];
-                fz += g[2];
-                tx += x[1] * g[2] - x[2] * g[1];
-                ty += x[2] * g[0] - x[0] * g[2];
-                tz += x[0] * g[1] - x[1] * g[0];
-            }
-            self.force[l] += Vector3::new(fx, fy, fz);
-            self.torque[l] += Vector3::new(tx, ty, tz);
+            self.accumulate_link(l, &world[a..b], &grad[a..b]);
         }
+    }
+
+    /// Adds dE/dx for points of link `l` at `world` with gradients `grad`.
+    #[inline]
+    pub fn accumulate_link(&mut self, l: usize, world: &[[f64; 3]], grad: &[[f64; 3]]) {
+        let (mut fx, mut fy, mut fz) = (0.0, 0.0, 0.0);
+        let (mut tx, mut ty, mut tz) = (0.0, 0.0, 0.0);
+        for (x, g) in world.iter().zip(grad) {
+            fx += g[0];
+            fy += g[1];
+            fz += g[2];
+            tx += x[1] * g[2] - x[2] * g[1];
+            ty += x[2] * g[0] - x[0] * g[2];
+            tz += x[0] * g[1] - x[1] * g[0];
+        }
+        self.force[l] += Vector3::new(fx, fy, fz);
+        self.torque[l] += Vector3::new(tx, ty, tz);
     }
 
     /// Adds dE/dx for one world point `x` rigidly attached to link `link`.

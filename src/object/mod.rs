@@ -5,12 +5,14 @@
 //!   distance and gradient) for primitives and composites;
 //! - `mesh`: OBJ/STL loading, watertightness and orientation checks, exact mesh distance;
 //! - `sdf`: voxel grids with trilinear value and gradient (meshes are queried through them);
+//! - `bound`: a coarse test that a point is surely outside a shape (skips exact distances);
 //! - `model`: an object compiled with volume, mass, centre, radius, samples, rest poses;
 //! - `rest`: stable resting poses, in closed form for primitives, from the convex hull else;
 //! - `catalog`: the default objects and the held-out geometries;
 //! - `placement`: combinations, placements without overlap, splits;
 //! - `stages`: stage kinds `objects` and `placements`.
 
+mod bound;
 mod catalog;
 mod mesh;
 mod model;
@@ -22,6 +24,7 @@ mod shapes;
 mod stages;
 mod winding;
 
+pub use bound::{BOUND_CELL, OutsideBound};
 pub use catalog::{default_held_out_pairs, default_objects, held_out_objects};
 pub use mesh::{MeshReport, Repair, TriMesh, icosphere, read_mesh_file};
 pub use model::{

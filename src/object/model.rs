@@ -2,12 +2,13 @@
 //! mass, centre of mass, maximum radius, surface samples and resting poses.
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
 use super::ObjectError;
+use super::bound::{BOUND_CELL, OutsideBound};
 use super::mesh::{MeshReport, Repair, TriMesh, read_mesh_file};
 use super::rest::{RestPose, analytic_rest_poses, rest_poses};
 use super::sdf::VoxelGrid;
@@ -95,6 +96,18 @@ pub struct ObjectModel {
     pub warnings: Vec<String>,
     /// Convex decompositions already computed, by their parameters.
     pub(crate) pieces_cache: super::pieces::PiecesCache,
+    /// The "surely outside" test of the signed distance, built on first use.
+    pub(crate) outside_bound: Arc<OnceLock<OutsideBound>>,
+}
+
+impl ObjectModel {
+    /// The test that a point (object frame) is surely outside the object, at
+    /// [`BOUND_CELL`]: built on first use (a few tens of milliseconds) and shared by every
+    /// placement of the object.
+    pub fn outside_bound(&self) -> &OutsideBound {
+        self.outside_bound
+            .get_or_init(|| OutsideBound::new(&self.sdf, BOUND_CELL))
+    }
 }
 
 /// Grid resolution and sampling used when compiling.
@@ -276,6 +289,7 @@ impl ObjectDef {
             rest,
             warnings,
             pieces_cache: Default::default(),
+            outside_bound: Default::default(),
         })
     }
 

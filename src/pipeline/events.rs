@@ -306,6 +306,26 @@ impl Observer for Progress {
                 if let Some((bar, cached, failed)) = bars.get(stage) {
                     bar.inc(1);
                     bar.set_message(format!("({cached} cached, {failed} failed)"));
+                    let (pos, len) = (bar.position(), bar.length().unwrap_or(0));
+                    if self.multi.is_hidden() && len >= 10 && pos < len {
+                        // Logs of long stages: a line at every tenth of the shards, with
+                        // the time so far and the time to go at that pace.
+                        let tenth = pos * 10 / len;
+                        let key = format!("{stage}/shards");
+                        let mut printed = self.tenths.lock().expect("not poisoned");
+                        if printed.insert(key, tenth) != Some(tenth) {
+                            drop(printed);
+                            let elapsed = bar.elapsed().as_secs_f64();
+                            let ran = pos.saturating_sub(u64::from(*cached)).max(1);
+                            let eta = elapsed / ran as f64 * (len - pos) as f64;
+                            let line = format!(
+                                "{stage:>14}  {pos}/{len} shards ({cached} cached) in {elapsed:.0} s, \
+                                 about {eta:.0} s to go"
+                            );
+                            drop(bars);
+                            self.println(line);
+                        }
+                    }
                 }
             }
             Event::ShardFailed {

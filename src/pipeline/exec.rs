@@ -18,7 +18,7 @@ use super::events::{Event, EventLog, Fanout, Observer};
 use super::plan::{KeyError, Pipeline, PlannedStage, StageKey, StageState, shard_key};
 use super::shards::{ShardGuard, ShardState, read_markers};
 use super::spec::SpecError;
-use super::stage::{InputTable, OutputTarget, ShardContext, ShardInfo, StageError};
+use super::stage::{InputTable, OutputTarget, PreviousOutput, ShardContext, ShardInfo, StageError};
 use crate::store::{
     Dataset, FileEntry, Snapshot, StageRecord, StoreError, TableCommit, TableEntry, WriterLock,
     now_rfc3339,
@@ -476,6 +476,7 @@ struct StageRun<'a> {
     stage: &'a PlannedStage,
     key: &'a StageKey,
     inputs: BTreeMap<String, InputTable>,
+    previous: BTreeMap<String, PreviousOutput>,
     staging: PathBuf,
     run_id: Option<&'a str>,
     over_rows: Option<u64>,
@@ -518,12 +519,38 @@ impl<'a> StageRun<'a> {
             super::spec::Sharding::Over { slot, .. } => Some(inputs[slot].rows),
             super::spec::Sharding::Count(_) => None,
         };
+        // What this stage committed before, output by output, for stages that extend
+        // their previous rows instead of computing them again.
+        let previous = stage
+            .outputs
+            .iter()
+            .filter_map(|o| {
+                let t = snap.tables.get(&o.dir).filter(|t| t.stage == stage.id)?;
+                let record = snap.stages.get(&stage.id)?.clone();
+                let table = InputTable {
+                    slot: o.decl.name.clone(),
+                    dir: o.dir.clone(),
+                    table: t.table.clone(),
+                    schema: t.schema.clone(),
+                    version: t.version.clone(),
+                    snapshot: t.committed_in,
+                    rows: t.rows,
+                    files: t
+                        .files
+                        .iter()
+                        .map(|f| (dataset.root().join(&f.path), f.rows))
+                        .collect(),
+                };
+                Some((o.decl.name.clone(), PreviousOutput { table, record }))
+            })
+            .collect();
         StageRun {
             dataset,
             pipeline,
             stage,
             key,
             inputs,
+            previous,
             staging: dataset.staging_dir(&key.key),
             run_id,
             over_rows,
@@ -633,6 +660,7 @@ impl<'a> StageRun<'a> {
             self.shard_info(shard),
             self.pipeline.spec.seed,
             &self.inputs,
+            &self.previous,
             &targets,
             cancel,
             observer,

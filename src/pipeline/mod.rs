@@ -32,8 +32,8 @@ pub use plan::{
 };
 pub use spec::{InputSpec, PipelineSpec, Sharding, SpecError, StageSpec};
 pub use stage::{
-    DynStage, InputSlot, InputTable, OutputDecl, ParamError, ParamsError, Prepared, Registry,
-    ShardContext, ShardInfo, Stage, StageError, column, f32_vectors,
+    DynStage, InputSlot, InputTable, OutputDecl, ParamError, ParamsError, Prepared, PreviousOutput,
+    Registry, ShardContext, ShardInfo, Stage, StageError, column, f32_vectors,
 };
 pub use tensors::{TENSOR_CHUNK, TensorMap, read_tensor_table, tensor_batch};
 

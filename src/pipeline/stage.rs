@@ -584,6 +584,18 @@ impl InputTable {
     }
 }
 
+/// What a stage committed before to one of its outputs: the table and the record of the
+/// stage run behind it (kind, code version, parameters, seed, inputs). A stage that can
+/// extend its previous rows (synthesis towards a larger target) reads it; it is none of the
+/// stage key, and a stage must check the record itself before trusting a row.
+#[derive(Debug, Clone)]
+pub struct PreviousOutput {
+    /// The committed table.
+    pub table: InputTable,
+    /// The stage record it was committed with.
+    pub record: crate::store::StageRecord,
+}
+
 /// Where one output of a shard goes.
 #[derive(Debug, Clone)]
 pub(crate) struct OutputTarget {
@@ -605,6 +617,7 @@ pub struct ShardContext<'a> {
     pub pipeline_seed: u64,
     stage_seed: u64,
     inputs: &'a BTreeMap<String, InputTable>,
+    previous: &'a BTreeMap<String, PreviousOutput>,
     targets: &'a [OutputTarget],
     writers: BTreeMap<String, TableWriter>,
     cancel: &'a AtomicBool,
@@ -619,6 +632,7 @@ impl<'a> ShardContext<'a> {
         shard: ShardInfo,
         pipeline_seed: u64,
         inputs: &'a BTreeMap<String, InputTable>,
+        previous: &'a BTreeMap<String, PreviousOutput>,
         targets: &'a [OutputTarget],
         cancel: &'a AtomicBool,
         observer: &'a dyn Observer,
@@ -630,6 +644,7 @@ impl<'a> ShardContext<'a> {
             pipeline_seed,
             stage_seed: stage_seed(pipeline_seed, stage_id),
             inputs,
+            previous,
             targets,
             writers: BTreeMap::new(),
             cancel,
@@ -664,6 +679,12 @@ impl<'a> ShardContext<'a> {
         self.inputs.get(slot).ok_or_else(|| StageError::NoInput {
             slot: slot.to_string(),
         })
+    }
+
+    /// What this stage committed to output `output` before this run, if it did (see
+    /// [`PreviousOutput`]).
+    pub fn previous_output(&self, output: &str) -> Option<&PreviousOutput> {
+        self.previous.get(output)
     }
 
     /// A seed for item `index` of this stage: a function of (pipeline seed, stage id,

@@ -66,6 +66,10 @@ pub struct HandSetup {
     pub spen_pairs: Vec<(usize, usize)>,
     /// Bounding spheres of the links' geometry (link frame centre, radius).
     pub link_bounds: Vec<([f64; 3], f64)>,
+    /// Per group of `pen_points` (one link's, in `pen_points.ranges` order): the centroid of
+    /// its points in the link frame and their largest distance from it, so that a link far
+    /// from every object is skipped without moving its points.
+    pub pen_bounds: Vec<([f64; 3], f64)>,
     /// Palm centre in the palm frame (centroid of the palm's geometry).
     pub palm_centre: Vector3<f64>,
 }
@@ -105,8 +109,23 @@ impl HandSetup {
                 g.iter().map(|p| p.pos).sum::<Vector3<f64>>() / g.len() as f64
             }
         };
+        let pen_bounds = pen
+            .ranges
+            .iter()
+            .map(|&(_, a, b)| {
+                let pts = &pen.local[a..b];
+                let c = pts.iter().map(|p| Vector3::from(*p)).sum::<Vector3<f64>>()
+                    / (b - a).max(1) as f64;
+                let r = pts
+                    .iter()
+                    .map(|p| (Vector3::from(*p) - c).norm())
+                    .fold(0.0, f64::max);
+                ([c.x, c.y, c.z], r)
+            })
+            .collect();
         HandSetup {
             link_bounds: model.link_bounds(),
+            pen_bounds,
             model,
             pen_points: pen,
             contacts,

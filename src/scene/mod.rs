@@ -14,7 +14,7 @@ mod contacts;
 mod hand;
 mod stages;
 
-pub use body::PlacedBody;
+pub use body::{Buckets, PlacedBody};
 pub use contacts::{LinkNearest, NearestPoints, Within, nearest_per_link};
 pub use hand::{
     DEFAULT_CONTACTS_PER_LINK, DEFAULT_OBJECT_POINTS, DEFAULT_PEN_POINTS, HandSetup, hand_files,

@@ -28,7 +28,7 @@ use crate::energy::{Evaluator, Terms, select_contacts};
 use crate::math::Rng;
 
 /// Step-size and temperature schedules and the switching rate.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Schedule {
     /// Initial step size (state units per step after normalisation).
@@ -58,6 +58,17 @@ pub struct Schedule {
     /// current pose (Eq. (1)'s minimum over contact sets); 0 only at the end. Default 100
     /// (was 500: more frequent choice raised the accepted grasps' Q1, README).
     pub select_every: usize,
+    /// Early stopping: `(step, energy)` checkpoints. A proposal whose energy after `step`
+    /// annealing steps is still above `energy` stops there, as it stands (the filter rejects
+    /// it), so that its CPU time goes to the next proposal. Each proposal decides on its own
+    /// energy, so rows do not depend on batching or threads; checkpoints past the annealing
+    /// steps never fire. Default (1,000, 14), (2,000, 8.5), (3,000, 5.2): on the 256 proposals
+    /// of `bench synth` the bounds that 98% of the accepted proposals stay under; over three
+    /// seed sets they stop 34% of all proposals, cut the steps per proposal from 4,500 to
+    /// 3,600 and cost 4% of the accepted ones (README, synthesis). Empty: every proposal
+    /// runs every step (left out of the stage key).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub stop_above: Vec<(usize, f64)>,
 }
 
 impl Default for Schedule {
@@ -75,6 +86,7 @@ impl Default for Schedule {
             refine_step: 0.0005,
             clamp_joints: true,
             select_every: 100,
+            stop_above: vec![(1000, 14.0), (2000, 8.5), (3000, 5.2)],
         }
     }
 }
@@ -96,6 +108,8 @@ pub struct Proposal {
     pub accepted: usize,
     /// Per step taken: the energy after it and whether it was accepted.
     pub trace: Vec<(f32, bool)>,
+    /// Stopped early by `Schedule::stop_above`.
+    pub stopped: bool,
 }
 
 impl Proposal {
@@ -113,6 +127,7 @@ impl Proposal {
             steps: 0,
             accepted: 0,
             trace: Vec::new(),
+            stopped: false,
         }
     }
 }
@@ -180,6 +195,14 @@ pub fn optimize(
         p.steps += 1;
         if sched.select_every > 0 && (t + 1) % sched.select_every == 0 {
             choose_contacts(eval, p, n_objects, n_candidates);
+        }
+        if sched
+            .stop_above
+            .iter()
+            .any(|&(at, bound)| at == t + 1 && p.terms.total > bound)
+        {
+            p.stopped = true;
+            return;
         }
     }
     // Eq. (1) takes, for each object, the contacts that minimise its force-closure error:

@@ -10,6 +10,7 @@ mod bad_input;
 mod cli;
 mod cluster;
 mod crash;
+mod energy;
 mod external;
 mod generate;
 mod hand;
@@ -26,6 +27,7 @@ mod rl;
 mod sim;
 mod store;
 mod synth;
+mod target;
 mod viz;
 
 /// The library's per-thread allocation counter, so that tests can check allocation-free loops.

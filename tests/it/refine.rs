@@ -21,13 +21,19 @@ use crate::common::*;
 /// Scenes, and grasps by scene index.
 type Fixture = (Vec<Scene>, Vec<(usize, Vec<f64>)>);
 
-/// Accepted grasps of two pairs (the full synthesis schedule: refinement is judged on
-/// grasps as synthesis makes them), with their scenes.
+/// Accepted grasps of two pairs (the paper's full synthesis schedule, 7,500 steps of which
+/// 6,000 annealed, no early stopping: refinement is judged on grasps as that schedule makes
+/// them), with their scenes.
 fn accepted() -> &'static Fixture {
     static CELL: OnceLock<Fixture> = OnceLock::new();
     CELL.get_or_init(|| {
         use rayon::prelude::*;
-        let params = SynthParams::default();
+        let mut params = SynthParams {
+            steps: 7500,
+            mala_steps: 6000,
+            ..SynthParams::default()
+        };
+        params.schedule.stop_above.clear();
         let hand = params.hand_setup().unwrap();
         let scenes = vec![
             pair_scene("cube", "cylinder", 11),
