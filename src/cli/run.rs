@@ -118,7 +118,10 @@ pub(super) fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
             );
         }
     }
-    let summary = pipeline::run(&p, &opts, &progress)?;
+    // A stage that fails names the pipeline file it belongs to (its parameters are there).
+    let summary = pipeline::run(&p, &opts, &progress).map_err(|e| {
+        anyhow::Error::new(e).context(format!("pipeline {}", a.pipeline.pipeline.display()))
+    })?;
     if !a.quiet {
         eprintln!(
             "{}: {} ran, {} fresh; dataset {} at snapshot {} (log {})",

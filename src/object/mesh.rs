@@ -375,6 +375,7 @@ impl TriMesh {
                 t.swap(1, 2);
             }
             report.flipped = true;
+            report.reoriented_faces = tris.len();
         }
         let mesh = TriMesh::index(vertices, tris, None).map_err(bad)?;
         Ok((mesh, report))

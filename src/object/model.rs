@@ -200,6 +200,11 @@ impl ObjectDef {
                     self.name,
                     defects.join(", ")
                 ));
+            } else if report.flipped {
+                warnings.push(format!(
+                    "object {:?}: every face of the mesh pointed inward; all {} turned around",
+                    self.name, report.reoriented_faces
+                ));
             }
             let (lo, hi) = m.bounds();
             let extent = (hi - lo).max() * self.scale;

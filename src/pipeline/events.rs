@@ -201,12 +201,17 @@ impl Observer for EventLog {
     }
 }
 
+/// By shard, the latest (done, total, unit) it reported.
+type ShardUnits = BTreeMap<u32, (u64, u64, String)>;
+
 /// Live progress on stderr: one line per stage with shards done / cached / failed and an
 /// ETA on a terminal; one summary line per stage otherwise.
 pub struct Progress {
     multi: MultiProgress,
     bars: Mutex<BTreeMap<String, (ProgressBar, u32, u32)>>,
     tenths: Mutex<BTreeMap<String, u64>>,
+    /// The latest (done, total, unit) each shard of a stage reported, by stage and shard.
+    units: Mutex<BTreeMap<String, ShardUnits>>,
     enabled: bool,
 }
 
@@ -224,8 +229,31 @@ impl Progress {
             multi: MultiProgress::with_draw_target(target),
             bars: Mutex::new(BTreeMap::new()),
             tenths: Mutex::new(BTreeMap::new()),
+            units: Mutex::new(BTreeMap::new()),
             enabled: !quiet,
         }
+    }
+
+    /// What the shards of `stage` reported so far, summed, when they share one unit:
+    /// `"; 1200/1536 accepted in the 3 shards that reported"`; empty otherwise.
+    fn reported(&self, stage: &str) -> String {
+        let units = self.units.lock().expect("not poisoned");
+        let Some(shards) = units.get(stage) else {
+            return String::new();
+        };
+        let Some((_, _, unit)) = shards.values().next() else {
+            return String::new();
+        };
+        if unit.is_empty() || !shards.values().all(|(_, _, u)| u == unit) {
+            return String::new();
+        }
+        let (done, total) = shards
+            .values()
+            .fold((0, 0), |(d, t), (a, b, _)| (d + a, t + b));
+        format!(
+            "; {done}/{total} {unit} in the {} shards that reported",
+            shards.len()
+        )
     }
 
     fn println(&self, text: String) {
@@ -279,6 +307,18 @@ impl Observer for Progress {
                 total,
                 message,
             } => {
+                // The unit is the message's first word ("accepted, 898 proposals ...").
+                let unit: String = message
+                    .split(|c: char| !c.is_alphanumeric() && c != '_')
+                    .next()
+                    .unwrap_or("")
+                    .to_string();
+                self.units
+                    .lock()
+                    .expect("not poisoned")
+                    .entry(stage.clone())
+                    .or_default()
+                    .insert(*shard, (*done, *total, unit));
                 if let Some((bar, ..)) = bars.get(stage) {
                     if self.multi.is_hidden() {
                         // Logs: a line at every tenth of the way.
@@ -298,7 +338,10 @@ impl Observer for Progress {
                         bar.set_position(*done);
                         bar.set_message(message.clone());
                     } else {
-                        bar.set_message(format!("shard {shard}: {done}/{total} {message}"));
+                        bar.set_message(format!(
+                            "shard {shard}: {done}/{total} {message}{}",
+                            self.reported(stage)
+                        ));
                     }
                 }
             }
@@ -320,7 +363,8 @@ impl Observer for Progress {
                             let eta = elapsed / ran as f64 * (len - pos) as f64;
                             let line = format!(
                                 "{stage:>14}  {pos}/{len} shards ({cached} cached) in {elapsed:.0} s, \
-                                 about {eta:.0} s to go"
+                                 about {eta:.0} s to go{}",
+                                self.reported(stage)
                             );
                             drop(bars);
                             self.println(line);

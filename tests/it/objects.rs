@@ -261,6 +261,32 @@ fn mesh_sdf_of_an_icosphere_matches_the_sphere() {
 }
 
 #[test]
+fn a_mesh_whose_faces_all_point_inward_is_turned_around_and_said_so() {
+    let (v, f) = icosphere(0.03, 2);
+    let inward: Vec<[u32; 3]> = f.iter().map(|t| [t[0], t[2], t[1]]).collect();
+    let (mesh, report) = TriMesh::new(Path::new("inward"), v.clone(), inward.clone()).unwrap();
+    assert!(report.flipped && !report.repaired, "{report:?}");
+    assert_eq!(report.reoriented_faces, f.len(), "every face counted");
+    // Turned around, it is the outward sphere.
+    assert!(mesh.signed_distance(&Vector3::zeros()).0 < -0.029);
+    // Compiled as an object: a warning, and the count the objects table stores.
+    let s = Scratch::new("inward-mesh");
+    let file = s.join("inward.obj");
+    write_obj(&file, &v, &inward);
+    let m = crate::meshes::mesh_def("inward", &file)
+        .compile(Path::new("."), &CompileOptions::default())
+        .unwrap();
+    assert!(
+        m.warnings
+            .iter()
+            .any(|w| w.contains("pointed inward") && w.contains(&f.len().to_string())),
+        "{:?}",
+        m.warnings
+    );
+    assert_eq!(m.mesh_report.unwrap().reoriented_faces, f.len());
+}
+
+#[test]
 fn meshes_with_holes_or_flipped_faces_are_reported() {
     let (v, f) = icosphere(0.03, 2);
     let p = Path::new("test.obj");

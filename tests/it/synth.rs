@@ -228,6 +228,52 @@ fn same_seed_gives_the_same_grasps_with_one_or_two_threads() {
 }
 
 #[test]
+fn names_that_match_no_placement_are_refused_with_the_known_ones() {
+    // A typo in combos, or an object count or split no placement has, would select nothing
+    // and synthesize no grasp: refused when the stage runs, with what the placements have.
+    let s = Scratch::new("synthnames");
+    for (name, params, expect) in [
+        (
+            "combo_typo",
+            "combos = [\"cube+cylindr\"]",
+            &[
+                "combos: unknown combination \"cube+cylindr\"",
+                "cube+cylinder",
+            ][..],
+        ),
+        (
+            "count",
+            "n_objects = [3]",
+            &["n_objects: unknown object count \"3\"", "have: 2"][..],
+        ),
+        (
+            "absent_split",
+            "splits = [\"test_placement\"]",
+            &["splits: unknown split \"test_placement\""][..],
+        ),
+    ] {
+        let ds = s.join(name);
+        let text = pipeline(
+            &ds,
+            &format!("proposals = 2, steps = 5, mala_steps = 5, {params}"),
+        );
+        let file = write_pipeline(&s.path, name, &text);
+        let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(2), "{name}: {err}");
+        assert!(err.contains(&format!("{name}.toml")), "{name}: {err}");
+        for e in expect {
+            assert!(err.contains(e), "{name}: expected {e:?} in {err}");
+        }
+        let snap = Dataset::open(&ds).unwrap().latest().unwrap();
+        assert!(
+            !snap.tables.contains_key("grasps"),
+            "{name}: no grasps committed"
+        );
+    }
+}
+
+#[test]
 fn bad_synthesis_parameters_are_refused() {
     let s = Scratch::new("synthbad");
     let ds = s.join("ds");

@@ -294,3 +294,49 @@ pub(super) fn placements_matching(
     }
     Ok(out)
 }
+
+/// Refuses a `combos`, `splits` or `n_objects` entry that no placement of `batches` (the
+/// whole input) has: a typo would otherwise select nothing and synthesize no grasp, silently.
+pub(super) fn check_names(batches: &[RecordBatch], p: &SynthParams) -> Result<(), StageError> {
+    let mut combos = std::collections::BTreeSet::new();
+    let mut splits = std::collections::BTreeSet::new();
+    let mut counts = std::collections::BTreeSet::new();
+    for b in batches {
+        for pl in decode_placements(b)? {
+            counts.insert(pl.bodies.len());
+            combos.insert(pl.combo);
+            splits.insert(pl.split);
+        }
+    }
+    let unknown = |field, what, name: String, known: Vec<String>| StageError::UnknownName {
+        field,
+        what,
+        name,
+        known: format!("the placements have: {}", known.join(", ")),
+    };
+    if let Some(c) = p.combos.iter().find(|c| !combos.contains(*c)) {
+        return Err(unknown(
+            "combos",
+            "combination",
+            c.clone(),
+            combos.into_iter().collect(),
+        ));
+    }
+    if let Some(s) = p.splits.iter().find(|s| !splits.contains(*s)) {
+        return Err(unknown(
+            "splits",
+            "split",
+            s.clone(),
+            splits.into_iter().collect(),
+        ));
+    }
+    if let Some(n) = p.n_objects.iter().find(|n| !counts.contains(*n)) {
+        return Err(unknown(
+            "n_objects",
+            "object count",
+            n.to_string(),
+            counts.iter().map(|n| n.to_string()).collect(),
+        ));
+    }
+    Ok(())
+}

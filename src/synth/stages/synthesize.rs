@@ -12,7 +12,7 @@ use rayon::prelude::*;
 use super::super::init::initial_proposal;
 use super::super::mala::{Proposal, optimize};
 use super::SynthParams;
-use super::params::{CODE_VERSION, check_params, placements_matching};
+use super::params::{CODE_VERSION, check_names, check_params, placements_matching};
 use super::target::{self, Previous};
 use crate::energy::{Evaluator, Terms, term_columns};
 use crate::hand::HandModel;
@@ -33,6 +33,9 @@ fn placements_in(ctx: &ShardContext<'_>, p: &SynthParams) -> Result<Vec<Placemen
             table: input.dir.clone(),
             consequence: "nothing to synthesize",
         });
+    }
+    if !(p.combos.is_empty() && p.splits.is_empty() && p.n_objects.is_empty()) {
+        check_names(&input.read_all()?, p)?;
     }
     let range = ctx.shard.rows_of(input.rows);
     placements_matching(&input.read_rows(range)?, p)
