@@ -496,23 +496,7 @@ impl<'a> StageRun<'a> {
             .iter()
             .map(|(slot, inp)| {
                 let t = &snap.tables[&inp.dir];
-                (
-                    slot.clone(),
-                    InputTable {
-                        slot: slot.clone(),
-                        dir: inp.dir.clone(),
-                        table: t.table.clone(),
-                        schema: t.schema.clone(),
-                        version: t.version.clone(),
-                        snapshot: t.committed_in,
-                        rows: t.rows,
-                        files: t
-                            .files
-                            .iter()
-                            .map(|f| (dataset.root().join(&f.path), f.rows))
-                            .collect(),
-                    },
-                )
+                (slot.clone(), input_table(dataset, slot, &inp.dir, t))
             })
             .collect::<BTreeMap<_, _>>();
         let over_rows = match &stage.sharding {
@@ -527,20 +511,7 @@ impl<'a> StageRun<'a> {
             .filter_map(|o| {
                 let t = snap.tables.get(&o.dir).filter(|t| t.stage == stage.id)?;
                 let record = snap.stages.get(&stage.id)?.clone();
-                let table = InputTable {
-                    slot: o.decl.name.clone(),
-                    dir: o.dir.clone(),
-                    table: t.table.clone(),
-                    schema: t.schema.clone(),
-                    version: t.version.clone(),
-                    snapshot: t.committed_in,
-                    rows: t.rows,
-                    files: t
-                        .files
-                        .iter()
-                        .map(|f| (dataset.root().join(&f.path), f.rows))
-                        .collect(),
-                };
+                let table = input_table(dataset, &o.decl.name, &o.dir, t);
                 Some((o.decl.name.clone(), PreviousOutput { table, record }))
             })
             .collect();
@@ -875,6 +846,24 @@ impl<'a> StageRun<'a> {
 }
 
 /// CPU time (user + system) this process has used so far, in milliseconds.
+/// Committed table `t` (folder `dir`) as a stage reads it through `slot`.
+fn input_table(dataset: &Dataset, slot: &str, dir: &str, t: &TableEntry) -> InputTable {
+    InputTable {
+        slot: slot.to_string(),
+        dir: dir.to_string(),
+        table: t.table.clone(),
+        schema: t.schema.clone(),
+        version: t.version.clone(),
+        snapshot: t.committed_in,
+        rows: t.rows,
+        files: t
+            .files
+            .iter()
+            .map(|f| (dataset.root().join(&f.path), f.rows))
+            .collect(),
+    }
+}
+
 fn process_cpu_ms() -> u64 {
     // SAFETY: getrusage only writes the struct it is given.
     let mut usage: libc::rusage = unsafe { std::mem::zeroed() };

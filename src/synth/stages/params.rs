@@ -303,40 +303,26 @@ pub(super) fn check_names(batches: &[RecordBatch], p: &SynthParams) -> Result<()
     let mut counts = std::collections::BTreeSet::new();
     for b in batches {
         for pl in decode_placements(b)? {
-            counts.insert(pl.bodies.len());
+            counts.insert(pl.bodies.len().to_string());
             combos.insert(pl.combo);
             splits.insert(pl.split);
         }
     }
-    let unknown = |field, what, name: String, known: Vec<String>| StageError::UnknownName {
-        field,
-        what,
-        name,
-        known: format!("the placements have: {}", known.join(", ")),
-    };
-    if let Some(c) = p.combos.iter().find(|c| !combos.contains(*c)) {
-        return Err(unknown(
-            "combos",
-            "combination",
-            c.clone(),
-            combos.into_iter().collect(),
-        ));
-    }
-    if let Some(s) = p.splits.iter().find(|s| !splits.contains(*s)) {
-        return Err(unknown(
-            "splits",
-            "split",
-            s.clone(),
-            splits.into_iter().collect(),
-        ));
-    }
-    if let Some(n) = p.n_objects.iter().find(|n| !counts.contains(*n)) {
-        return Err(unknown(
-            "n_objects",
-            "object count",
-            n.to_string(),
-            counts.iter().map(|n| n.to_string()).collect(),
-        ));
+    let wanted_counts: Vec<String> = p.n_objects.iter().map(|n| n.to_string()).collect();
+    for (field, what, wanted, known) in [
+        ("combos", "combination", &p.combos, &combos),
+        ("splits", "split", &p.splits, &splits),
+        ("n_objects", "object count", &wanted_counts, &counts),
+    ] {
+        if let Some(name) = wanted.iter().find(|w| !known.contains(*w)) {
+            let known: Vec<&str> = known.iter().map(String::as_str).collect();
+            return Err(StageError::UnknownName {
+                field,
+                what,
+                name: name.clone(),
+                known: format!("the placements have: {}", known.join(", ")),
+            });
+        }
     }
     Ok(())
 }
