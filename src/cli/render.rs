@@ -127,6 +127,11 @@ fn single(a: &RenderArgs, ds: &Dataset, snap: &Snapshot) -> anyhow::Result<PathB
     if a.grid.is_some() {
         bail!("--grid with --id: a contact sheet draws the rows --where picks, not one grasp");
     }
+    if let Some(l) = &a.label {
+        bail!(
+            "--label {l}: the column printed under a contact sheet's tiles (--where or --grid); one grasp has no label"
+        );
+    }
     let id = chosen_id(a, ds)?;
     let table = stages::grasps_table_of(snap, &a.table)?;
     let out = a

@@ -119,8 +119,15 @@ pub(super) fn run(a: RunArgs) -> anyhow::Result<ExitCode> {
         }
     }
     // A stage that fails names the pipeline file it belongs to (its parameters are there).
+    // (Errors that already start with the file's path, as the pipeline's own checks do, keep
+    // their words.)
+    let file = a.pipeline.pipeline.display().to_string();
     let summary = pipeline::run(&p, &opts, &progress).map_err(|e| {
-        anyhow::Error::new(e).context(format!("pipeline {}", a.pipeline.pipeline.display()))
+        if e.to_string().starts_with(&file) {
+            anyhow::Error::new(e)
+        } else {
+            anyhow::Error::new(e).context(format!("pipeline {file}"))
+        }
     })?;
     if !a.quiet {
         eprintln!(

@@ -32,7 +32,7 @@ pub use model::{
     object_point_cloud, surface_samples,
 };
 pub use pieces::Decomposition;
-pub use placement::{PlacedObject, multisets, place, split_of, too_close};
+pub use placement::{PlacedObject, SPLITS, check_splits, multisets, place, split_of, too_close};
 pub use rest::{RestPose, analytic_rest_poses, rest_poses};
 pub use sdf::VoxelGrid;
 pub use shapes::{Sdf, ShapeSpec};

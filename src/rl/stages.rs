@@ -168,9 +168,7 @@ impl Stage for TrainPolicyStage {
     }
 
     fn check(&self, p: &TrainPolicyParams) -> Result<(), ParamError> {
-        if p.splits.is_empty() {
-            return Err(ParamError::new("splits", "name at least one split"));
-        }
+        crate::object::check_splits("splits", &p.splits, false)?;
         if p.max_grasps == Some(0) {
             return Err(ParamError::new(
                 "max_grasps",

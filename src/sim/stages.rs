@@ -296,6 +296,7 @@ impl Stage for RolloutStage {
                 "must be at least 1 (leave it out for every grasp)",
             ));
         }
+        crate::object::check_splits("splits", &p.splits, true)?;
         if p.controller != "scripted" && p.controller != "policy" {
             return Err(ParamError::new(
                 "controller",

@@ -49,11 +49,19 @@ pub enum Problem {
     Missing {
         /// The file.
         path: String,
+        /// Its table.
+        table: String,
+        /// The stage that made it.
+        stage: String,
     },
     /// A committed file has another size than committed (truncated or appended to).
     Size {
         /// The file.
         path: String,
+        /// Its table.
+        table: String,
+        /// The stage that made it.
+        stage: String,
         /// Size in the snapshot.
         expected: u64,
         /// Size on disk.
@@ -63,6 +71,10 @@ pub enum Problem {
     Hash {
         /// The file.
         path: String,
+        /// Its table.
+        table: String,
+        /// The stage that made it.
+        stage: String,
     },
     /// A Parquet file in a table folder that no snapshot lists as live.
     Unlisted {
@@ -74,19 +86,23 @@ pub enum Problem {
 impl std::fmt::Display for Problem {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            Problem::Missing { path } => write!(f, "missing: {path}"),
+            Problem::Missing { path, table, stage } => {
+                write!(f, "missing: {path} (table {table}, made by stage {stage})")
+            }
             Problem::Size {
                 path,
+                table,
+                stage,
                 expected,
                 actual,
             } => write!(
                 f,
-                "corrupt: {path}: {actual} bytes, committed with {expected} (truncated or changed)"
+                "corrupt: {path} (table {table}, made by stage {stage}): {actual} bytes, committed with {expected} (truncated or changed)"
             ),
-            Problem::Hash { path } => {
+            Problem::Hash { path, table, stage } => {
                 write!(
                     f,
-                    "corrupt: {path}: contents differ from the committed hash"
+                    "corrupt: {path} (table {table}, made by stage {stage}): contents differ from the committed hash"
                 )
             }
             Problem::Unlisted { path } => {
@@ -570,13 +586,17 @@ impl Dataset {
         for entry in entries {
             for f in &entry.files {
                 let path = self.root.join(&f.path);
-                let meta = fs::metadata(&path).map_err(|_| StoreError::CorruptFile {
+                let meta = fs::metadata(&path).map_err(|_| StoreError::CorruptTable {
                     path: path.clone(),
+                    table: entry.table.clone(),
+                    stage: entry.stage.clone(),
                     message: format!("missing (committed in snapshot {})", entry.committed_in),
                 })?;
                 if meta.len() != f.bytes {
-                    return Err(StoreError::CorruptFile {
+                    return Err(StoreError::CorruptTable {
                         path,
+                        table: entry.table.clone(),
+                        stage: entry.stage.clone(),
                         message: format!(
                             "{} bytes on disk, committed with {} (truncated or changed)",
                             meta.len(),
@@ -591,8 +611,10 @@ impl Dataset {
                     && file.read_exact(&mut tail).is_ok()
                     && &tail == b"PAR1";
                 if !magic_ok {
-                    return Err(StoreError::CorruptFile {
+                    return Err(StoreError::CorruptTable {
                         path,
+                        table: entry.table.clone(),
+                        stage: entry.stage.clone(),
                         message: "does not end in the Parquet footer magic".into(),
                     });
                 }
@@ -600,8 +622,10 @@ impl Dataset {
                 if f.mtime_ns.is_some() && mtime_ns(&path) != f.mtime_ns {
                     let (hash, _) = hash_file(&path)?;
                     if hash != f.blake3 {
-                        return Err(StoreError::CorruptFile {
+                        return Err(StoreError::CorruptTable {
                             path,
+                            table: entry.table.clone(),
+                            stage: entry.stage.clone(),
                             message: "modified since it was committed (contents differ from the committed hash)".into(),
                         });
                     }
@@ -623,8 +647,10 @@ impl Dataset {
                 let path = self.root.join(&f.path);
                 let (hash, _) = hash_file(&path)?;
                 if hash != f.blake3 {
-                    return Err(StoreError::CorruptFile {
+                    return Err(StoreError::CorruptTable {
                         path,
+                        table: entry.table.clone(),
+                        stage: entry.stage.clone(),
                         message: "contents differ from the committed hash".into(),
                     });
                 }
@@ -645,12 +671,16 @@ impl Dataset {
                 let Ok(meta) = fs::metadata(&path) else {
                     problems.push(Problem::Missing {
                         path: f.path.clone(),
+                        table: entry.table.clone(),
+                        stage: entry.stage.clone(),
                     });
                     continue;
                 };
                 if meta.len() != f.bytes {
                     problems.push(Problem::Size {
                         path: f.path.clone(),
+                        table: entry.table.clone(),
+                        stage: entry.stage.clone(),
                         expected: f.bytes,
                         actual: meta.len(),
                     });
@@ -662,6 +692,8 @@ impl Dataset {
                 if hash != f.blake3 {
                     problems.push(Problem::Hash {
                         path: f.path.clone(),
+                        table: entry.table.clone(),
+                        stage: entry.stage.clone(),
                     });
                 }
             }
@@ -705,9 +737,9 @@ impl Dataset {
 
 fn problem_path(p: &Problem) -> &str {
     match p {
-        Problem::Missing { path }
+        Problem::Missing { path, .. }
         | Problem::Size { path, .. }
-        | Problem::Hash { path }
+        | Problem::Hash { path, .. }
         | Problem::Unlisted { path } => path,
     }
 }

@@ -152,6 +152,21 @@ pub enum StoreError {
         /// What is wrong.
         message: String,
     },
+    /// A file of a committed table is missing, truncated or corrupt (found before reading).
+    #[error(
+        "{}: {message}: table {table} (made by stage {stage}) cannot be read, and nothing was computed from it. `multigrasp verify` on the dataset lists every damaged file; `multigrasp run PIPELINE --force {stage}` computes the table again",
+        path.display()
+    )]
+    CorruptTable {
+        /// The file.
+        path: PathBuf,
+        /// Its table.
+        table: String,
+        /// The stage that made it.
+        stage: String,
+        /// What is wrong.
+        message: String,
+    },
     /// Parquet or Arrow failed on a file.
     #[error("{}: {message}", path.display())]
     Parquet {

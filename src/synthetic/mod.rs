@@ -36,12 +36,7 @@ pub const STATE_LEN: usize = 31;
 /// Keypoint coordinates: 31 keypoints x 3.
 pub const KEYPOINTS_LEN: usize = 93;
 
-const SPLITS: [&str; 4] = [
-    "train",
-    "test_placement",
-    "test_combination",
-    "test_geometry",
-];
+use crate::object::SPLITS;
 /// Objects per placement, drawn uniformly from this list (mostly pairs, as in Grasp'Em).
 const N_OBJECTS: [i32; 8] = [1, 2, 2, 2, 2, 3, 4, 5];
 

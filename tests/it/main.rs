@@ -12,6 +12,7 @@ mod cluster;
 mod crash;
 mod energy;
 mod external;
+mod faults;
 mod generate;
 mod hand;
 mod ik;

@@ -293,6 +293,7 @@ fn verify_names_missing_corrupt_and_unlisted_files() {
         .iter()
         .map(|f| f.path.clone())
         .collect();
+    let stage = snap.tables["grasps"].stage.clone();
     // Flip one byte in the middle of file 0, delete file 1, truncate file 2, add a stray.
     let f0 = ds_path.join(&files[0]);
     let mut bytes = std::fs::read(&f0).unwrap();
@@ -315,13 +316,19 @@ fn verify_names_missing_corrupt_and_unlisted_files() {
         report.problems,
         vec![
             Problem::Hash {
-                path: files[0].clone()
+                path: files[0].clone(),
+                table: "grasps".into(),
+                stage: stage.clone(),
             },
             Problem::Missing {
-                path: files[1].clone()
+                path: files[1].clone(),
+                table: "grasps".into(),
+                stage: stage.clone(),
             },
             Problem::Size {
                 path: files[2].clone(),
+                table: "grasps".into(),
+                stage: stage.clone(),
                 expected: len,
                 actual: len - 100
             },

@@ -15,29 +15,9 @@ use crate::pipeline::{
     tensor_batch,
 };
 
-/// The splits a placement can be in.
-const SPLITS: [&str; 4] = [
-    "train",
-    "test_placement",
-    "test_combination",
-    "test_geometry",
-];
-
-/// Refuses an empty list of splits and any name not in [`SPLITS`].
+/// Refuses an empty list of splits and any name that is not a split.
 pub(super) fn check_splits(splits: &[String]) -> Result<(), ParamError> {
-    if splits.is_empty() {
-        return Err(ParamError::new(
-            "splits",
-            format!("name at least one split ({})", SPLITS.join(", ")),
-        ));
-    }
-    if let Some(bad) = splits.iter().find(|s| !SPLITS.contains(&s.as_str())) {
-        return Err(ParamError::new(
-            "splits",
-            format!("unknown split {bad:?} (splits: {})", SPLITS.join(", ")),
-        ));
-    }
-    Ok(())
+    crate::object::check_splits("splits", splits, false)
 }
 
 /// What `assemble` refuses (and `generate`, which takes its object clouds the same way).

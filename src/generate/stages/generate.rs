@@ -155,6 +155,20 @@ impl Stage for GenerateStage {
                 .into_iter()
                 .collect();
         let clouds = object_clouds(ctx, generator.cfg.points_per_object)?;
+        // A combination no placement has is a typo: refused, listing the ones there are.
+        if let Some(bad) = p.combos.iter().flatten().find(|c| !placements.values().any(|pl| &pl.combo == *c)) {
+            let known: std::collections::BTreeSet<&str> =
+                placements.values().map(|pl| pl.combo.as_str()).collect();
+            return Err(StageError::UnknownName {
+                field: "combos",
+                what: "combination",
+                name: bad.clone(),
+                known: format!(
+                    "the placements have: {}",
+                    known.into_iter().collect::<Vec<_>>().join(", ")
+                ),
+            });
+        }
         let chosen = choose_placements(&placements, p);
         let range = ctx.shard.split(chosen.len() as u64);
         let stage_id = ctx.stage_id.to_string();

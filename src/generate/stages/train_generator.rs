@@ -303,7 +303,7 @@ impl Stage for TrainGeneratorStage {
                 ),
             );
         }
-        let (mut sum, mut count, mut samples) = (0f64, 0usize, 0usize);
+        let (mut sum, mut count, mut samples) = state.as_ref().map_or((0f64, 0, 0), |st| st.interval);
         let mut interval = std::time::Instant::now();
         while !trainer.done() {
             if ctx.cancelled() {
@@ -349,6 +349,7 @@ impl Stage for TrainGeneratorStage {
                     step: r.step,
                     file: file.clone(),
                     ids,
+                    interval: (sum, count, samples),
                 };
                 crate::store::write_atomic(
                     &scratch.join("optimizer.json"),
@@ -392,6 +393,10 @@ struct OptimizerState {
     step: usize,
     file: String,
     ids: BTreeMap<String, u64>,
+    /// The open log interval at the checkpoint (loss sum, steps, samples), so that a resumed
+    /// run logs the interval's mean over all its steps, as an uninterrupted run does.
+    #[serde(default)]
+    interval: (f64, usize, usize),
 }
 
 /// Rows of `training_log`: step, loss, lr, seconds, samples/s.

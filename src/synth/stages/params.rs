@@ -249,18 +249,7 @@ pub(super) fn check_params(p: &SynthParams) -> Result<(), ParamError> {
             format!("{bad} is not in 1..={MAX_OBJECTS}"),
         ));
     }
-    const SPLITS: [&str; 4] = [
-        "train",
-        "test_placement",
-        "test_combination",
-        "test_geometry",
-    ];
-    if let Some(bad) = p.splits.iter().find(|s| !SPLITS.contains(&s.as_str())) {
-        return Err(ParamError::new(
-            "splits",
-            format!("unknown split {bad:?} (splits: {})", SPLITS.join(", ")),
-        ));
-    }
+    crate::object::check_splits("splits", &p.splits, true)?;
     let model = synthesis_hand(&p.hand).map_err(|e| ParamError::new("hand", e.to_string()))?;
     let cands = model.contact_candidates(p.contacts_per_link).len();
     if cands == 0 || cands > u16::MAX as usize {
