@@ -74,17 +74,19 @@ pub enum ExecError {
         record: PathBuf,
     },
     /// A submission stopped with an error (recorded by its commit job).
-    #[error("submission {id} failed: {error}")]
+    #[error("submission {id} failed: {error}{hint}")]
     SubmissionFailed {
         /// Its id.
         id: String,
         /// The recorded error.
         error: String,
+        /// What to do about it (empty, or a line of its own).
+        hint: String,
     },
     /// A submission's jobs left the queue without the submission finishing.
     #[error(
         "submission {id}: its jobs ({jobs}) left the queue but the submission did not finish; \
-         logs in {logs}"
+         logs in {logs}; rerun the same command with --resume to resubmit only what is missing"
     )]
     Stalled {
         /// Its id.
@@ -93,6 +95,40 @@ pub enum ExecError {
         jobs: String,
         /// The log folder.
         logs: String,
+    },
+    /// A Slurm client command is not on PATH (checked before anything is submitted).
+    #[error(
+        "--executor slurm needs Slurm's `{program}`, which is not on PATH ({path}); nothing was \
+         submitted: install Slurm's client commands (Debian/Ubuntu: `apt install slurm-client`; \
+         on a cluster often `module load slurm`), or add the folder that holds `{program}` to PATH"
+    )]
+    SlurmMissing {
+        /// The program.
+        program: String,
+        /// The PATH searched.
+        path: String,
+    },
+    /// `--partition` (or `--sbatch-arg=--partition=...`) names no partition of the cluster.
+    #[error(
+        "Slurm has no partition `{partition}` (`sinfo` lists: {known}); nothing was submitted: \
+         pass one of those to --partition, or leave --partition out for the default one"
+    )]
+    NoPartition {
+        /// The partition asked for.
+        partition: String,
+        /// The partitions `sinfo` lists.
+        known: String,
+    },
+    /// `sbatch --test-only` refused the options every job of the submission would get.
+    #[error(
+        "sbatch refuses the job options of this submission (`{args}`, from --partition, \
+         --array-limit and --sbatch-arg); nothing was submitted:\n{message}"
+    )]
+    Refused {
+        /// The options tried.
+        args: String,
+        /// sbatch's stderr.
+        message: String,
     },
     /// A submission record could not be read.
     #[error("{path}: not a submission record: {message}")]
@@ -542,6 +578,132 @@ fn sbatch(
     Ok(out.split(';').next().unwrap_or("").trim().to_string())
 }
 
+/// The Slurm client commands a submission (and its commit jobs) run.
+const SLURM_PROGRAMS: [&str; 5] = ["sbatch", "sinfo", "squeue", "scontrol", "scancel"];
+
+/// Where `program` is on PATH, if it is (an executable file).
+fn on_path(program: &str) -> Option<PathBuf> {
+    use std::os::unix::fs::PermissionsExt;
+    let path = std::env::var_os("PATH")?;
+    std::env::split_paths(&path)
+        .map(|d| d.join(program))
+        .find(|p| {
+            std::fs::metadata(p).is_ok_and(|m| m.is_file() && m.permissions().mode() & 0o111 != 0)
+        })
+}
+
+/// The partitions the jobs of a submission go to: `--partition`, unless `--sbatch-arg`
+/// names one (those come last on sbatch's command line, so they win); `a,b` is two.
+fn requested_partitions(opts: &SlurmOptions) -> Vec<String> {
+    let mut p = opts.partition.clone();
+    let mut args = opts.sbatch_args.iter();
+    while let Some(a) = args.next() {
+        if let Some(v) = a.strip_prefix("--partition=") {
+            p = Some(v.to_string());
+        } else if a == "--partition" || a == "-p" {
+            p = args.next().cloned();
+        } else if let Some(v) = a.strip_prefix("-p")
+            && !a.starts_with("--")
+            && !v.is_empty()
+        {
+            p = Some(v.to_string());
+        }
+    }
+    p.map(|p| {
+        p.split(',')
+            .map(str::trim)
+            .filter(|s| !s.is_empty())
+            .map(String::from)
+            .collect()
+    })
+    .unwrap_or_default()
+}
+
+/// Checks, before anything is written or submitted, that a submission can go through:
+/// Slurm's client commands are on PATH, the partition exists (`sinfo`), and sbatch accepts
+/// the options every job gets (`sbatch --test-only`, which submits nothing).
+pub fn check_slurm(opts: &SlurmOptions) -> Result<(), ExecError> {
+    for program in SLURM_PROGRAMS {
+        if on_path(program).is_none() {
+            return Err(ExecError::SlurmMissing {
+                program: program.into(),
+                path: format!(
+                    "PATH={}",
+                    std::env::var("PATH").unwrap_or_else(|_| "(unset)".into())
+                ),
+            });
+        }
+    }
+    let wanted = requested_partitions(opts);
+    if !wanted.is_empty() {
+        let listed = slurm(
+            "sinfo",
+            &["--all", "--noheader", "--format=%P"].map(String::from),
+            &[],
+        )?;
+        // `%P` marks the default partition with a `*`.
+        let mut known: Vec<(String, bool)> = Vec::new();
+        for line in listed.lines().map(str::trim).filter(|l| !l.is_empty()) {
+            let (name, default) = match line.strip_suffix('*') {
+                Some(n) => (n.to_string(), true),
+                None => (line.to_string(), false),
+            };
+            if !known.iter().any(|(n, _)| *n == name) {
+                known.push((name, default));
+            }
+        }
+        for w in &wanted {
+            if !known.iter().any(|(n, _)| n == w) {
+                return Err(ExecError::NoPartition {
+                    partition: w.clone(),
+                    known: if known.is_empty() {
+                        "none".into()
+                    } else {
+                        known
+                            .iter()
+                            .map(|(n, d)| {
+                                if *d {
+                                    format!("{n} (default)")
+                                } else {
+                                    n.clone()
+                                }
+                            })
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    },
+                });
+            }
+        }
+    }
+    let mut args: Vec<String> = vec!["--job-name=mg-check".into()];
+    if let Some(p) = &opts.partition {
+        args.push(format!("--partition={p}"));
+    }
+    let mut array = "--array=0".to_string();
+    if let Some(limit) = opts.array_limit {
+        array.push_str(&format!("%{limit}"));
+    }
+    args.push(array);
+    args.push("--cpus-per-task=1".into());
+    args.extend(opts.sbatch_args.iter().cloned());
+    let mut cmd = Command::new("sbatch");
+    cmd.arg("--test-only")
+        .args(&args)
+        .args(["--wrap", "true"])
+        .stdin(Stdio::null());
+    let out = cmd.output().map_err(|e| ExecError::Command {
+        program: "sbatch".into(),
+        message: e.to_string(),
+    })?;
+    if !out.status.success() {
+        return Err(ExecError::Refused {
+            args: args.join(" "),
+            message: String::from_utf8_lossy(&out.stderr).trim().to_string(),
+        });
+    }
+    Ok(())
+}
+
 /// Jobs (of these ids) the scheduler still has queued or running.
 fn still_queued(jobs: &[String]) -> bool {
     if jobs.is_empty() {
@@ -629,7 +791,16 @@ fn advance(
         sh_quote(&path.display().to_string()),
         sh_quote(&next.stage)
     );
-    let commit_job = sbatch(sub, &format!("{name}-commit"), args, wrap, &[])?;
+    let commit_job = match sbatch(sub, &format!("{name}-commit"), args, wrap, &[]) {
+        Ok(j) => j,
+        Err(e) => {
+            // No commit job would ever commit the array's shards: do not leave it queued.
+            if let Some(a) = &array_job {
+                let _ = slurm("scancel", std::slice::from_ref(a), &[]);
+            }
+            return Err(e);
+        }
+    };
     sub.stages.push(SubmittedStage {
         stage: next.stage.clone(),
         key: next.shards.key.clone(),
@@ -670,6 +841,18 @@ pub fn submit_slurm(
     resume: bool,
 ) -> Result<Submitted, ExecError> {
     check_options(pipeline, opts)?;
+    let selected = selected_stages(pipeline, opts);
+    // Before anything is written: is there work, and can Slurm take it? (A fresh pipeline
+    // submits nothing and needs no Slurm; a new dataset has every stage to run.)
+    let work = if pipeline.spec.dataset.join("_meta/dataset.json").is_file() {
+        let d = Dataset::open(&pipeline.spec.dataset)?;
+        next_stage(pipeline, &d, &selected, &opts.force, 0)?.is_some()
+    } else {
+        true
+    };
+    if work {
+        check_slurm(slurm_opts)?;
+    }
     let dataset = Dataset::open_or_create(&pipeline.spec.dataset)?;
     let root = absolute(dataset.root())?;
     for (path, mut old) in submissions(&root)? {
@@ -702,7 +885,6 @@ pub fn submit_slurm(
             }
         }
     }
-    let selected = selected_stages(pipeline, opts);
     let first = next_stage(pipeline, &dataset, &selected, &opts.force, 0)?;
     if first.is_none() {
         return Ok(Submitted::Nothing);
@@ -767,10 +949,24 @@ pub fn submission_step(
             Err(RunError::ShardsMissing { shards, .. }) => {
                 let snap = dataset.latest()?;
                 let states = shard_states(pipeline, &dataset, &snap, stage)?;
+                let submitted = sub.stages.iter().rev().find(|s| s.stage == stage);
+                // A task cancelled while pending never ran `run-shard`: say which one.
+                let never_ran = |i: u32| {
+                    let st = submitted?;
+                    let job = st.array_job.as_ref()?;
+                    (st.submitted.contains(&i)
+                        && states.states.get(i as usize) == Some(&ShardState::NotStarted))
+                    .then(|| {
+                        format!(
+                            "array task {job}_{i} left the queue without running it \
+                             (cancelled while pending?)"
+                        )
+                    })
+                };
                 return Err(ExecError::ShardsFailed {
                     stage: stage.into(),
                     shards,
-                    failures: unfinished(&states, |_| None),
+                    failures: unfinished(&states, never_ran),
                 });
             }
             Err(e) => return Err(e.into()),
@@ -808,11 +1004,21 @@ pub fn wait_for(
         match sub.state {
             SubmissionState::Done => return Ok(sub),
             SubmissionState::Failed | SubmissionState::Superseded => {
+                let error = sub
+                    .error
+                    .unwrap_or_else(|| "superseded by a later --resume".into());
+                let hint = if sub.state == SubmissionState::Failed && !error.contains("--resume") {
+                    "\nonce its cause is fixed, rerun the same command with --resume to \
+                     resubmit only what is missing or failed (committed stages and finished \
+                     shards are kept)"
+                        .to_string()
+                } else {
+                    String::new()
+                };
                 return Err(ExecError::SubmissionFailed {
                     id: sub.id,
-                    error: sub
-                        .error
-                        .unwrap_or_else(|| "superseded by a later --resume".into()),
+                    error,
+                    hint,
                 });
             }
             SubmissionState::Running => {}
@@ -872,5 +1078,33 @@ mod tests {
         assert_eq!(index_list(&[0, 1, 2, 3]), "0-3");
         assert_eq!(index_list(&[3]), "3");
         assert_eq!(index_list(&[0, 1, 3, 5, 6, 7]), "0-1,3,5-7");
+    }
+
+    #[test]
+    fn the_partition_checked_is_the_one_sbatch_would_use() {
+        let opts = |partition: Option<&str>, args: &[&str]| SlurmOptions {
+            partition: partition.map(String::from),
+            array_limit: None,
+            sbatch_args: args.iter().map(|a| a.to_string()).collect(),
+        };
+        assert!(requested_partitions(&opts(None, &["--time=1:00"])).is_empty());
+        assert_eq!(requested_partitions(&opts(Some("cpu"), &[])), ["cpu"]);
+        // --sbatch-arg values come last on sbatch's command line, so they win.
+        for args in [
+            &["--partition=gpu,big"][..],
+            &["--partition", "gpu,big"],
+            &["-p", "gpu,big"],
+            &["-pgpu,big"],
+        ] {
+            assert_eq!(
+                requested_partitions(&opts(Some("cpu"), args)),
+                ["gpu", "big"],
+                "{args:?}"
+            );
+        }
+        assert_eq!(
+            requested_partitions(&opts(Some("cpu"), &["--parsable"])),
+            ["cpu"]
+        );
     }
 }

@@ -382,3 +382,278 @@ fn slurm_flags_need_the_slurm_executor() {
     );
     assert!(!s.join("ds").exists(), "nothing was created");
 }
+
+fn slurm_conf_path() -> &'static str {
+    slurm_conf().expect("the test checked for Slurm")
+}
+
+/// What `squeue` says of one job or array task (`PENDING`, `RUNNING`, ...; empty when gone).
+fn squeue_state(job: &str) -> String {
+    let out = Command::new("squeue")
+        .args(["-h", "-o", "%T", "-j", job])
+        .env("SLURM_CONF", slurm_conf_path())
+        .output()
+        .unwrap();
+    String::from_utf8_lossy(&out.stdout).trim().to_string()
+}
+
+fn scancel(job: &str) {
+    let out = Command::new("scancel")
+        .arg(job)
+        .env("SLURM_CONF", slurm_conf_path())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "scancel {job}: {}", stderr(&out));
+}
+
+/// No stage is left half-done in staging.
+fn assert_staging_empty(ds: &Path) {
+    let staging = ds.join("_meta/staging");
+    let left: Vec<String> = std::fs::read_dir(&staging)
+        .map(|r| {
+            r.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .collect()
+        })
+        .unwrap_or_default();
+    assert!(left.is_empty(), "staging left over: {left:?}");
+}
+
+#[test]
+fn slurm_wait_names_cancelled_array_tasks_and_resume_completes_with_local_tables() {
+    require!(
+        "cluster::slurm_wait_names_cancelled_array_tasks_and_resume_completes_with_local_tables",
+        slurm_conf()
+    );
+    let s = Scratch::new("slurm-cancel-wait");
+    let ds = s.join("ds");
+    let file = write_pipeline(&s.path, "p", &pipeline_text(&ds));
+    let f = file.to_str().unwrap();
+    let (out_path, err_path) = (s.join("wait.out"), s.join("wait.err"));
+    // At most 2 tasks at once: the last ones wait (PENDING) behind the first (1.5 s each).
+    let mut child = Command::new(bin())
+        .args([
+            "run",
+            f,
+            "--executor",
+            "slurm",
+            "--array-limit",
+            "2",
+            "--wait",
+        ])
+        .current_dir(&s.path)
+        .env("SLURM_CONF", slurm_conf_path())
+        .stdout(std::fs::File::create(&out_path).unwrap())
+        .stderr(std::fs::File::create(&err_path).unwrap())
+        .spawn()
+        .unwrap();
+    let marker = running_marker(&ds, Duration::from_secs(60));
+    let job = marker["job"].as_str().expect("a job id").to_string();
+    let shard = marker["shard"].as_u64().unwrap() as u32;
+    let array = job.split('_').next().unwrap().to_string();
+    assert_eq!(job, format!("{array}_{shard}"));
+    let pending = if shard == 5 { 4 } else { 5 };
+    let pending_task = format!("{array}_{pending}");
+    assert_eq!(squeue_state(&pending_task), "PENDING", "{pending_task}");
+    // One running task (SIGTERM, mid-shard) and one still queued.
+    scancel(&job);
+    scancel(&pending_task);
+
+    let t0 = Instant::now();
+    let status = loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            break st;
+        }
+        if t0.elapsed() > Duration::from_secs(90) {
+            let _ = child.kill();
+            panic!(
+                "--wait did not end within 90 s: {}",
+                std::fs::read_to_string(&err_path).unwrap_or_default()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let err = std::fs::read_to_string(&err_path).unwrap();
+    assert_eq!(status.code(), Some(2), "{err}");
+    for want in [
+        "stage gen: 2 of 6 shards did not finish".to_string(),
+        "rerun with --resume to compute only these".to_string(),
+        format!("shard {shard}: failed: killed by SIGTERM (job {job}, pid "),
+        format!(
+            "shard {pending}: not started; array task {pending_task} left the queue without \
+             running it (cancelled while pending?)"
+        ),
+    ] {
+        assert!(err.contains(&want), "missing {want:?} in:\n{err}");
+    }
+    assert!(visible_parquet(&ds).is_empty(), "nothing of gen committed");
+
+    let out = mg(
+        &s.path,
+        &["run", f, "--executor", "slurm", "--resume", "--wait"],
+    );
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}{}",
+        stdout(&out),
+        stderr(&out)
+    );
+    let (a, b) = (shard.min(pending), shard.max(pending));
+    assert!(
+        stdout(&out).contains(&format!("gen: shards {a},{b} of 6 as array job")),
+        "only the two cancelled shards are resubmitted: {}",
+        stdout(&out)
+    );
+    // The cancelled running shard logged twice, the cancelled pending one once (it never
+    // ran before), the others once: no finished shard was computed again.
+    let logs = log_counts(&ds, "gen");
+    for i in 0..6u32 {
+        let want = if i == shard { 2 } else { 1 };
+        assert_eq!(logs.get(&i), Some(&want), "shard {i}: {logs:?}");
+    }
+    assert_eq!(
+        &tables(&ds),
+        local_tables(),
+        "Slurm (after --resume) and local tables differ"
+    );
+    assert_staging_empty(&ds);
+    let v = mg(&s.path, &["verify", ds.to_str().unwrap()]);
+    assert_eq!(v.status.code(), Some(0), "{}{}", stdout(&v), stderr(&v));
+    assert!(stdout(&v).starts_with("ok: "), "{}", stdout(&v));
+}
+
+/// A dataset whose `gen` is committed and whose `sum` is stale, so that a Slurm run has
+/// work to submit; and the pipeline file.
+fn half_done(s: &Scratch) -> (PathBuf, PathBuf) {
+    let ds = s.join("ds");
+    let file = write_pipeline(&s.path, "p", &gen_and_summary("faults", &ds, 600, 2));
+    let out = cli(&s.path, &["run", file.to_str().unwrap(), "--until", "gen"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert!(!visible_parquet(&ds).is_empty());
+    (ds, file)
+}
+
+#[test]
+fn slurm_without_sbatch_on_path_is_refused_before_anything_is_written() {
+    let s = Scratch::new("no-sbatch");
+    let (ds, file) = half_done(&s);
+    let f = file.to_str().unwrap();
+    let empty = s.join("empty-bin");
+    std::fs::create_dir_all(&empty).unwrap();
+    let run = |args: &[&str]| {
+        Command::new(bin())
+            .args(args)
+            .current_dir(&s.path)
+            .env("PATH", &empty)
+            .output()
+            .unwrap()
+    };
+    let before = tree_digest(&ds);
+    let fresh = s.join("new-ds");
+    for args in [
+        vec!["run", f, "--executor", "slurm", "--wait"],
+        vec!["run", f, "--executor", "slurm", "--resume"],
+        vec![
+            "run",
+            f,
+            "--executor",
+            "slurm",
+            "--dataset",
+            fresh.to_str().unwrap(),
+        ],
+    ] {
+        let out = run(&args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {}", stderr(&out));
+        let err = stderr(&out);
+        assert!(
+            err.starts_with(&format!(
+                "error: --executor slurm needs Slurm's `sbatch`, which is not on PATH \
+                 (PATH={}); nothing was submitted: install Slurm's client commands \
+                 (Debian/Ubuntu: `apt install slurm-client`",
+                empty.display()
+            )) && err.contains("add the folder that holds `sbatch` to PATH"),
+            "{args:?}: {err}"
+        );
+        assert!(stdout(&out).is_empty(), "{}", stdout(&out));
+    }
+    assert_eq!(tree_digest(&ds), before, "the dataset changed");
+    assert!(!fresh.exists(), "a dataset was created");
+
+    // A fresh pipeline submits nothing and needs no Slurm.
+    let out = cli(&s.path, &["run", f]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let out = run(&["run", f, "--executor", "slurm", "--wait"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert!(
+        stdout(&out).contains("faults: every selected stage is fresh; nothing submitted"),
+        "{}",
+        stdout(&out)
+    );
+}
+
+#[test]
+fn slurm_refuses_a_partition_that_does_not_exist_naming_the_ones_that_do() {
+    require!(
+        "cluster::slurm_refuses_a_partition_that_does_not_exist_naming_the_ones_that_do",
+        slurm_conf()
+    );
+    let s = Scratch::new("no-partition");
+    let (ds, file) = half_done(&s);
+    let f = file.to_str().unwrap();
+    let listed = Command::new("sinfo")
+        .args(["--all", "-h", "-o", "%P"])
+        .env("SLURM_CONF", slurm_conf_path())
+        .output()
+        .unwrap();
+    let known: Vec<String> = stdout(&listed)
+        .lines()
+        .map(|l| match l.trim().strip_suffix('*') {
+            Some(n) => format!("{n} (default)"),
+            None => l.trim().to_string(),
+        })
+        .collect();
+    assert!(!known.is_empty());
+    let before = tree_digest(&ds);
+    let fresh = s.join("new-ds");
+    let cases: Vec<(Vec<&str>, String)> = vec![
+        (
+            vec!["--partition", "nosuch", "--wait"],
+            format!(
+                "error: Slurm has no partition `nosuch` (`sinfo` lists: {}); nothing was \
+                 submitted: pass one of those to --partition, or leave --partition out for \
+                 the default one\n",
+                known.join(", ")
+            ),
+        ),
+        (
+            vec!["--sbatch-arg=--partition=nosuch2", "--resume"],
+            "error: Slurm has no partition `nosuch2`".into(),
+        ),
+        (
+            vec!["--sbatch-arg=--time=bogus"],
+            "error: sbatch refuses the job options of this submission (`--job-name=mg-check \
+             --array=0 --cpus-per-task=1 --time=bogus`, from --partition, --array-limit and \
+             --sbatch-arg); nothing was submitted:\nsbatch: error: Invalid --time specification"
+                .into(),
+        ),
+    ];
+    for (extra, want) in &cases {
+        for dataset in [None, Some(fresh.to_str().unwrap())] {
+            let mut args = vec!["run", f, "--executor", "slurm"];
+            args.extend(extra.iter().copied());
+            if let Some(d) = dataset {
+                args.extend(["--dataset", d]);
+            }
+            let out = mg(&s.path, &args);
+            assert_eq!(out.status.code(), Some(2), "{args:?}: {}", stderr(&out));
+            assert!(
+                stderr(&out).starts_with(want.as_str()),
+                "{args:?}: {}",
+                stderr(&out)
+            );
+        }
+    }
+    assert_eq!(tree_digest(&ds), before, "the dataset changed");
+    assert!(!fresh.exists(), "a dataset was created");
+}
