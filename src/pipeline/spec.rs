@@ -151,11 +151,21 @@ struct RawShards {
 impl PipelineSpec {
     /// Reads and parses a pipeline file.
     pub fn load(file: &Path) -> Result<PipelineSpec, SpecError> {
-        let text = std::fs::read_to_string(file).map_err(|e| SpecError {
+        let bytes = std::fs::read(file).map_err(|e| SpecError {
             file: file.to_path_buf(),
             line: None,
             field: String::new(),
             message: format!("cannot read pipeline file: {e}"),
+        })?;
+        let text = String::from_utf8(bytes).map_err(|e| {
+            let at = e.utf8_error().valid_up_to();
+            let bytes = e.as_bytes();
+            SpecError {
+                file: file.to_path_buf(),
+                line: Some(bytes[..at].iter().filter(|&&c| c == b'\n').count() + 1),
+                field: String::new(),
+                message: format!("not UTF-8 text (byte 0x{:02x})", bytes[at]),
+            }
         })?;
         PipelineSpec::parse(file, &text)
     }

@@ -22,7 +22,10 @@ use toml::de::DeValue;
 
 use super::events::{Event, Observer};
 use crate::math::{mix_seed, stage_seed};
-use crate::store::{StoreError, TableSchema, TableWriter, WrittenFile, read_parquet_files};
+use crate::store::{
+    SchemaSet, StoreError, TableSchema, TableWriter, WrittenFile, read_parquet_files,
+    read_parquet_files_checked,
+};
 
 /// An input slot a stage kind reads.
 #[derive(Debug, Clone)]
@@ -575,12 +578,21 @@ pub struct InputTable {
 impl InputTable {
     /// Reads all rows.
     pub fn read_all(&self) -> Result<Vec<RecordBatch>, StageError> {
-        Ok(read_parquet_files(&self.files, None)?)
+        self.read(None)
     }
 
     /// Reads rows `range` (row numbers across the table's files).
     pub fn read_rows(&self, range: Range<u64>) -> Result<Vec<RecordBatch>, StageError> {
-        Ok(read_parquet_files(&self.files, Some(range))?)
+        self.read(Some(range))
+    }
+
+    /// Reads rows, each batch checked against the table's schema when it is a shipped one
+    /// (a file edited by hand that lacks a column or has one of another type is named).
+    fn read(&self, range: Option<Range<u64>>) -> Result<Vec<RecordBatch>, StageError> {
+        Ok(match SchemaSet::builtin().get(&self.schema) {
+            Some(schema) => read_parquet_files_checked(&self.files, range, schema)?,
+            None => read_parquet_files(&self.files, range)?,
+        })
     }
 }
 

@@ -44,7 +44,7 @@ pub use schema::{
 pub use snapshot::{FileEntry, InputRef, Snapshot, StageRecord, TableEntry};
 pub use table::{
     FileMetadata, TableWriter, WrittenFile, int32_vector_column, read_file_metadata,
-    read_parquet_files, uint64_vector_column, vector_column,
+    read_parquet_files, read_parquet_files_checked, uint64_vector_column, vector_column,
 };
 pub use time::{now_rfc3339, now_unix_ms};
 

@@ -244,6 +244,25 @@ pub fn read_parquet_files(
     files: &[(PathBuf, u64)],
     range: Option<Range<u64>>,
 ) -> Result<Vec<RecordBatch>> {
+    read_files(files, range, None)
+}
+
+/// [`read_parquet_files`], every batch checked against `schema`: a file that lacks a
+/// column, has one of another type, or nulls where the schema forbids them is named with
+/// the column (what a stage reads, so that no stage meets a column it cannot decode).
+pub fn read_parquet_files_checked(
+    files: &[(PathBuf, u64)],
+    range: Option<Range<u64>>,
+    schema: &TableSchema,
+) -> Result<Vec<RecordBatch>> {
+    read_files(files, range, Some(schema))
+}
+
+fn read_files(
+    files: &[(PathBuf, u64)],
+    range: Option<Range<u64>>,
+    schema: Option<&TableSchema>,
+) -> Result<Vec<RecordBatch>> {
     let total: u64 = files.iter().map(|(_, n)| n).sum();
     let range = range.unwrap_or(0..total);
     let mut batches = Vec::new();
@@ -269,7 +288,16 @@ pub fn read_parquet_files(
             .build()
             .map_err(|e| bad(&e))?;
         for batch in reader {
-            batches.push(batch.map_err(|e| bad(&e))?);
+            let batch = batch.map_err(|e| bad(&e))?;
+            if let Some(schema) = schema {
+                schema
+                    .check_batch(&batch)
+                    .map_err(|e| StoreError::Parquet {
+                        path: path.clone(),
+                        message: format!("does not match schema {}: {e}", schema.name),
+                    })?;
+            }
+            batches.push(batch);
         }
     }
     Ok(batches)

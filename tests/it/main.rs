@@ -19,6 +19,7 @@ mod incremental;
 mod layers;
 mod meshes;
 mod metrics;
+mod mutate;
 mod objects;
 mod policy;
 mod readme;
