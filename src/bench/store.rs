@@ -1,6 +1,8 @@
 //! `multigrasp bench store`: write and commit grasp-like rows through the real pipeline
 //! engine (stage `synthetic_grasps`, sharded, on all cores), then time a filter + group-by
-//! query through the same code as `multigrasp query`, in process and as a command.
+//! query through the same code as `multigrasp query`, in process and as a command, and the
+//! read-time checks of the table's files (quick: size, footer, touched files rehashed; full:
+//! every file rehashed).
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -28,6 +30,7 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         .join(format!("multigrasp-bench-store-{}", std::process::id()));
     let registry = crate::stages::builtin();
     let (mut write_s, mut query_s, mut query_cli_s) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut quick_s, mut full_s) = (Vec::new(), Vec::new());
     let mut bytes = 0u64;
     for run in 0..runs {
         let _ = std::fs::remove_dir_all(&scratch);
@@ -63,6 +66,16 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         let q = query_dataset(&ds, QUERY)?;
         anyhow::ensure!(q.frame.height() > 0, "the benchmark query returned no rows");
         query_s.push(q.elapsed.as_secs_f64());
+        // What the read-time checks cost on this table: the quick one every reader runs
+        // (size, footer magic, a rehash only of files touched since the commit) and the full
+        // rehash a pipeline run does of the tables its stages read.
+        let table = &snap.tables["grasps"];
+        let t = Instant::now();
+        ds.check_files_quick([table])?;
+        quick_s.push(t.elapsed().as_secs_f64());
+        let t = Instant::now();
+        ds.check_files_full([table])?;
+        full_s.push(t.elapsed().as_secs_f64());
 
         // The same query as a user runs it: a fresh `multigrasp query` process.
         if let Ok(exe) = std::env::current_exe() {
@@ -101,6 +114,8 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         Figure::new("store", "write_commit_s", w, "s"),
         Figure::new("store", "bytes_per_row", bytes as f64 / rows as f64, "B"),
         Figure::new("store", "query_s", median(&mut query_s), "s"),
+        Figure::new("store", "check_quick_s", median(&mut quick_s), "s"),
+        Figure::new("store", "check_full_s", median(&mut full_s), "s"),
     ];
     if !query_cli_s.is_empty() {
         figures.push(Figure::new(

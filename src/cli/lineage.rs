@@ -20,7 +20,7 @@ pub struct LineageArgs {
 }
 
 pub(super) fn lineage(a: LineageArgs) -> anyhow::Result<ExitCode> {
-    let ds = Dataset::open(&a.dataset)?;
+    let ds = Dataset::open_for_reading(&a.dataset)?;
     let snap = ds.latest()?;
     let dirs: Vec<String> = if snap.tables.contains_key(&a.table) {
         vec![a.table.clone()]

@@ -81,12 +81,15 @@ pub fn main() -> ExitCode {
             if is_broken_pipe(&e) {
                 return ExitCode::SUCCESS;
             }
-            let mut err = std::io::stderr().lock();
-            let _ = write!(err, "error: {e}");
+            // Each cause once: most errors already quote their source in their own text.
+            let mut text = e.to_string();
             for cause in e.chain().skip(1) {
-                let _ = write!(err, ": {cause}");
+                let cause = cause.to_string();
+                if !text.contains(&cause) {
+                    text = format!("{text}: {cause}");
+                }
             }
-            let _ = writeln!(err);
+            let _ = writeln!(std::io::stderr().lock(), "error: {text}");
             ExitCode::from(2)
         }
     }

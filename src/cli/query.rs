@@ -50,7 +50,7 @@ pub(super) fn query(a: QueryArgs) -> anyhow::Result<ExitCode> {
     if format == OutputFormat::Parquet && a.output.is_none() && std::io::stdout().is_terminal() {
         anyhow::bail!("--format parquet writes binary: give --output FILE or redirect stdout");
     }
-    let ds = Dataset::open(&a.dataset)?;
+    let ds = Dataset::open_for_reading(&a.dataset)?;
     let mut result = query_dataset(&ds, &a.sql)?;
     if a.time {
         eprintln!("query: {:.3} s", result.elapsed.as_secs_f64());

@@ -85,7 +85,7 @@ pub(super) fn render_cmd(a: RenderArgs) -> anyhow::Result<ExitCode> {
     if a.frames == 0 {
         bail!("--frames 0: a strip needs at least one frame");
     }
-    let ds = Dataset::open(&a.dataset)?;
+    let ds = Dataset::open_for_reading(&a.dataset)?;
     let snap = ds.latest()?;
     let entries = stages::table_entries(&snap, &a.table)?;
     let start = Instant::now();

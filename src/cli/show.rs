@@ -19,7 +19,7 @@ pub struct ShowArgs {
 }
 
 pub(super) fn show(a: ShowArgs) -> anyhow::Result<ExitCode> {
-    let ds = Dataset::open(&a.dataset)?;
+    let ds = Dataset::open_for_reading(&a.dataset)?;
     let snap = ds.latest()?;
     let mut out = std::io::stdout().lock();
     writeln!(

@@ -16,7 +16,7 @@ pub struct VerifyArgs {
 }
 
 pub(super) fn verify(a: VerifyArgs) -> anyhow::Result<ExitCode> {
-    let ds = Dataset::open(&a.dataset)?;
+    let ds = Dataset::open_for_reading(&a.dataset)?;
     let report = ds.verify()?;
     let mut out = std::io::stdout().lock();
     for p in &report.problems {

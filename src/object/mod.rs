@@ -32,13 +32,14 @@ pub use model::{
     object_point_cloud, surface_samples,
 };
 pub use pieces::Decomposition;
-pub use placement::{PlacedObject, SPLITS, check_splits, multisets, place, split_of, too_close};
+pub use placement::{PlacedObject, SPLITS, multisets, place, split_of, too_close};
 pub use rest::{RestPose, analytic_rest_poses, rest_poses};
 pub use sdf::VoxelGrid;
 pub use shapes::{Sdf, ShapeSpec};
 pub use stages::{
     Catalog, ObjectsParams, ObjectsStage, PlacementRow, PlacementsParams, PlacementsStage,
-    StoredObject, decode_placements, load_object_defs, load_objects, load_placements, register,
+    StoredObject, check_splits, decode_placements, load_object_defs, load_objects, load_placements,
+    register,
 };
 pub use winding::{WindingTree, solid_angle};
 

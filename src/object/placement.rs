@@ -12,7 +12,6 @@ use nalgebra::{UnitQuaternion, Vector3};
 
 use super::model::{ObjectModel, ObjectSplit};
 use crate::math::Rng;
-use crate::pipeline::ParamError;
 
 /// The splits a placement can be in.
 pub const SPLITS: [&str; 4] = [
@@ -21,24 +20,6 @@ pub const SPLITS: [&str; 4] = [
     "test_combination",
     "test_geometry",
 ];
-
-/// Refuses a name in `splits` (parameter `field`) that is not a split, listing the splits,
-/// and an empty list unless `empty_ok` (where empty means every split).
-pub fn check_splits(field: &'static str, splits: &[String], empty_ok: bool) -> Result<(), ParamError> {
-    if splits.is_empty() && !empty_ok {
-        return Err(ParamError::new(
-            field,
-            format!("name at least one split ({})", SPLITS.join(", ")),
-        ));
-    }
-    if let Some(bad) = splits.iter().find(|s| !SPLITS.contains(&s.as_str())) {
-        return Err(ParamError::new(
-            field,
-            format!("unknown split {bad:?} (splits: {})", SPLITS.join(", ")),
-        ));
-    }
-    Ok(())
-}
 
 /// One object of a placement.
 #[derive(Debug, Clone, PartialEq)]

@@ -872,3 +872,28 @@ pub fn decode_placements(b: &RecordBatch) -> Result<Vec<PlacementRow>, StageErro
         })
         .collect())
 }
+
+/// Refuses a name in `splits` (parameter `field`) that is not a split, listing the splits,
+/// and an empty list unless `empty_ok` (where empty means every split).
+pub fn check_splits(
+    field: &'static str,
+    splits: &[String],
+    empty_ok: bool,
+) -> Result<(), ParamError> {
+    if splits.is_empty() && !empty_ok {
+        return Err(ParamError::new(
+            field,
+            format!("name at least one split ({})", super::SPLITS.join(", ")),
+        ));
+    }
+    if let Some(bad) = splits.iter().find(|s| !super::SPLITS.contains(&s.as_str())) {
+        return Err(ParamError::new(
+            field,
+            format!(
+                "unknown split {bad:?} (splits: {})",
+                super::SPLITS.join(", ")
+            ),
+        ));
+    }
+    Ok(())
+}

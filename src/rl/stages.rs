@@ -367,6 +367,19 @@ impl Stage for TrainPolicyStage {
                 ),
             );
             if it.iteration.is_multiple_of(p.checkpoint_every) && it.iteration < p.iterations {
+                // The log first, the weights last: a kill between them leaves the previous
+                // checkpoint, and a log that runs ahead of it is cut back on resume.
+                let mut w = TableWriter::new(
+                    &log_file,
+                    "policy_log",
+                    SchemaSet::builtin()
+                        .get("policy_log")
+                        .expect("shipped")
+                        .clone(),
+                    BTreeMap::new(),
+                );
+                w.write(&log.batch()?)?;
+                w.finish()?;
                 let mut w = TableWriter::new(
                     &ckpt,
                     "checkpoint",
@@ -381,17 +394,6 @@ impl Stage for TrainPolicyStage {
                     cfg.iteration,
                     &json,
                 )?)?;
-                w.finish()?;
-                let mut w = TableWriter::new(
-                    &log_file,
-                    "policy_log",
-                    SchemaSet::builtin()
-                        .get("policy_log")
-                        .expect("shipped")
-                        .clone(),
-                    BTreeMap::new(),
-                );
-                w.write(&log.batch()?)?;
                 w.finish()?;
                 write_atomic(
                     &scratch.join("checkpoint.json"),

@@ -174,11 +174,19 @@ pub fn decode_grasp_states(
     }
     let (pos, pos_len) = f32_vectors(b, table, "wrist_pos")?;
     if pos_len != 3 {
-        return Err(StageError::column(table, "wrist_pos", "FixedSizeList<Float32, 3>"));
+        return Err(StageError::column(
+            table,
+            "wrist_pos",
+            "FixedSizeList<Float32, 3>",
+        ));
     }
     let (rot, rot_len) = f32_vectors(b, table, "wrist_rot")?;
     if rot_len != 6 {
-        return Err(StageError::column(table, "wrist_rot", "FixedSizeList<Float32, 6>"));
+        return Err(StageError::column(
+            table,
+            "wrist_rot",
+            "FixedSizeList<Float32, 6>",
+        ));
     }
     let (q, n_dof) = f32_vectors(b, table, "q")?;
     if n_dof != hand.dofs.len() {

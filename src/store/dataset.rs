@@ -182,6 +182,22 @@ impl Dataset {
         })
     }
 
+    /// Opens an existing dataset to read it. A commit that a killed writer left half done
+    /// (its snapshot published, its table folders not yet swapped in) is finished first when
+    /// no writer holds the lock and the folder is writable, so that the table folders, which
+    /// DuckDB and polars read by glob, hold the latest snapshot's files; otherwise (a writer
+    /// is running, a read-only file system) nothing is touched and the next writer finishes
+    /// it. What was done is printed to stderr.
+    pub fn open_for_reading(path: &Path) -> Result<Dataset> {
+        let ds = Dataset::open(path)?;
+        if let Ok(lock) = ds.lock() {
+            for action in ds.finish_commits(&lock).unwrap_or_default() {
+                eprintln!("{}: {action}", path.display());
+            }
+        }
+        Ok(ds)
+    }
+
     /// Opens a dataset, creating it if `path` does not exist or is an empty directory.
     pub fn open_or_create(path: &Path) -> Result<Dataset> {
         match fs::metadata(path) {
@@ -450,10 +466,9 @@ impl Dataset {
         keep
     }
 
-    /// Brings the table folders in line with the latest snapshot after a crash: finishes
-    /// interrupted swaps from staging and moves unlisted Parquet files out of the table
-    /// folders (into `_meta/replaced/`). Returns what it did, one line per action.
-    pub fn recover(&self, _lock: &WriterLock) -> Result<Vec<String>> {
+    /// Finishes the swaps of a commit interrupted after its snapshot was published: the
+    /// first part of [`Dataset::recover`], which moves nothing else.
+    pub fn finish_commits(&self, _lock: &WriterLock) -> Result<Vec<String>> {
         let snap = self.latest()?;
         let mut actions = Vec::new();
         for (dir, entry) in &snap.tables {
@@ -472,6 +487,15 @@ impl Dataset {
                 actions.push(format!("finished committing {dir} (snapshot {})", snap.id));
             }
         }
+        Ok(actions)
+    }
+
+    /// Brings the table folders in line with the latest snapshot after a crash: finishes
+    /// interrupted swaps from staging and moves unlisted Parquet files out of the table
+    /// folders (into `_meta/replaced/`). Returns what it did, one line per action.
+    pub fn recover(&self, lock: &WriterLock) -> Result<Vec<String>> {
+        let mut actions = self.finish_commits(lock)?;
+        let snap = self.latest()?;
         // Anything still in a table folder that the snapshot does not list is moved aside.
         let listed: BTreeSet<&str> = snap
             .tables

@@ -60,8 +60,12 @@ fn write_synced(path: &Path, bytes: &[u8]) -> Result<()> {
         .truncate(true)
         .open(path)
         .map_err(StoreError::io(path))?;
-    f.write_all(bytes).map_err(StoreError::io(path))?;
-    f.sync_all().map_err(StoreError::io(path))
+    let written = f.write_all(bytes).and_then(|()| f.sync_all());
+    if written.is_err() {
+        // A disk that filled up midway: no partial temporary file is left behind.
+        let _ = fs::remove_file(path);
+    }
+    written.map_err(StoreError::io(path))
 }
 
 /// Atomically exchanges two existing directories (Linux `renameat2(RENAME_EXCHANGE)`).

@@ -251,3 +251,13 @@ pub fn query_count(d: &multigrasp::store::Dataset, sql: &str) -> u64 {
     let q = multigrasp::store::query_dataset(d, sql).unwrap_or_else(|e| panic!("{sql}: {e}"));
     cell_u64(&q.frame, "n")
 }
+
+/// Prints a test's figures and keeps them in `<target>/tmp/figures/<name>.txt`, which
+/// `.ci/run` prints after the tests (a passing test's output is captured): the figures the
+/// README's "Reliability" section quotes.
+pub fn figures(name: &str, text: &str) {
+    println!("{text}");
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("figures");
+    let _ = std::fs::create_dir_all(&dir);
+    let _ = std::fs::write(dir.join(format!("{name}.txt")), format!("{text}\n"));
+}

@@ -52,6 +52,23 @@ pub(crate) fn every_kind(ds: &Path, policy_checkpoints: usize) -> String {
     )
 }
 
+/// `every_kind`'s stages in plan order.
+const ORDER: [&str; 13] = [
+    "objects",
+    "placements",
+    "synth",
+    "filter",
+    "metrics",
+    "trainset",
+    "generator",
+    "generated",
+    "perturbed",
+    "refined",
+    "rollouts",
+    "policy",
+    "policy_rollouts",
+];
+
 /// The stage kinds `every_kind` uses: every kind the program ships but the test fixtures'.
 const KINDS: [&str; 12] = [
     "objects",
@@ -118,7 +135,10 @@ pub(crate) fn clean_every_kind() -> &'static (BTreeMap<String, String>, Duration
         let ds = s.join("ds");
         let file = write_pipeline(&s.path, "every", &every_kind(&ds, 1000));
         let t = Instant::now();
-        let out = cli(&s.path, &["run", file.to_str().unwrap(), "-j", "2", "--quiet"]);
+        let out = cli(
+            &s.path,
+            &["run", file.to_str().unwrap(), "-j", "2", "--quiet"],
+        );
         assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
         let took = t.elapsed();
         let snap = Dataset::open(&ds).unwrap().latest().unwrap();
@@ -164,6 +184,24 @@ fn last_moment(ds: &Path) -> String {
     }
 }
 
+/// The run logs of `ds`.
+fn run_logs(ds: &Path) -> Vec<PathBuf> {
+    std::fs::read_dir(ds.join("_meta/runs"))
+        .map(|rd| rd.filter_map(Result::ok).map(|e| e.path()).collect())
+        .unwrap_or_default()
+}
+
+/// Whether a run log of `ds` not in `old` (the run just started) says `stage` has started.
+fn stage_started(ds: &Path, stage: &str, old: &[PathBuf]) -> bool {
+    let needle = format!("\"stage\":\"{stage}\"");
+    run_logs(ds).iter().filter(|p| !old.contains(p)).any(|log| {
+        std::fs::read_to_string(log).is_ok_and(|t| {
+            t.lines()
+                .any(|l| l.contains("\"stage_start\"") && l.contains(&needle))
+        })
+    })
+}
+
 /// A small deterministic generator for the kill moments (xorshift).
 struct Moments(u64);
 
@@ -181,13 +219,27 @@ impl Moments {
 /// clean, and every table committed before the kill is still there, unchanged.
 fn check_after_kill(ds: &Path, before: &BTreeMap<String, String>) {
     let Ok(d) = Dataset::open(ds) else {
-        assert!(before.is_empty(), "a dataset with committed tables must open");
+        assert!(
+            before.is_empty(),
+            "a dataset with committed tables must open"
+        );
         return;
     };
-    let Ok(snap) = d.latest() else {
+    if d.latest().is_err() {
         assert!(before.is_empty(), "committed snapshots vanished");
         return;
-    };
+    }
+    // `verify`, as a user runs it: it first finishes a commit the kill left half done (the
+    // snapshot published, its folders not yet swapped in), as the next run would.
+    let out = cli(ds.parent().unwrap(), &["verify", ds.to_str().unwrap()]);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "verify: {}{}",
+        stdout(&out),
+        stderr(&out)
+    );
+    let snap = d.latest().unwrap();
     let mut listed: Vec<String> = snap
         .tables
         .values()
@@ -196,11 +248,13 @@ fn check_after_kill(ds: &Path, before: &BTreeMap<String, String>) {
     listed.sort();
     listed.dedup();
     assert_eq!(visible_parquet(ds), listed, "no partial files visible");
-    let report = d.verify().unwrap();
-    assert!(report.problems.is_empty(), "{:?}", report.problems);
     let now = contents(ds);
     for (t, text) in before {
-        assert_eq!(now.get(t), Some(text), "committed table {t} changed or lost");
+        assert_eq!(
+            now.get(t),
+            Some(text),
+            "committed table {t} changed or lost"
+        );
     }
 }
 
@@ -213,22 +267,42 @@ fn killed_at_thirty_random_moments_every_stage_kind_resumes_to_the_clean_tables(
     let mut kills = 0;
     let mut chains = 0;
     let started = Instant::now();
-    // Chains of kill and resume on one dataset until a run completes; new chains on fresh
-    // datasets until 30 kills have landed.
-    while kills < 30 {
+    // Chains of kill and resume on one fresh dataset each: each run of a chain is killed
+    // while a stage not yet committed (the one hit least so far) is running, a random moment after
+    // its start (some land in its shards, some in its commit; the window doubles with each
+    // kill of the same stage, so that a long stage gets done), until a run completes. At least two
+    // chains, and new ones until 30 kills have landed.
+    while kills < 30 || chains < 2 {
         chains += 1;
         assert!(
-            started.elapsed() < Duration::from_secs(300),
-            "{kills} kills in 5 minutes: the runs make no progress"
+            started.elapsed() < Duration::from_secs(400),
+            "{kills} kills in 400 s: the runs make no progress"
         );
         let ds = s.join(&format!("ds{chains}"));
         let file = write_pipeline(&s.path, &format!("p{chains}"), &every_kind(&ds, 1000));
+        let mut tries: BTreeMap<&str, i32> = BTreeMap::new();
         loop {
             let before = if ds.join("_meta").exists() {
                 contents(&ds)
             } else {
                 BTreeMap::new()
             };
+            let committed = Dataset::open(&ds)
+                .and_then(|d| d.latest())
+                .map(|s| s.stages.keys().cloned().collect::<Vec<_>>())
+                .unwrap_or_default();
+            // The uncommitted stage hit least so far (plan order breaks ties).
+            let target = ORDER
+                .iter()
+                .copied()
+                .filter(|s| !committed.iter().any(|c| c == s))
+                .min_by_key(|s| hits.get(*s).copied().unwrap_or(0));
+            let window = target.map_or(0.0, |t| {
+                let n = tries.entry(t).or_default();
+                *n += 1;
+                0.02 * 2f64.powi(*n - 1)
+            });
+            let old_logs = run_logs(&ds);
             let mut child = Command::new(bin())
                 .args(["run", file.to_str().unwrap(), "-j", "2", "--quiet"])
                 .current_dir(&s.path)
@@ -236,16 +310,20 @@ fn killed_at_thirty_random_moments_every_stage_kind_resumes_to_the_clean_tables(
                 .stderr(Stdio::piped())
                 .spawn()
                 .unwrap();
-            let at = moments.next(0.15, 2.5);
-            let t = Instant::now();
-            let mut finished = None;
-            while t.elapsed() < at {
+            let mut kill_at = None;
+            let finished = loop {
                 if let Some(st) = child.try_wait().unwrap() {
-                    finished = Some(st);
-                    break;
+                    break Some(st);
                 }
-                std::thread::sleep(Duration::from_millis(5));
-            }
+                match (kill_at, target) {
+                    (Some(at), _) if Instant::now() >= at => break None,
+                    (None, Some(stage)) if stage_started(&ds, stage, &old_logs) => {
+                        kill_at = Some(Instant::now() + moments.next(0.0, window));
+                    }
+                    _ => {}
+                }
+                std::thread::sleep(Duration::from_millis(2));
+            };
             if let Some(st) = finished {
                 let out = child.wait_with_output().unwrap();
                 assert_eq!(
@@ -259,7 +337,16 @@ fn killed_at_thirty_random_moments_every_stage_kind_resumes_to_the_clean_tables(
             child.kill().unwrap(); // SIGKILL
             child.wait().unwrap();
             kills += 1;
-            *hits.entry(last_moment(&ds)).or_default() += 1;
+            // Where it landed: in the target stage when the kill left it uncommitted (in
+            // its shards or its commit), else where the log says the run was.
+            let done = Dataset::open(&ds)
+                .and_then(|d| d.latest())
+                .is_ok_and(|s| target.is_some_and(|t| s.stages.contains_key(t)));
+            let at = match target {
+                Some(t) if !done => t.to_string(),
+                _ => last_moment(&ds),
+            };
+            *hits.entry(at).or_default() += 1;
             check_after_kill(&ds, &before);
         }
         // The chain's dataset now holds exactly the clean run's tables.
@@ -270,14 +357,19 @@ fn killed_at_thirty_random_moments_every_stage_kind_resumes_to_the_clean_tables(
             "staging left over"
         );
     }
-    let hit_stages = hits.keys().filter(|k| !k.starts_with("after") && *k != "startup");
-    println!(
-        "{kills} kills in {chains} chains ({:.0} s; a clean run {:.1} s); where they landed: {hits:?}",
-        started.elapsed().as_secs_f64(),
-        clean_took.as_secs_f64()
+    let hit_stages = hits
+        .keys()
+        .filter(|k| !k.starts_with("after") && *k != "startup");
+    figures(
+        "faults kill",
+        &format!(
+            "{kills} kills (SIGKILL) in {chains} chains ({:.0} s; a clean run {:.1} s); where they landed: {hits:?}",
+            started.elapsed().as_secs_f64(),
+            clean_took.as_secs_f64()
+        ),
     );
     assert!(
-        hit_stages.count() >= 6,
+        hit_stages.count() >= 10,
         "kills spread over the stages: {hits:?}"
     );
 }
@@ -331,25 +423,11 @@ impl Drop for Tmpfs {
     }
 }
 
-/// The stage before `stage` in `every_kind`.
-fn before(stage: &str) -> &'static str {
-    const ORDER: [&str; 13] = [
-        "objects",
-        "placements",
-        "synth",
-        "filter",
-        "metrics",
-        "trainset",
-        "generator",
-        "generated",
-        "perturbed",
-        "refined",
-        "rollouts",
-        "policy",
-        "policy_rollouts",
-    ];
+/// `--only` for each stage before `stage` in `every_kind`'s plan order (none of them
+/// depends on it): a run with these commits everything `stage` could need.
+fn before(stage: &str) -> Vec<&'static str> {
     let i = ORDER.iter().position(|s| *s == stage).unwrap();
-    ORDER[i - 1]
+    ORDER[..i].iter().flat_map(|s| ["--only", s]).collect()
 }
 
 #[test]
@@ -360,18 +438,20 @@ fn a_full_disk_at_each_kind_of_write_loses_nothing_and_the_rerun_is_clean() {
         let s = Scratch::new("faults-disk-ref");
         let ds = s.join("ds");
         let file = write_pipeline(&s.path, "every", &every_kind(&ds, 2));
-        let out = cli(&s.path, &["run", file.to_str().unwrap(), "-j", "2", "--quiet"]);
+        let out = cli(
+            &s.path,
+            &["run", file.to_str().unwrap(), "-j", "2", "--quiet"],
+        );
         assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
         contents(&ds)
     };
     let s = Scratch::new("faults-disk");
     // (stage it fills in, bytes left free when it starts, what the message must name)
-    let cases: [(&str, u64, &str); 5] = [
+    let cases: [(&str, u64, &str); 4] = [
         ("synth", 8 << 10, "staging"),
-        ("generator", 12 << 10, "checkpoint"),
+        ("generator", 12 << 10, "optimizer-"),
         ("policy", 12 << 10, "checkpoint"),
         ("rollouts", 40 << 10, ""),
-        ("refined", 0, ""),
     ];
     let mut hit = Vec::new();
     for (k, (stage, free, names)) in cases.into_iter().enumerate() {
@@ -379,7 +459,9 @@ fn a_full_disk_at_each_kind_of_write_loses_nothing_and_the_rerun_is_clean() {
         let ds = fs.dir.join("ds");
         let file = write_pipeline(&s.path, &format!("p{k}"), &every_kind(&ds, 2));
         let f = file.to_str().unwrap();
-        let out = cli(&s.path, &["run", f, "-j", "2", "--quiet", "--until", before(stage)]);
+        let mut args = vec!["run", f, "-j", "2", "--quiet"];
+        args.extend(before(stage));
+        let out = cli(&s.path, &args);
         assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
         let committed = contents(&ds);
         // Fill the disk to leave `free` bytes.
@@ -390,22 +472,114 @@ fn a_full_disk_at_each_kind_of_write_loses_nothing_and_the_rerun_is_clean() {
         let err = stderr(&out);
         assert_eq!(out.status.code(), Some(2), "{stage}: {err}");
         assert!(err.contains("No space left on device"), "{stage}: {err}");
-        assert!(err.contains(names), "{stage}: the message names {names}: {err}");
+        assert!(
+            err.contains(names) && err.contains(&format!("stage {stage}")),
+            "{stage}: the message names the stage and {names:?}: {err}"
+        );
         let at = last_moment(&ds);
-        hit.push(format!("{stage} ({at}): {}", err.lines().next().unwrap_or("")));
+        hit.push(format!(
+            "{stage} ({at}): {}",
+            err.lines().next().unwrap_or("")
+        ));
         check_after_kill(&ds, &committed);
         // Space again: the rerun completes with the clean run's tables.
         std::fs::remove_file(&filler).unwrap();
         let out = cli(&s.path, &["run", f, "-j", "2", "--quiet"]);
         assert_eq!(out.status.code(), Some(0), "{stage}: {}", stderr(&out));
-        assert_eq!(contents(&ds), reference, "{stage}: the rerun after the full disk");
+        assert_eq!(
+            contents(&ds),
+            reference,
+            "{stage}: the rerun after the full disk"
+        );
         let staging = ds.join("_meta/staging");
         assert!(
             !staging.exists() || std::fs::read_dir(&staging).unwrap().next().is_none(),
             "{stage}: staging left over"
         );
     }
-    println!("disk full at {} points:\n  {}", hit.len(), hit.join("\n  "));
+
+    // The commit: `refined` run again and again with one more page free each time, from a
+    // disk already full to one with room for everything, so that the space runs out at each
+    // write in turn (the lock, the run log, the shard's file, its fragment, the snapshot).
+    let fs = Tmpfs::new(s.join("fs-commit"), 64 << 20);
+    let ds = fs.dir.join("ds");
+    let file = write_pipeline(&s.path, "commit", &every_kind(&ds, 2));
+    let f = file.to_str().unwrap();
+    let mut args = vec!["run", f, "-j", "2", "--quiet"];
+    args.extend(before("refined"));
+    let out = cli(&s.path, &args);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let committed = contents(&ds);
+    let refined = || contents(&ds).get("refined").cloned();
+    let (mut at_commit, mut fitted) = (0, false);
+    for pages in 0..24u64 {
+        let filler = fs.dir.join("filler");
+        let size = free_bytes(&fs.dir).saturating_sub(pages * 4096);
+        std::fs::write(&filler, vec![0u8; size as usize]).unwrap();
+        let args = [
+            "run", f, "-j", "2", "--quiet", "--only", "refined", "--force", "refined",
+        ];
+        let out = cli(&s.path, &args);
+        let err = stderr(&out);
+        if out.status.code() == Some(0) {
+            // Room enough: the table is the clean run's.
+            assert_eq!(
+                refined(),
+                reference.get("refined").cloned(),
+                "{pages} pages free"
+            );
+            hit.push(format!("refined with {pages} pages free: committed"));
+            std::fs::remove_file(&filler).unwrap();
+            fitted = true;
+            break;
+        }
+        assert_eq!(out.status.code(), Some(2), "{pages} pages: {err}");
+        assert!(
+            err.contains("No space left on device"),
+            "{pages} pages: {err}"
+        );
+        assert_eq!(
+            err.matches("No space left on device").count(),
+            1,
+            "the cause once: {err}"
+        );
+        at_commit += usize::from(err.contains("_meta/snapshots"));
+        let line = err.lines().next().unwrap_or("");
+        let place = line
+            .split(['\'', ' '])
+            .find(|w| w.contains("/ds/"))
+            .unwrap_or("?");
+        hit.push(format!(
+            "refined with {pages} pages free: {}",
+            place.split("/ds/").nth(1).unwrap_or(place)
+        ));
+        check_after_kill(&ds, &committed);
+        std::fs::remove_file(&filler).unwrap();
+        let out = cli(
+            &s.path,
+            &["run", f, "-j", "2", "--quiet", "--only", "refined"],
+        );
+        assert_eq!(
+            out.status.code(),
+            Some(0),
+            "{pages} pages: {}",
+            stderr(&out)
+        );
+        assert_eq!(
+            refined(),
+            reference.get("refined").cloned(),
+            "{pages} pages: the rerun"
+        );
+    }
+    assert!(fitted, "refined never fitted: {hit:?}");
+    assert!(
+        at_commit >= 1,
+        "no run ran out of space at the commit: {hit:?}"
+    );
+    figures(
+        "faults disk",
+        &format!("disk full at {} points:\n  {}", hit.len(), hit.join("\n  ")),
+    );
 }
 
 #[test]
@@ -416,7 +590,10 @@ fn a_read_only_dataset_is_read_but_not_written_and_one_without_meta_is_refused()
     let ds = fs.dir.join("ds");
     let file = write_pipeline(&s.path, "every", &every_kind(&ds, 1000));
     let f = file.to_str().unwrap();
-    let out = cli(&s.path, &["run", f, "-j", "2", "--quiet", "--until", "filter"]);
+    let out = cli(
+        &s.path,
+        &["run", f, "-j", "2", "--quiet", "--until", "filter"],
+    );
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
     let digest = tree_digest(&ds);
     fs.read_only(true);
@@ -434,7 +611,11 @@ fn a_read_only_dataset_is_read_but_not_written_and_one_without_meta_is_refused()
     assert!(err.contains("Read-only file system"), "{err}");
     assert!(err.contains(d), "names the dataset: {err}");
     fs.read_only(false);
-    assert_eq!(tree_digest(&ds), digest, "the read-only dataset is unchanged");
+    assert_eq!(
+        tree_digest(&ds),
+        digest,
+        "the read-only dataset is unchanged"
+    );
     let out = cli(&s.path, &["run", f, "-j", "2", "--quiet"]);
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
     assert_eq!(&contents(&ds), clean);
@@ -476,7 +657,10 @@ fn a_flipped_byte_or_a_truncated_file_is_named_and_never_computed_from() {
     let file = write_pipeline(&s.path, "every", &every_kind(&ds, 1000));
     let f = file.to_str().unwrap();
     let d = ds.to_str().unwrap();
-    let out = cli(&s.path, &["run", f, "-j", "2", "--quiet", "--until", "metrics"]);
+    let out = cli(
+        &s.path,
+        &["run", f, "-j", "2", "--quiet", "--until", "metrics"],
+    );
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
     let good = contents(&ds);
     let snap = Dataset::open(&ds).unwrap().latest().unwrap();
@@ -513,7 +697,12 @@ fn a_flipped_byte_or_a_truncated_file_is_named_and_never_computed_from() {
     );
 
     // A stage that reads the flipped table refuses before computing anything.
-    let out = cli(&s.path, &["run", f, "-j", "2", "--quiet", "--force", "filter", "--until", "filter"]);
+    let out = cli(
+        &s.path,
+        &[
+            "run", f, "-j", "2", "--quiet", "--force", "filter", "--until", "filter",
+        ],
+    );
     let err = stderr(&out);
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(
@@ -526,17 +715,36 @@ fn a_flipped_byte_or_a_truncated_file_is_named_and_never_computed_from() {
     let out = cli(&s.path, &["query", d, "SELECT count(*) FROM filtered"]);
     let err = stderr(&out);
     assert_eq!(out.status.code(), Some(2), "{err}");
-    assert!(err.contains(&filtered) && err.contains("table filtered"), "{err}");
-    let out = cli(&s.path, &["run", f, "-j", "2", "--quiet", "--force", "metrics", "--until", "metrics"]);
+    assert!(
+        err.contains(&filtered) && err.contains("table filtered"),
+        "{err}"
+    );
+    let out = cli(
+        &s.path,
+        &[
+            "run", f, "-j", "2", "--quiet", "--force", "metrics", "--until", "metrics",
+        ],
+    );
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
     assert!(stderr(&out).contains("--force filter"), "{}", stderr(&out));
     assert_eq!(tree_digest(&ds), digest, "the refused runs wrote nothing");
 
     // The advice works: forcing the stages that made them writes the tables again.
     std::fs::write(ds.join(&filtered), &truncated_copy).unwrap();
-    let out = cli(&s.path, &["run", f, "-j", "2", "--quiet", "--force", "synth", "--until", "metrics"]);
+    let out = cli(
+        &s.path,
+        &[
+            "run", f, "-j", "2", "--quiet", "--force", "synth", "--until", "metrics",
+        ],
+    );
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
     assert_eq!(contents(&ds), good);
     let out = cli(&s.path, &["verify", d]);
     assert_eq!(out.status.code(), Some(0), "{}", stdout(&out));
+    figures(
+        "faults corrupt",
+        "corruptions: a flipped byte (size and mtime kept) in grasps, a truncated filtered file: \
+         verify named both, 2 stage runs and 1 query refused with the table, file and the \
+         stage to force; the forced rerun restored the clean tables",
+    );
 }

@@ -813,9 +813,9 @@ fn an_interrupted_training_resumes_from_its_checkpoint() {
         .spawn()
         .unwrap();
     let started = Instant::now();
-    // The weights' average is checkpointed after them.
-    let average = loop {
-        if let Some(f) = find_file(&ds, "checkpoint_average.parquet") {
+    // A checkpoint: the weights, written last, beside the weights' average of its step.
+    let weights = loop {
+        if let Some(f) = find_file(&ds, "checkpoint.parquet") {
             break f;
         }
         assert!(
@@ -831,8 +831,19 @@ fn an_interrupted_training_resumes_from_its_checkpoint() {
     std::thread::sleep(Duration::from_millis(300));
     child.kill().unwrap();
     child.wait().unwrap();
-    assert!(average.is_file());
-    assert!(average.with_file_name("checkpoint.parquet").is_file());
+    let companions = |prefix: &str| {
+        std::fs::read_dir(weights.parent().unwrap())
+            .unwrap()
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with(prefix))
+            .count()
+    };
+    assert!(weights.is_file());
+    assert!(companions("checkpoint_average-") >= 1);
+    assert!(
+        companions("optimizer-") >= 2,
+        "the optimiser state and its index"
+    );
     // Rerun with fewer steps left than it took: it says where it resumes and finishes.
     let out = cli(&s.path, &["run", file.to_str().unwrap()]);
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
@@ -904,4 +915,34 @@ fn generator_toml_refines_with_the_wide_settings() {
     );
     assert!(wide.tau_start_mm > 10.0 * multigrasp::refine::RefineOptions::default().tau_start_mm);
     assert!(wide.fc_weight > 0.0);
+}
+
+#[test]
+fn generate_refuses_a_combination_no_placement_has_naming_the_ones_there_are() {
+    let s = Scratch::new("generate_combo_typo");
+    let ds = s.join("ds");
+    let file = write_pipeline(
+        &s.path,
+        "typo",
+        &pipeline(
+            &ds,
+            "steps = 20",
+            "per_placement = 1, combos = [\"cube+cylindr\"]",
+        ),
+    );
+    let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("typo.toml")
+            && err.contains("\"cube+cylindr\"")
+            && err.contains("the placements have: cube+cylinder"),
+        "{err}"
+    );
+    let snap = Dataset::open(&ds).unwrap().latest().unwrap();
+    assert!(
+        snap.tables.contains_key("model"),
+        "the stages before it ran"
+    );
+    assert!(!snap.tables.contains_key("generated"), "nothing generated");
 }

@@ -192,7 +192,8 @@ fn allowed(module: &str) -> &'static [&'static str] {
         ],
         "rl" => &["sim", "scene", "hand", "object", "math", "nn"],
         "viz" => &["sim", "scene", "hand", "object", "math"],
-        "synthetic" => &["math", "pipeline", "store"],
+        // The synthetic fixtures draw their splits from the object area's names.
+        "synthetic" => &["math", "pipeline", "store", "object"],
         "stages" => &[
             "pipeline",
             "synthetic",

@@ -23,6 +23,7 @@ mod metrics;
 mod mutate;
 mod objects;
 mod policy;
+mod readers;
 mod readme;
 mod refine;
 mod rl;

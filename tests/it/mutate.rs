@@ -44,7 +44,10 @@ fn runner(cases: u32, seed: u8) -> TestRunner {
         max_shrink_iters: 64,
         ..Config::default()
     };
-    TestRunner::new_with_rng(config, TestRng::from_seed(RngAlgorithm::ChaCha, &[seed; 32]))
+    TestRunner::new_with_rng(
+        config,
+        TestRng::from_seed(RngAlgorithm::ChaCha, &[seed; 32]),
+    )
 }
 
 /// Runs `f` on a thread of the main thread's stack size; a panic or a run past `limit` is
@@ -95,18 +98,15 @@ impl Tally {
 
     /// Prints the counts and checks that the mutations reached both outcomes.
     fn report(&self, what: &str, start: Instant, cases: u32, want_accepted: bool) {
-        println!(
-            "mutate: {what}: {} cases tried, {} accepted, {} refused, {:.1} s",
-            self.tried.get(),
-            self.accepted.get(),
-            self.refused.get(),
-            start.elapsed().as_secs_f64()
-        );
-        eprintln!(
-            "mutate: {what}: {} cases tried, {} accepted, {} refused",
-            self.tried.get(),
-            self.accepted.get(),
-            self.refused.get()
+        figures(
+            &format!("mutate {what}"),
+            &format!(
+                "mutate: {what}: {} cases tried, {} accepted, {} refused, {:.1} s",
+                self.tried.get(),
+                self.accepted.get(),
+                self.refused.get(),
+                start.elapsed().as_secs_f64()
+            ),
         );
         assert_eq!(self.tried.get(), cases, "{what}: every case ran once");
         assert!(
@@ -529,7 +529,14 @@ enum BinOp {
 }
 
 const U32S: &[u32] = &[0, 1, 3, 0x7fff_ffff, 0x8000_0000, 0xffff_ffff, 1_000_000];
-const F32S: &[f32] = &[f32::NAN, f32::INFINITY, f32::NEG_INFINITY, f32::MAX, 0.0, -1.0];
+const F32S: &[f32] = &[
+    f32::NAN,
+    f32::INFINITY,
+    f32::NEG_INFINITY,
+    f32::MAX,
+    0.0,
+    -1.0,
+];
 
 fn bin_ops() -> impl Strategy<Value = Vec<BinOp>> {
     let op = prop_oneof![
@@ -610,18 +617,18 @@ fn nan_param(doc: &toml::Table) -> Option<String> {
         }
     }
     let stages = doc.get("stage")?.as_array()?;
-    stages.iter().enumerate().find_map(|(i, s)| {
-        walk(s.as_table()?.get("params")?, format!("stage[{i}].params"))
-    })
+    stages
+        .iter()
+        .enumerate()
+        .find_map(|(i, s)| walk(s.as_table()?.get("params")?, format!("stage[{i}].params")))
 }
 
 /// The pipelines mutated in process: the shipped quick pipeline, the two-stage pipeline of
 /// the tests, and a chain with every parameter table spelled out.
 fn pipeline_bases(dir: &Path) -> Vec<String> {
-    let quick = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/quick.toml"),
-    )
-    .unwrap();
+    let quick =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/quick.toml"))
+            .unwrap();
     let ds = dir.join("ds");
     let chain = format!(
         "{}[[stage]]\nid = \"objects\"\nkind = \"objects\"\n\n\
@@ -682,7 +689,10 @@ fn mutated_pipeline_files_are_refused_by_name_or_mean_what_they_say() {
                     tally.count(false);
                     let msg = e.to_string();
                     if e.file != file || !msg.starts_with(&file.display().to_string()) {
-                        return Err(fail(format!("the error does not name the file: {msg}"), &text));
+                        return Err(fail(
+                            format!("the error does not name the file: {msg}"),
+                            &text,
+                        ));
                     }
                     if e.line.is_none() && e.field.is_empty() {
                         return Err(fail(format!("no line and no field: {msg}"), &text));
@@ -719,7 +729,11 @@ fn mutated_pipeline_files_are_refused_by_name_or_mean_what_they_say() {
 }
 
 /// Runs the binary with a wall-clock bound; stdout and stderr go to files (no pipe fills).
-fn run_bounded(cwd: &Path, args: &[&str], limit: Duration) -> Result<(Option<i32>, String), String> {
+fn run_bounded(
+    cwd: &Path,
+    args: &[&str],
+    limit: Duration,
+) -> Result<(Option<i32>, String), String> {
     let out = cwd.join(".stdout");
     let err = cwd.join(".stderr");
     let mut child = Command::new(bin())
@@ -743,7 +757,10 @@ fn run_bounded(cwd: &Path, args: &[&str], limit: Duration) -> Result<(Option<i32
         if t0.elapsed() > limit {
             let _ = child.kill();
             let _ = child.wait();
-            return Err(format!("hung: `multigrasp {}` ran past {limit:?}", args.join(" ")));
+            return Err(format!(
+                "hung: `multigrasp {}` ran past {limit:?}",
+                args.join(" ")
+            ));
         }
         std::thread::sleep(Duration::from_millis(5));
     }
@@ -768,15 +785,24 @@ fn check_cli(
         Some(2) => {
             tally.count(false);
             if !names.iter().any(|n| err.contains(n)) {
-                return Err(fail(format!("the error names none of {names:?}: {err}"), input));
+                return Err(fail(
+                    format!("the error names none of {names:?}: {err}"),
+                    input,
+                ));
             }
             if ds.exists() {
+                // What is committed: the tables and the snapshots. A run that fails in a
+                // stage leaves its event log (`_meta/runs/`) and may leave finished shards
+                // in staging for the next run; neither is part of the dataset's contents.
+                let kept =
+                    |k: &&String| !k.starts_with("_meta/runs/") && !k.starts_with("_meta/staging/");
                 let after = tree_digest(ds);
                 let changed: Vec<&String> = after
                     .iter()
                     .filter(|(k, v)| before.get(*k) != Some(*v))
                     .map(|(k, _)| k)
                     .chain(before.keys().filter(|k| !after.contains_key(*k)))
+                    .filter(kept)
                     .collect();
                 if !changed.is_empty() {
                     return Err(fail(
@@ -801,11 +827,10 @@ fn mutated_pipeline_files_through_the_binary() {
     let good = gen_and_summary("gen", &ds, 300, 2);
     let file = write_pipeline(&s.path, "good", &good);
     run_in_process(&load(&file, registry()), &RunOptions::default());
-    let quick = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/quick.toml"),
-    )
-    .unwrap()
-    .replace("datasets/quick", "ds");
+    let quick =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines/quick.toml"))
+            .unwrap()
+            .replace("datasets/quick", "ds");
     let bases = [good, quick];
     let tally = Tally::default();
     let start = Instant::now();
@@ -821,8 +846,8 @@ fn mutated_pipeline_files_through_the_binary() {
             } else {
                 &["status", file.to_str().unwrap()]
             };
-            let (code, err) = run_bounded(&s.path, args, Duration::from_secs(60))
-            .map_err(|e| fail(e, &text))?;
+            let (code, err) =
+                run_bounded(&s.path, args, Duration::from_secs(60)).map_err(|e| fail(e, &text))?;
             check_cli(code, &err, &["mutant.toml"], &before, &ds, &text, &tally)?;
             if code == Some(0) && cmd == "run" {
                 // Whatever ran, the original dataset still verifies.
@@ -848,7 +873,11 @@ fn shadow_spec() -> HandSpec {
 /// surface points, and as many state numbers as 9 + dofs.
 fn check_hand(m: &HandModel) -> Result<(), String> {
     if m.state_len() != 9 + m.dofs.len() {
-        return Err(format!("state_len {} for {} dofs", m.state_len(), m.dofs.len()));
+        return Err(format!(
+            "state_len {} for {} dofs",
+            m.state_len(),
+            m.dofs.len()
+        ));
     }
     let mut ws = m.workspace();
     let mut mid = m.zero_state();
@@ -884,50 +913,57 @@ fn mutated_urdfs_are_refused_by_name_or_give_a_working_hand() {
     let tally = Tally::default();
     let start = Instant::now();
     runner(CASES, 3)
-        .run(&(0..4usize, text_ops(&XML), text_ops(&TOML)), |(which, xml_ops, toml_ops)| {
-            // Three in four mutate the URDF, one the sidecar.
-            let (urdf, sidecar) = if which < 3 {
-                (apply_text(SHADOW_URDF.as_bytes(), &xml_ops, &XML), None)
-            } else {
-                (
-                    SHADOW_URDF.as_bytes().to_vec(),
-                    Some(apply_text(SHADOW_SPEC.as_bytes(), &toml_ops, &TOML)),
-                )
-            };
-            let input = sidecar.clone().unwrap_or_else(|| urdf.clone());
-            let spec = spec.clone();
-            let u = urdf.clone();
-            let r = bounded(Duration::from_secs(10), move || {
-                let spec = match &sidecar {
-                    Some(t) => HandSpec::parse(
-                        Path::new("mutant.toml"),
-                        &String::from_utf8_lossy(t),
-                    )?,
-                    None => spec,
+        .run(
+            &(0..4usize, text_ops(&XML), text_ops(&TOML)),
+            |(which, xml_ops, toml_ops)| {
+                // Three in four mutate the URDF, one the sidecar.
+                let (urdf, sidecar) = if which < 3 {
+                    (apply_text(SHADOW_URDF.as_bytes(), &xml_ops, &XML), None)
+                } else {
+                    (
+                        SHADOW_URDF.as_bytes().to_vec(),
+                        Some(apply_text(SHADOW_SPEC.as_bytes(), &toml_ops, &TOML)),
+                    )
                 };
-                let text = String::from_utf8_lossy(&u);
-                let m = HandModel::from_urdf_str(
-                    Path::new("mutant.urdf"),
-                    &text,
-                    spec,
-                    &HandOptions::default(),
-                )?;
-                Ok::<_, multigrasp::hand::HandError>(check_hand(&m))
-            })
-            .map_err(|e| fail(e, &input))?;
-            match r {
-                Err(e) => {
-                    tally.count(false);
-                    let msg = e.to_string();
-                    if !msg.contains("mutant.urdf") && !msg.contains("mutant.toml") {
-                        return Err(fail(format!("the error does not name the file: {msg}"), &input));
+                let input = sidecar.clone().unwrap_or_else(|| urdf.clone());
+                let spec = spec.clone();
+                let u = urdf.clone();
+                let r = bounded(Duration::from_secs(10), move || {
+                    let spec = match &sidecar {
+                        Some(t) => {
+                            HandSpec::parse(Path::new("mutant.toml"), &String::from_utf8_lossy(t))?
+                        }
+                        None => spec,
+                    };
+                    let text = String::from_utf8_lossy(&u);
+                    let m = HandModel::from_urdf_str(
+                        Path::new("mutant.urdf"),
+                        &text,
+                        spec,
+                        &HandOptions::default(),
+                    )?;
+                    Ok::<_, multigrasp::hand::HandError>(check_hand(&m))
+                })
+                .map_err(|e| fail(e, &input))?;
+                match r {
+                    Err(e) => {
+                        tally.count(false);
+                        let msg = e.to_string();
+                        if !msg.contains("mutant.urdf") && !msg.contains("mutant.toml") {
+                            return Err(fail(
+                                format!("the error does not name the file: {msg}"),
+                                &input,
+                            ));
+                        }
                     }
+                    Ok(Err(bad)) => {
+                        return Err(fail(format!("an accepted hand is broken: {bad}"), &input));
+                    }
+                    Ok(Ok(())) => tally.count(true),
                 }
-                Ok(Err(bad)) => return Err(fail(format!("an accepted hand is broken: {bad}"), &input)),
-                Ok(Ok(())) => tally.count(true),
-            }
-            Ok(())
-        })
+                Ok(())
+            },
+        )
         .unwrap_or_else(|e| panic!("{e}"));
     tally.report("URDFs and sidecars (in process)", start, CASES, true);
 }
@@ -951,7 +987,15 @@ fn mutated_urdfs_through_the_binary() {
                 Duration::from_secs(30),
             )
             .map_err(|e| fail(e, &urdf))?;
-            check_cli(code, &err, &["mutant.urdf", "mutant.toml"], &BTreeMap::new(), &ds, &urdf, &tally)
+            check_cli(
+                code,
+                &err,
+                &["mutant.urdf", "mutant.toml"],
+                &BTreeMap::new(),
+                &ds,
+                &urdf,
+                &tally,
+            )
         })
         .unwrap_or_else(|e| panic!("{e}"));
     tally.report("URDFs (binary)", start, CASES, true);
@@ -1037,7 +1081,10 @@ fn mutate_mesh(bases: &[(&str, Vec<u8>)], which: usize, ops: &MeshOps) -> Vec<u8
 fn check_object(m: &multigrasp::object::ObjectModel) -> Result<(), String> {
     let ok = |v: f64| v.is_finite() && v > 0.0;
     if !ok(m.volume) || !ok(m.mass) || !ok(m.radius) {
-        return Err(format!("volume {} mass {} radius {}", m.volume, m.mass, m.radius));
+        return Err(format!(
+            "volume {} mass {} radius {}",
+            m.volume, m.mass, m.radius
+        ));
     }
     if !m.sdf.distance(&m.centre).is_finite() || m.surface.is_empty() {
         return Err("no finite distance at the centre, or no surface samples".into());
@@ -1077,10 +1124,15 @@ fn mutated_meshes_are_refused_by_name_or_give_a_sound_object() {
                     tally.count(false);
                     let msg = e.to_string();
                     if !msg.contains(&file.display().to_string()) {
-                        return Err(fail(format!("the error does not name the file: {msg}"), &bytes));
+                        return Err(fail(
+                            format!("the error does not name the file: {msg}"),
+                            &bytes,
+                        ));
                     }
                 }
-                Ok(Err(bad)) => return Err(fail(format!("an accepted object is broken: {bad}"), &bytes)),
+                Ok(Err(bad)) => {
+                    return Err(fail(format!("an accepted object is broken: {bad}"), &bytes));
+                }
                 Ok(Ok(())) => tally.count(true),
             }
             Ok(())
@@ -1110,7 +1162,12 @@ fn mutated_meshes_through_the_binary() {
         std::fs::write(s.join(&format!("good.{ext}")), bytes).unwrap();
     }
     let good = write_pipeline(&s.path, "good", &mesh_pipeline(&ds, "good.obj"));
-    let (code, err) = run_bounded(&s.path, &["run", "-q", good.to_str().unwrap()], Duration::from_secs(60)).unwrap();
+    let (code, err) = run_bounded(
+        &s.path,
+        &["run", "-q", good.to_str().unwrap()],
+        Duration::from_secs(60),
+    )
+    .unwrap();
     assert_eq!(code, Some(0), "{err}");
     let tally = Tally::default();
     let start = Instant::now();
@@ -1121,8 +1178,12 @@ fn mutated_meshes_through_the_binary() {
             std::fs::write(s.join(&name), &bytes).unwrap();
             let file = write_pipeline(&s.path, "p", &mesh_pipeline(&ds, &name));
             let before = tree_digest(&ds);
-            let (code, err) = run_bounded(&s.path, &["run", "-q", file.to_str().unwrap()], Duration::from_secs(60))
-                .map_err(|e| fail(e, &bytes))?;
+            let (code, err) = run_bounded(
+                &s.path,
+                &["run", "-q", file.to_str().unwrap()],
+                Duration::from_secs(60),
+            )
+            .map_err(|e| fail(e, &bytes))?;
             check_cli(code, &err, &[&name], &before, &ds, &bytes, &tally)
         })
         .unwrap_or_else(|e| panic!("{e}"));
@@ -1156,10 +1217,15 @@ fn valid_batch(schema: &TableSchema, n: usize, hand: &HandModel) -> RecordBatch 
                 DataType::UInt64,
             ),
             ColumnType::Float32 => (
-                Arc::new(Float32Array::from((0..n).map(|i| 0.01 * i as f32).collect::<Vec<_>>())),
+                Arc::new(Float32Array::from(
+                    (0..n).map(|i| 0.01 * i as f32).collect::<Vec<_>>(),
+                )),
                 DataType::Float32,
             ),
-            ColumnType::Float64 => (Arc::new(Float64Array::from(vec![0.5; n])), DataType::Float64),
+            ColumnType::Float64 => (
+                Arc::new(Float64Array::from(vec![0.5; n])),
+                DataType::Float64,
+            ),
             ColumnType::Utf8 => {
                 let v = match c.name.as_str() {
                     "hand" => hand.name.clone(),
@@ -1180,7 +1246,13 @@ fn valid_batch(schema: &TableSchema, n: usize, hand: &HandModel) -> RecordBatch 
                     Elem::Float32 => {
                         let unit = [1.0f32, 0.0, 0.0, 0.0, 1.0, 0.0];
                         let v: Vec<f32> = (0..n * len)
-                            .map(|i| if len == 6 { unit[i % 6] } else { 0.001 * (i % 7) as f32 })
+                            .map(|i| {
+                                if len == 6 {
+                                    unit[i % 6]
+                                } else {
+                                    0.001 * (i % 7) as f32
+                                }
+                            })
                             .collect();
                         multigrasp::store::vector_column(v, len)
                     }
@@ -1274,9 +1346,20 @@ fn special_column(a: &ArrayRef, s: Special) -> ArrayRef {
     match a.data_type() {
         DataType::Float32 => Arc::new(Float32Array::from(vec![special_f32(s); n])),
         DataType::Float64 => Arc::new(Float64Array::from(vec![f64::from(special_f32(s)); n])),
-        DataType::Int32 => Arc::new(Int32Array::from(vec![i64v.clamp(i32::MIN as i64, i32::MAX as i64) as i32; n])),
+        DataType::Int32 => Arc::new(Int32Array::from(vec![
+            i64v.clamp(i32::MIN as i64, i32::MAX as i64)
+                as i32;
+            n
+        ])),
         DataType::Int64 => Arc::new(Int64Array::from(vec![i64v; n])),
-        DataType::UInt64 => Arc::new(UInt64Array::from(vec![if i64v < 0 { u64::MAX } else { i64v as u64 }; n])),
+        DataType::UInt64 => Arc::new(UInt64Array::from(vec![
+            if i64v < 0 {
+                u64::MAX
+            } else {
+                i64v as u64
+            };
+            n
+        ])),
         DataType::Utf8 => Arc::new(StringArray::from(vec![
             match s {
                 Special::Zero => String::new(),
@@ -1288,7 +1371,10 @@ fn special_column(a: &ArrayRef, s: Special) -> ArrayRef {
         DataType::FixedSizeList(item, len) => {
             let l = *len as usize;
             match item.data_type() {
-                DataType::Float32 => Arc::new(multigrasp::store::vector_column(vec![special_f32(s); n * l], l)),
+                DataType::Float32 => Arc::new(multigrasp::store::vector_column(
+                    vec![special_f32(s); n * l],
+                    l,
+                )),
                 DataType::Int32 => Arc::new(multigrasp::store::int32_vector_column(
                     vec![i64v.clamp(i32::MIN as i64, i32::MAX as i64) as i32; n * l],
                     l,
@@ -1319,7 +1405,12 @@ fn retype(a: &ArrayRef, to: u8, len: usize) -> ArrayRef {
 }
 
 fn apply_cols(base: &RecordBatch, ops: &[ColOp]) -> RecordBatch {
-    let mut fields: Vec<Field> = base.schema().fields().iter().map(|f| f.as_ref().clone()).collect();
+    let mut fields: Vec<Field> = base
+        .schema()
+        .fields()
+        .iter()
+        .map(|f| f.as_ref().clone())
+        .collect();
     let mut cols: Vec<ArrayRef> = base.columns().to_vec();
     for op in ops {
         let n = cols.len();
@@ -1334,7 +1425,9 @@ fn apply_cols(base: &RecordBatch, ops: &[ColOp]) -> RecordBatch {
             }
             ColOp::Rename(i) => {
                 let k = i.index(n);
-                fields[k] = fields[k].clone().with_name(format!("{}_x", fields[k].name()));
+                fields[k] = fields[k]
+                    .clone()
+                    .with_name(format!("{}_x", fields[k].name()));
             }
             ColOp::Swap(i, j) => {
                 let (a, b) = (i.index(n), j.index(n));
@@ -1431,7 +1524,9 @@ fn mutated_grasp_tables_are_refused_by_name_or_decode() {
                 let raw = match read_parquet_files(&[(f.clone(), 6)], None) {
                     Ok(b) => b,
                     Err(e) if e.to_string().contains(&shown) => return Err(e.to_string()),
-                    Err(e) => return Err(format!("BAD the read error does not name the file: {e}")),
+                    Err(e) => {
+                        return Err(format!("BAD the read error does not name the file: {e}"));
+                    }
                 };
                 // The decoders on whatever the file holds: an error naming a column, or states.
                 for b in &raw {
@@ -1460,7 +1555,9 @@ fn mutated_grasp_tables_are_refused_by_name_or_decode() {
                     Err(e) => {
                         let m = e.to_string();
                         if !m.contains(&shown) || !(names_column(&m) || m.contains("columns")) {
-                            return Err(format!("BAD the schema error names no file or column: {m}"));
+                            return Err(format!(
+                                "BAD the schema error names no file or column: {m}"
+                            ));
                         }
                         return Err(m);
                     }
@@ -1476,7 +1573,9 @@ fn mutated_grasp_tables_are_refused_by_name_or_decode() {
                 for b in &batches {
                     let states = decode_grasp_states(b, &hand, "grasps").map_err(named)?;
                     let (kp, len) = f32_vectors(b, "grasps", "keypoints").map_err(named)?;
-                    if states.len() != b.num_rows() || states.iter().any(|s| s.len() != hand.state_len()) {
+                    if states.len() != b.num_rows()
+                        || states.iter().any(|s| s.len() != hand.state_len())
+                    {
                         return Err("BAD states of the wrong length".into());
                     }
                     if kp.len() != len * b.num_rows() {
@@ -1514,7 +1613,9 @@ fn mutated_grasp_tables_through_the_binary() {
     };
     let d = Dataset::open(&ds).unwrap();
     let snap_id = *d.snapshot_ids().unwrap().last().unwrap();
-    let snap_file = ds.join("_meta/snapshots").join(format!("{snap_id:08}.json"));
+    let snap_file = ds
+        .join("_meta/snapshots")
+        .join(format!("{snap_id:08}.json"));
     assert!(snap_file.is_file(), "{}", snap_file.display());
     let snap_text = std::fs::read_to_string(&snap_file).unwrap();
     let victim = d.latest().unwrap().tables["grasps"].files[0].path.clone();
@@ -1550,12 +1651,21 @@ fn mutated_grasp_tables_through_the_binary() {
                 Duration::from_secs(60),
             )
             .map_err(|e| fail(e, format!("{ops:?}").as_bytes()))?;
-            let r = check_cli(code, &err, &[&victim], &before, &ds, format!("{ops:?}").as_bytes(), &tally);
+            let r = check_cli(
+                code,
+                &err,
+                &[&victim],
+                &before,
+                &ds,
+                format!("{ops:?}").as_bytes(),
+                &tally,
+            );
             // The committed state restored for the next case (a successful run committed a
             // new snapshot: remove it).
             for id in Dataset::open(&ds).unwrap().snapshot_ids().unwrap() {
                 if id > snap_id {
-                    std::fs::remove_file(ds.join("_meta/snapshots").join(format!("{id:08}.json"))).unwrap();
+                    std::fs::remove_file(ds.join("_meta/snapshots").join(format!("{id:08}.json")))
+                        .unwrap();
                 }
             }
             std::fs::write(&path, &victim_bytes).unwrap();

@@ -413,3 +413,38 @@ fn recovery_finishes_a_commit_interrupted_after_its_snapshot() {
     let q = query_dataset(&ds, "SELECT sum(rows) AS n FROM summary").unwrap();
     assert_eq!(cell_u64(&q.frame, "n"), 800);
 }
+
+#[test]
+fn a_reader_finishes_a_half_done_commit_when_no_writer_holds_the_lock() {
+    let s = Scratch::new("recover-reader");
+    let ds_path = s.join("ds");
+    let file = write_pipeline(&s.path, "p", &gen_and_summary("rec", &ds_path, 800, 2));
+    run_in_process(
+        &load(&file, &multigrasp::stages::builtin()),
+        &RunOptions::default(),
+    );
+    let ds = Dataset::open(&ds_path).unwrap();
+    let entry = ds.latest().unwrap().tables["summary"].clone();
+    let staged = ds.staging_dir(&entry.key).join("out");
+    std::fs::create_dir_all(&staged).unwrap();
+    std::fs::rename(ds_path.join("summary"), staged.join("summary")).unwrap();
+    let d = ds_path.to_str().unwrap();
+    let sql = "SELECT sum(rows) AS n FROM summary";
+    // A writer holds the lock: the reader touches nothing and names the missing file.
+    let lock = ds.lock().unwrap();
+    let out = cli(&s.path, &["query", d, sql]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("missing"), "{}", stderr(&out));
+    assert!(!ds_path.join("summary").exists());
+    drop(lock);
+    // No writer: the reader finishes the commit (and says so), then reads the new table.
+    let out = cli(&s.path, &["query", d, sql, "--format", "csv"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("finished committing summary"),
+        "{}",
+        stderr(&out)
+    );
+    assert_eq!(stdout(&out).trim(), "n\n800");
+    assert!(ds.verify().unwrap().problems.is_empty());
+}

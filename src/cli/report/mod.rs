@@ -36,7 +36,7 @@ pub struct ReportArgs {
 }
 
 pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
-    let ds = Dataset::open(&a.dataset)?;
+    let ds = Dataset::open_for_reading(&a.dataset)?;
     let snap = ds.latest()?;
     let rollouts = read_rollouts(&ds, &snap)?;
     let table = table_one(&ds, &snap, a.all, &rollouts.scripted)?;

@@ -156,7 +156,12 @@ impl Stage for GenerateStage {
                 .collect();
         let clouds = object_clouds(ctx, generator.cfg.points_per_object)?;
         // A combination no placement has is a typo: refused, listing the ones there are.
-        if let Some(bad) = p.combos.iter().flatten().find(|c| !placements.values().any(|pl| &pl.combo == *c)) {
+        if let Some(bad) = p
+            .combos
+            .iter()
+            .flatten()
+            .find(|c| !placements.values().any(|pl| &pl.combo == *c))
+        {
             let known: std::collections::BTreeSet<&str> =
                 placements.values().map(|pl| pl.combo.as_str()).collect();
             return Err(StageError::UnknownName {

@@ -230,24 +230,27 @@ impl Stage for TrainGeneratorStage {
         }
         .fitted(&set);
         let config = serde_json::to_string(&cfg).expect("json");
-        // Resume from the last checkpoint of an interrupted run of this same stage key.
+        // Resume from the last checkpoint of an interrupted run of this same stage key. A
+        // checkpoint is `checkpoint.parquet` (the weights and their step), written last, and
+        // the files named by its step beside it: the optimiser state, the weights' average
+        // and the log. A kill at any moment of a checkpoint leaves the previous one whole.
         let scratch = ctx.scratch_dir()?.to_path_buf();
         let ckpt = scratch.join("checkpoint.parquet");
-        let ckpt_average = scratch.join("checkpoint_average.parquet");
         let resumed = if ckpt.is_file() {
             let (stored_cfg, step, tensors) = read_checkpoint(&ckpt, "checkpoint")?;
             (stored_cfg == cfg).then_some((step, tensors))
         } else {
             None
         };
+        let at =
+            |name: &str, step: usize, ext: &str| scratch.join(format!("{name}-{step:09}.{ext}"));
         // The optimiser state of the same step, when there is one: an exact continuation.
-        let state: Option<OptimizerState> = std::fs::read_to_string(scratch.join("optimizer.json"))
-            .ok()
-            .and_then(|t| serde_json::from_str(&t).ok())
-            .filter(|st: &OptimizerState| {
-                resumed.as_ref().is_some_and(|(s, _)| *s == st.step)
-                    && scratch.join(&st.file).is_file()
-            });
+        let state: Option<OptimizerState> = resumed.as_ref().and_then(|(s, _)| {
+            std::fs::read_to_string(at("optimizer", *s, "json"))
+                .ok()
+                .and_then(|t| serde_json::from_str(&t).ok())
+                .filter(|st: &OptimizerState| st.step == *s && scratch.join(&st.file).is_file())
+        });
         let mut log = LogRows::default();
         if resumed.is_some() {
             let log_file = scratch.join("training_log.parquet");
@@ -280,9 +283,12 @@ impl Stage for TrainGeneratorStage {
         // restarts from the checkpoint's weights).
         if let Some((s, _)) = &resumed
             && trainer.average().is_some()
-            && ckpt_average.is_file()
+            && at("checkpoint_average", *s, "parquet").is_file()
         {
-            let (stored_cfg, step, tensors) = read_checkpoint(&ckpt_average, "checkpoint_average")?;
+            let (stored_cfg, step, tensors) = read_checkpoint(
+                &at("checkpoint_average", *s, "parquet"),
+                "checkpoint_average",
+            )?;
             if stored_cfg == cfg && step == *s {
                 trainer
                     .set_average(&tensors)
@@ -303,7 +309,8 @@ impl Stage for TrainGeneratorStage {
                 ),
             );
         }
-        let (mut sum, mut count, mut samples) = state.as_ref().map_or((0f64, 0, 0), |st| st.interval);
+        let (mut sum, mut count, mut samples) =
+            state.as_ref().map_or((0f64, 0, 0), |st| st.interval);
         let mut interval = std::time::Instant::now();
         while !trainer.done() {
             if ctx.cancelled() {
@@ -337,32 +344,31 @@ impl Stage for TrainGeneratorStage {
                 interval = std::time::Instant::now();
             }
             if r.step % p.checkpoint_every == 0 && !trainer.done() {
+                // The step's companions first, the weights last: `checkpoint.parquet` is
+                // what a resume starts from, so until it is replaced the previous checkpoint
+                // and its companions stay whole (the log may run ahead: it is cut back).
                 let file = format!("optimizer-{:09}.bpk", r.step);
                 let ids = trainer
                     .save_optimizer(&scratch.join(&file))
                     .map_err(|e| StageError::area(GeneratorError::from(e)))?;
-                write_checkpoint(&ckpt, "checkpoint", &trainer.parameters(), r.step, &config)?;
-                if let Some(avg) = trainer.average() {
-                    write_checkpoint(&ckpt_average, "checkpoint_average", avg, r.step, &config)?;
-                }
                 let st = OptimizerState {
                     step: r.step,
-                    file: file.clone(),
+                    file,
                     ids,
                     interval: (sum, count, samples),
                 };
                 crate::store::write_atomic(
-                    &scratch.join("optimizer.json"),
+                    &at("optimizer", r.step, "json"),
                     serde_json::to_string(&st).expect("json").as_bytes(),
                 )?;
-                // Older optimiser states are no longer named by anything.
-                if let Ok(rd) = std::fs::read_dir(&scratch) {
-                    for e in rd.flatten() {
-                        let n = e.file_name().to_string_lossy().into_owned();
-                        if n.starts_with("optimizer-") && n != file {
-                            let _ = std::fs::remove_file(e.path());
-                        }
-                    }
+                if let Some(avg) = trainer.average() {
+                    write_checkpoint(
+                        &at("checkpoint_average", r.step, "parquet"),
+                        "checkpoint_average",
+                        avg,
+                        r.step,
+                        &config,
+                    )?;
                 }
                 let mut w = crate::store::TableWriter::new(
                     &scratch.join("training_log.parquet"),
@@ -375,6 +381,20 @@ impl Stage for TrainGeneratorStage {
                 );
                 w.write(&log.batch()?)?;
                 w.finish()?;
+                write_checkpoint(&ckpt, "checkpoint", &trainer.parameters(), r.step, &config)?;
+                // The companions of older steps are no longer named by anything.
+                let keep = format!("{:09}.", r.step);
+                if let Ok(rd) = std::fs::read_dir(&scratch) {
+                    for e in rd.flatten() {
+                        let n = e.file_name().to_string_lossy().into_owned();
+                        let companion = ["optimizer-", "checkpoint_average-"]
+                            .iter()
+                            .any(|p| n.starts_with(p));
+                        if companion && !n.contains(&keep) {
+                            let _ = std::fs::remove_file(e.path());
+                        }
+                    }
+                }
             }
         }
         let step = trainer.step_count();
