@@ -5,6 +5,7 @@
 //! observation and action layout ([`layout`]) are shared by the environment and the trained
 //! policy ([`policy`]).
 
+pub mod bins;
 pub mod env;
 pub mod layout;
 pub mod lift;
@@ -18,5 +19,6 @@ pub use lift::{LiftEnv, LiftTask, Snapshot, policy_attempt};
 pub use policy::{Policy, PolicyConfig, PolicyError};
 pub use ppo::{ActorCritic, Iteration, ObsNorm, Ppo, PpoConfig, Restore};
 pub use stages::{
-    TrainPolicyError, TrainPolicyParams, TrainPolicyStage, load_policy, read_policy, register,
+    BinsParams, BinsStage, TrainPolicyError, TrainPolicyParams, TrainPolicyStage, load_policy,
+    read_policy, register,
 };

@@ -40,6 +40,7 @@ use crate::store::{SchemaSet, TableWriter, read_parquet_files, write_atomic};
 /// Adds this area's stage kinds.
 pub fn register(registry: &mut Registry) {
     registry.register(TrainPolicyStage);
+    registry.register(BinsStage);
 }
 
 /// Parameters of `train_policy`.
@@ -563,4 +564,106 @@ pub fn load_policy(
         .map_err(StageError::area)?;
     let policy = Policy::new(cfg, &tensors).map_err(|m| policy_error(&table, m))?;
     Ok(Arc::new(LearnedLift(policy)))
+}
+
+/// Parameters of `bins`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BinsParams {
+    /// The hand the grasps were made with (as in `synthesize`).
+    pub hand: String,
+}
+
+impl Default for BinsParams {
+    fn default() -> Self {
+        BinsParams {
+            hand: "shadow".into(),
+        }
+    }
+}
+
+/// Stage kind `bins`: every grasp's specialist bin (see [`super::bins`]).
+pub struct BinsStage;
+
+impl Stage for BinsStage {
+    type Params = BinsParams;
+    const KIND: &'static str = "bins";
+    const CODE_VERSION: u32 = 1;
+    const ABOUT: &'static str = "each grasp's specialist bin: the object centres' line in the palm plane, 4 bins of 45 degrees";
+
+    fn inputs(&self) -> Vec<InputSlot> {
+        vec![
+            InputSlot::required("grasps", "grasps"),
+            InputSlot::required("placements", "placements"),
+        ]
+    }
+
+    fn outputs(&self, _: &BinsParams) -> Vec<OutputDecl> {
+        vec![OutputDecl::new("bins", "grasp_bins")]
+    }
+
+    fn check(&self, p: &BinsParams) -> Result<(), ParamError> {
+        if p.hand.trim().is_empty() {
+            return Err(ParamError::new(
+                "hand",
+                "must name a hand (\"shadow\" or a URDF path)",
+            ));
+        }
+        Ok(())
+    }
+
+    fn external_files(&self, p: &BinsParams) -> Vec<std::path::PathBuf> {
+        crate::scene::hand_files(&p.hand)
+    }
+
+    fn run_shard(&self, p: &BinsParams, ctx: &mut ShardContext<'_>) -> Result<(), StageError> {
+        let hand = crate::scene::synthesis_hand(&p.hand)?;
+        let axes = super::bins::PalmAxes::of(&hand);
+        let placements = crate::object::load_placements(ctx, "placements")?;
+        let input = ctx.input("grasps")?;
+        let table = input.table.clone();
+        let range = ctx.shard.rows_of(input.rows);
+        let (mut gid, mut pid, mut bin, mut az, mut el) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for b in input.read_rows(range)? {
+            let states = crate::scene::decode_grasp_states(&b, &hand, &table)?;
+            let grasps = crate::pipeline::column::<arrow_array::UInt64Array>(&b, "grasp_id")?;
+            let pids = crate::pipeline::column::<arrow_array::UInt64Array>(&b, "placement_id")?;
+            for (i, state) in states.iter().enumerate() {
+                let pl = placements
+                    .get(&pids.value(i))
+                    .ok_or_else(|| StageError::MissingRow {
+                        referrer: "a grasp".into(),
+                        what: "placement",
+                        id: pids.value(i),
+                        table: "placements",
+                    })?;
+                let rot = crate::hand::rot6d_to_matrix(&state[3..9]);
+                let line = match &pl.bodies[..] {
+                    [a, b, ..] => super::bins::line_bin(&axes, &rot, &a.2, &b.2),
+                    _ => super::bins::LineBin::NONE,
+                };
+                gid.push(grasps.value(i));
+                pid.push(pids.value(i));
+                bin.push(line.bin);
+                az.push(line.azimuth_deg as f32);
+                el.push(line.elevation_deg as f32);
+            }
+        }
+        let batch = RecordBatch::try_from_iter([
+            (
+                "grasp_id",
+                Arc::new(arrow_array::UInt64Array::from(gid)) as ArrayRef,
+            ),
+            (
+                "placement_id",
+                Arc::new(arrow_array::UInt64Array::from(pid)),
+            ),
+            ("bin", Arc::new(Int32Array::from(bin))),
+            ("azimuth_deg", Arc::new(Float32Array::from(az))),
+            ("elevation_deg", Arc::new(Float32Array::from(el))),
+        ])
+        .expect("columns of one length");
+        ctx.write("bins", &batch)
+    }
 }

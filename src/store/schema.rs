@@ -336,6 +336,7 @@ const EMBEDDED: &[(&str, &str)] = &[
         "filtered_grasps",
         include_str!("../../schemas/filtered_grasps.toml"),
     ),
+    ("grasp_bins", include_str!("../../schemas/grasp_bins.toml")),
     (
         "grasp_contacts",
         include_str!("../../schemas/grasp_contacts.toml"),

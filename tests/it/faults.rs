@@ -26,6 +26,7 @@ pub(crate) fn every_kind(ds: &Path, policy_checkpoints: usize) -> String {
          params = {{ proposals = 8, steps = 300, mala_steps = 200 }}\nshards = {{ over = \"placements\", size = 1 }}\n\n\
          [[stage]]\nid = \"filter\"\nkind = \"filter\"\ninputs = {{ grasps = \"synth\" }}\n\n\
          [[stage]]\nid = \"metrics\"\nkind = \"metrics\"\ninputs = {{ grasps = \"filter\", placements = \"placements\", objects = \"objects\" }}\n\n\
+         [[stage]]\nid = \"bins\"\nkind = \"bins\"\ninputs = {{ grasps = \"filter\", placements = \"placements\" }}\n\n\
          [[stage]]\nid = \"trainset\"\nkind = \"assemble\"\n\
          inputs = {{ grasps = \"filter\", placements = \"placements\", object_points = \"objects\" }}\n\
          params = {{ accepted_only = false, dedup_mm = 0.0, points_per_object = 128 }}\n\n\
@@ -53,12 +54,13 @@ pub(crate) fn every_kind(ds: &Path, policy_checkpoints: usize) -> String {
 }
 
 /// `every_kind`'s stages in plan order.
-const ORDER: [&str; 13] = [
+const ORDER: [&str; 14] = [
     "objects",
     "placements",
     "synth",
     "filter",
     "metrics",
+    "bins",
     "trainset",
     "generator",
     "generated",
@@ -70,7 +72,7 @@ const ORDER: [&str; 13] = [
 ];
 
 /// The stage kinds `every_kind` uses: every kind the program ships but the test fixtures'.
-const KINDS: [&str; 12] = [
+const KINDS: [&str; 13] = [
     "objects",
     "placements",
     "synthesize",
@@ -83,6 +85,7 @@ const KINDS: [&str; 12] = [
     "refine",
     "rollout",
     "train_policy",
+    "bins",
 ];
 
 /// Tables whose rows hold wall times (`seconds`, and rates): compared without them.

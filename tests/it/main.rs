@@ -7,6 +7,7 @@ mod provision;
 
 mod assemble;
 mod bad_input;
+mod bins;
 mod cli;
 mod cluster;
 mod crash;
