@@ -5,7 +5,6 @@
 //! observation and action layout ([`layout`]) are shared by the environment and the trained
 //! policy ([`policy`]).
 
-pub mod bins;
 pub mod env;
 pub mod layout;
 pub mod lift;

@@ -55,6 +55,10 @@ pub struct TrainPolicyParams {
     pub accepted_only: bool,
     /// At most this many grasps (the first ones), when given.
     pub max_grasps: Option<usize>,
+    /// A specialist: only grasps in these bins (input `bins`, as in `rollout`). Empty: a
+    /// generalist over every bin, and left out of the stage key.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub bins: Vec<i32>,
     /// Perturbed reaches per grasp (each one task).
     pub variants: usize,
     /// Environments stepped in parallel.
@@ -91,6 +95,7 @@ impl Default for TrainPolicyParams {
             splits: vec!["train".into()],
             accepted_only: true,
             max_grasps: None,
+            bins: Vec::new(),
             variants: 4,
             envs: 512,
             iterations: 100,
@@ -116,6 +121,7 @@ impl TrainPolicyParams {
             accepted_only: self.accepted_only,
             max_grasps: self.max_grasps,
             splits: self.splits.clone(),
+            bins: self.bins.clone(),
             perturb_mm: self.perturb_mm,
             perturb_rad: self.perturb_rad,
             perturb_rot_rad: self.perturb_rot_rad,
@@ -158,7 +164,9 @@ impl Stage for TrainPolicyStage {
         "trains the lifting policy with PPO over parallel MuJoCo environments";
 
     fn inputs(&self) -> Vec<InputSlot> {
-        grasp_scene_inputs()
+        let mut slots = grasp_scene_inputs();
+        slots.push(InputSlot::optional("bins", "grasp_bins"));
+        slots
     }
 
     fn outputs(&self, _: &TrainPolicyParams) -> Vec<OutputDecl> {
@@ -170,6 +178,7 @@ impl Stage for TrainPolicyStage {
 
     fn check(&self, p: &TrainPolicyParams) -> Result<(), ParamError> {
         crate::object::check_splits("splits", &p.splits, false)?;
+        crate::sim::check_bins(&p.bins)?;
         if p.max_grasps == Some(0) {
             return Err(ParamError::new(
                 "max_grasps",
@@ -582,7 +591,7 @@ impl Default for BinsParams {
     }
 }
 
-/// Stage kind `bins`: every grasp's specialist bin (see [`super::bins`]).
+/// Stage kind `bins`: every grasp's specialist bin (see [`crate::scene::bins`]).
 pub struct BinsStage;
 
 impl Stage for BinsStage {
@@ -618,7 +627,7 @@ impl Stage for BinsStage {
 
     fn run_shard(&self, p: &BinsParams, ctx: &mut ShardContext<'_>) -> Result<(), StageError> {
         let hand = crate::scene::synthesis_hand(&p.hand)?;
-        let axes = super::bins::PalmAxes::of(&hand);
+        let axes = crate::scene::bins::PalmAxes::of(&hand);
         let placements = crate::object::load_placements(ctx, "placements")?;
         let input = ctx.input("grasps")?;
         let table = input.table.clone();
@@ -640,8 +649,8 @@ impl Stage for BinsStage {
                     })?;
                 let rot = crate::hand::rot6d_to_matrix(&state[3..9]);
                 let line = match &pl.bodies[..] {
-                    [a, b, ..] => super::bins::line_bin(&axes, &rot, &a.2, &b.2),
-                    _ => super::bins::LineBin::NONE,
+                    [a, b, ..] => crate::scene::bins::line_bin(&axes, &rot, &a.2, &b.2),
+                    _ => crate::scene::bins::LineBin::NONE,
                 };
                 gid.push(grasps.value(i));
                 pid.push(pids.value(i));

@@ -9,6 +9,7 @@
 //! - `contacts`: the point of each link nearest an object ([`nearest_per_link`]);
 //! - `stages`: scenes from placement rows and hand states from grasps tables.
 
+pub mod bins;
 mod body;
 mod contacts;
 mod hand;

@@ -22,6 +22,6 @@ pub use rollout::{
 };
 pub use stages::{
     AttemptRow, LiftPolicy, PolicyLoader, RolloutError, RolloutInputs, RolloutParams, RolloutStage,
-    perturbed, register, rollout_grasp, rollout_inputs, rollout_setup,
+    check_bins, perturbed, register, rollout_grasp, rollout_inputs, rollout_setup,
 };
 pub use world::{SimError, World};

@@ -60,6 +60,11 @@ pub struct RolloutParams {
     /// when empty, so that older datasets stay fresh).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub splits: Vec<String>,
+    /// Only grasps in these specialist bins (0-3, -1 for one object; README, "Specialist
+    /// bins"), read from input `bins`, a table of stage kind `bins`. Empty: all, and left
+    /// out of the stage key.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub bins: Vec<i32>,
     /// The name the attempts' perturbation seeds are drawn from in place of the stage id:
     /// rollout stages of one pipeline with the same `seeds` start attempt k of a grasp from
     /// the same perturbed reach, whatever their controller or parameters, so that their
@@ -92,6 +97,7 @@ impl Default for RolloutParams {
             accepted_only: true,
             max_grasps: None,
             splits: Vec::new(),
+            bins: Vec::new(),
             seeds: None,
             perturb_mm: 3.0,
             perturb_rad: 0.02,
@@ -276,6 +282,7 @@ impl Stage for RolloutStage {
     fn inputs(&self) -> Vec<InputSlot> {
         let mut slots = grasp_scene_inputs();
         slots.push(InputSlot::optional("policy", "policy"));
+        slots.push(InputSlot::optional("bins", "grasp_bins"));
         slots
     }
 
@@ -290,6 +297,7 @@ impl Stage for RolloutStage {
         let above = ParamError::check_above;
         let closed = ParamError::check_closed;
         ParamError::check_count("attempts", p.attempts, 1, 1000)?;
+        check_bins(&p.bins)?;
         if p.max_grasps == Some(0) {
             return Err(ParamError::new(
                 "max_grasps",
@@ -467,6 +475,50 @@ pub struct RolloutInputs {
     pub placements: HashMap<u64, crate::object::PlacementRow>,
 }
 
+/// Refuses a specialist bin that does not exist.
+pub fn check_bins(bins: &[i32]) -> Result<(), ParamError> {
+    match bins
+        .iter()
+        .find(|b| !(-1..crate::scene::bins::BINS).contains(*b))
+    {
+        Some(b) => Err(ParamError::new(
+            "bins",
+            format!(
+                "unknown bin {b} (bins: 0-{}, -1 for one object)",
+                crate::scene::bins::BINS - 1
+            ),
+        )),
+        None => Ok(()),
+    }
+}
+
+/// The grasp ids in `bins` according to input `bins` (None: no selection).
+fn grasps_in_bins(
+    ctx: &ShardContext<'_>,
+    bins: &[i32],
+) -> Result<Option<std::collections::HashSet<u64>>, StageError> {
+    if bins.is_empty() {
+        return Ok(None);
+    }
+    let input = ctx.input("bins").map_err(|_| {
+        ParamError::new(
+            "bins",
+            "selects grasps by specialist bin: connect input `bins` to a stage of kind `bins`",
+        )
+    })?;
+    let mut ids = std::collections::HashSet::new();
+    for b in input.read_all()? {
+        let g = column::<UInt64Array>(&b, "grasp_id")?;
+        let k = column::<arrow_array::Int32Array>(&b, "bin")?;
+        for i in 0..b.num_rows() {
+            if bins.contains(&k.value(i)) {
+                ids.insert(g.value(i));
+            }
+        }
+    }
+    Ok(Some(ids))
+}
+
 /// Reads a shard's grasps (slot `grasps`, this shard's rows), placements and objects as
 /// [`RolloutInputs`].
 pub fn rollout_inputs(
@@ -477,6 +529,7 @@ pub fn rollout_inputs(
     let objects: BTreeMap<u64, StoredObject> =
         load_object_defs(ctx, "objects")?.into_iter().collect();
     let placements = load_placements(ctx, "placements")?;
+    let in_bins = grasps_in_bins(ctx, &p.bins)?;
     let input = ctx.input("grasps")?;
     let range = ctx.shard.rows_of(input.rows);
     // The grasps to roll out: (grasp id, placement id, state).
@@ -500,6 +553,9 @@ pub fn rollout_inputs(
                     .as_ref()
                     .is_some_and(|s| p.splits.iter().any(|x| x == s.value(i)))
             {
+                continue;
+            }
+            if in_bins.as_ref().is_some_and(|k| !k.contains(&ids.value(i))) {
                 continue;
             }
             grasps.push((ids.value(i), pids.value(i), state));

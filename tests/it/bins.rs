@@ -2,7 +2,7 @@
 
 use arrow_array::{Array, Float32Array, Int32Array, UInt64Array};
 use multigrasp::hand::{HandModel, rot6d_to_matrix};
-use multigrasp::rl::bins::{LineBin, PalmAxes, line_bin};
+use multigrasp::scene::bins::{LineBin, PalmAxes, line_bin};
 use nalgebra::{Matrix3, Rotation3, Unit, Vector3};
 
 use crate::common::*;
@@ -126,4 +126,45 @@ fn a_scene_turned_90_degrees_about_the_palm_normal_moves_each_grasp_two_bins() {
         "{pairs} pair and {singles} single grasps"
     );
     println!("bins: {pairs} pair grasps in bins {seen:?}, {singles} singles");
+
+    // A rollout (and so a specialist's training, which reads its grasps the same way) of
+    // bin 2 only: exactly the grasps the bins table puts there.
+    let want: std::collections::BTreeSet<u64> = by_grasp
+        .iter()
+        .filter(|(_, (b, _))| *b == 2)
+        .map(|(g, _)| *g)
+        .collect();
+    assert!(!want.is_empty());
+    let rollout = |bins: &str, with_input: bool| {
+        format!(
+            "{text}\n[[stage]]\nid = \"roll\"\nkind = \"rollout\"\n\
+             inputs = {{ grasps = \"synth\", placements = \"placements\", objects = \"objects\"{} }}\n\
+             params = {{ attempts = 1, accepted_only = false, bins = {bins} }}\n",
+            if with_input { ", bins = \"bins\"" } else { "" }
+        )
+    };
+    for (name, bins, with_input, expect) in [
+        (
+            "unknown_bin",
+            "[7]",
+            true,
+            "bins: unknown bin 7 (bins: 0-3, -1 for one object)",
+        ),
+        ("no_input", "[2]", false, "connect input `bins`"),
+    ] {
+        let f = write_pipeline(&s.path, name, &rollout(bins, with_input));
+        let out = cli(&s.path, &["run", f.to_str().unwrap(), "--quiet"]);
+        assert_eq!(out.status.code(), Some(2), "{name}: {}", stderr(&out));
+        assert!(stderr(&out).contains(expect), "{name}: {}", stderr(&out));
+    }
+    let f = write_pipeline(&s.path, "roll", &rollout("[2]", true));
+    let out = cli(&s.path, &["run", f.to_str().unwrap(), "--quiet"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let mut rolled = std::collections::BTreeSet::new();
+    for b in read_table(&ds, "rollouts") {
+        let g = col(&b, "grasp_id");
+        let g = g.as_any().downcast_ref::<UInt64Array>().unwrap();
+        rolled.extend(g.values().iter().copied());
+    }
+    assert_eq!(rolled, want, "the rolled-out grasps are bin 2's");
 }
