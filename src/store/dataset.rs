@@ -190,7 +190,11 @@ impl Dataset {
     /// it. What was done is printed to stderr.
     pub fn open_for_reading(path: &Path) -> Result<Dataset> {
         let ds = Dataset::open(path)?;
-        if let Ok(lock) = ds.lock() {
+        // The lock only when there is something to finish: a reader that took it on every
+        // read would turn away a `run` started at that moment.
+        if ds.unfinished_commit().unwrap_or(false)
+            && let Ok(lock) = ds.lock()
+        {
             for action in ds.finish_commits(&lock).unwrap_or_default() {
                 eprintln!("{}: {action}", path.display());
             }
@@ -466,15 +470,31 @@ impl Dataset {
         keep
     }
 
+    /// Whether table folder `dir` holds exactly the files of `entry`.
+    fn folder_matches(&self, dir: &str, entry: &TableEntry) -> Result<bool> {
+        let want: BTreeSet<String> = entry.files.iter().map(|f| f.path.clone()).collect();
+        Ok(self.parquet_files_under(dir)? == want)
+    }
+
+    /// Whether some table folder does not hold its latest snapshot's files (a commit cut off
+    /// before its swap, or files moved by hand): what [`Dataset::finish_commits`] looks at.
+    fn unfinished_commit(&self) -> Result<bool> {
+        let snap = self.latest()?;
+        for (dir, entry) in &snap.tables {
+            if !self.folder_matches(dir, entry)? {
+                return Ok(true);
+            }
+        }
+        Ok(false)
+    }
+
     /// Finishes the swaps of a commit interrupted after its snapshot was published: the
     /// first part of [`Dataset::recover`], which moves nothing else.
     pub fn finish_commits(&self, _lock: &WriterLock) -> Result<Vec<String>> {
         let snap = self.latest()?;
         let mut actions = Vec::new();
         for (dir, entry) in &snap.tables {
-            let want: BTreeSet<String> = entry.files.iter().map(|f| f.path.clone()).collect();
-            let have = self.parquet_files_under(dir)?;
-            if have == want {
+            if self.folder_matches(dir, entry)? {
                 continue;
             }
             let staged = self.staging_dir(&entry.key).join("out").join(dir);

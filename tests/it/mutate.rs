@@ -125,6 +125,32 @@ fn fail(what: impl std::fmt::Display, input: &[u8]) -> TestCaseError {
     TestCaseError::fail(format!("{what}\n--- the input ---\n{shown}"))
 }
 
+/// Tallies an in-process parse: refused with a message naming one of `names`, or accepted
+/// and sound (`check` gave `Ok`); an accepted `what` that `check` finds broken fails.
+fn judge<E: std::fmt::Display, B: std::fmt::Display>(
+    r: Result<Result<(), B>, E>,
+    names: &[&str],
+    what: &str,
+    input: &[u8],
+    tally: &Tally,
+) -> Result<(), TestCaseError> {
+    match r {
+        Err(e) => {
+            tally.count(false);
+            let msg = e.to_string();
+            if !names.iter().any(|n| msg.contains(n)) {
+                return Err(fail(
+                    format!("the error does not name the file: {msg}"),
+                    input,
+                ));
+            }
+        }
+        Ok(Err(bad)) => return Err(fail(format!("an accepted {what} is broken: {bad}"), input)),
+        Ok(Ok(())) => tally.count(true),
+    }
+    Ok(())
+}
+
 // ---------------------------------------------------------------------------------------
 // Mutations of text (pipeline files, URDFs, OBJ and ASCII STL) and of bytes.
 
@@ -945,23 +971,7 @@ fn mutated_urdfs_are_refused_by_name_or_give_a_working_hand() {
                     Ok::<_, multigrasp::hand::HandError>(check_hand(&m))
                 })
                 .map_err(|e| fail(e, &input))?;
-                match r {
-                    Err(e) => {
-                        tally.count(false);
-                        let msg = e.to_string();
-                        if !msg.contains("mutant.urdf") && !msg.contains("mutant.toml") {
-                            return Err(fail(
-                                format!("the error does not name the file: {msg}"),
-                                &input,
-                            ));
-                        }
-                    }
-                    Ok(Err(bad)) => {
-                        return Err(fail(format!("an accepted hand is broken: {bad}"), &input));
-                    }
-                    Ok(Ok(())) => tally.count(true),
-                }
-                Ok(())
+                judge(r, &["mutant.urdf", "mutant.toml"], "hand", &input, &tally)
             },
         )
         .unwrap_or_else(|e| panic!("{e}"));
@@ -1119,23 +1129,7 @@ fn mutated_meshes_are_refused_by_name_or_give_a_sound_object() {
                 def.compile(Path::new("."), &opts).map(|m| check_object(&m))
             })
             .map_err(|e| fail(e, &bytes))?;
-            match r {
-                Err(e) => {
-                    tally.count(false);
-                    let msg = e.to_string();
-                    if !msg.contains(&file.display().to_string()) {
-                        return Err(fail(
-                            format!("the error does not name the file: {msg}"),
-                            &bytes,
-                        ));
-                    }
-                }
-                Ok(Err(bad)) => {
-                    return Err(fail(format!("an accepted object is broken: {bad}"), &bytes));
-                }
-                Ok(Ok(())) => tally.count(true),
-            }
-            Ok(())
+            judge(r, &[&file.display().to_string()], "object", &bytes, &tally)
         })
         .unwrap_or_else(|e| panic!("{e}"));
     tally.report("OBJ and STL meshes (in process)", start, CASES, true);
