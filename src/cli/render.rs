@@ -214,16 +214,33 @@ pub(crate) fn sheet_of(
     let grasps = Grasps::load(ds, snap, &stages::grasps_table_of(snap, table)?)?;
     let mut tiles = Vec::with_capacity(rows.len());
     for (id, text) in rows {
-        let picture = grasps.picture(*id)?;
-        let state = &grasps.row(*id)?.state;
-        let cam = camera_for(&picture, view, approach_of(&grasps.hand, state), opts);
         let caption = match (label, text) {
             (Some(l), Some(t)) => format!("{id}\n{l} {t}"),
             _ => id.to_string(),
         };
-        tiles.push((render(&picture, &cam, opts), caption));
+        tiles.push((tile_of(&grasps, *id, view, opts)?, caption));
     }
     Ok(contact_sheet(&tiles, cols))
+}
+
+/// One grasp of a table's grasps drawn as a sheet's tile, with no caption.
+pub(crate) fn grasp_tile(
+    ds: &Dataset,
+    snap: &Snapshot,
+    table: &str,
+    id: u64,
+    view: View,
+    opts: &RenderOptions,
+) -> anyhow::Result<Image> {
+    let grasps = Grasps::load(ds, snap, &stages::grasps_table_of(snap, table)?)?;
+    tile_of(&grasps, id, view, opts)
+}
+
+fn tile_of(grasps: &Grasps, id: u64, view: View, opts: &RenderOptions) -> anyhow::Result<Image> {
+    let picture = grasps.picture(id)?;
+    let state = &grasps.row(id)?.state;
+    let cam = camera_for(&picture, view, approach_of(&grasps.hand, state), opts);
+    Ok(render(&picture, &cam, opts))
 }
 
 fn sheet(a: &RenderArgs, ds: &Dataset, snap: &Snapshot) -> anyhow::Result<PathBuf> {

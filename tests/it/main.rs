@@ -10,6 +10,7 @@ mod bad_input;
 mod bins;
 mod cli;
 mod cluster;
+mod counts;
 mod crash;
 mod energy;
 mod external;

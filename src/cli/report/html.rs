@@ -16,11 +16,11 @@ use super::tables::{
     CONTROLLER_COLUMNS, CONTROLLER_NOTE, PAIRED_COLUMNS, PAIRED_NOTE, Rollouts, TABLE_ONE_COLUMNS,
     TABLE_ONE_NOTE, TableOne, UNJUDGED_NOTE, synthesis_metrics_table,
 };
-use crate::cli::render::{grasp_image, rollout_images, sheet_of};
+use crate::cli::render::{grasp_image, grasp_tile, rollout_images, sheet_of};
 use crate::store::{Dataset, Snapshot, query_dataset};
 use crate::viz::encode::{write_file, write_png};
 use crate::viz::plot::{Drawn, histogram_svg, lines_svg, rate_bars_svg};
-use crate::viz::sheet::strip;
+use crate::viz::sheet::{contact_sheet, strip};
 use crate::viz::{RenderOptions, View, rollout_frames};
 
 /// A figure of the report.
@@ -436,6 +436,27 @@ pub(super) fn write_report(
             )?;
         }
     }
+    // Fig. 4: with three or more object counts, the best grasp of each count side by side.
+    let counts = best_per_count(ds, &metrics)?;
+    if counts.len() >= 3 {
+        let mut tiles = Vec::with_capacity(counts.len());
+        for (n, (m, id, q1)) in &counts {
+            let img = grasp_tile(ds, snap, m, *id, View::Front, &tile)?;
+            let noun = if *n == 1 { "object" } else { "objects" };
+            tiles.push((img, format!("{n} {noun}\nq1 {q1:.4}")));
+        }
+        let shown: Vec<String> = counts.keys().map(|n| n.to_string()).collect();
+        png(
+            "objects-per-count.png",
+            &contact_sheet(&tiles, tiles.len().min(5)),
+            "The best grasp of each object count".to_string(),
+            format!(
+                "The accepted grasp with the highest Q1 for each number of objects that has one ({}), from tables {}; a count with no accepted grasp has no tile. {snap_note}.",
+                shown.join(", "),
+                metrics.join(", ")
+            ),
+        )?;
+    }
     for r in &rollout_tables {
         let lifts = grasp_lifts(ds, snap, r)?;
         let mut ranked: Vec<(u64, f64)> = lifts.into_iter().collect();
@@ -547,6 +568,41 @@ fn lead_picture(
 }
 
 /// The mean over attempts of each grasp's lowest object lift, from a rollouts table.
+/// The accepted grasp with the highest Q1 of each object count over the metrics tables
+/// (ties: the first table, then the smallest grasp id): count -> (table, grasp id, Q1).
+fn best_per_count(
+    ds: &Dataset,
+    metrics: &[String],
+) -> anyhow::Result<BTreeMap<usize, (String, u64, f64)>> {
+    let mut best: BTreeMap<usize, (String, u64, f64)> = BTreeMap::new();
+    for m in metrics {
+        let used = "accepted AND q1 IS NOT NULL";
+        let counts = sql(
+            ds,
+            &format!("SELECT DISTINCT n_objects FROM {m} WHERE {used} ORDER BY n_objects"),
+        )?;
+        for i in 0..counts.height() {
+            let Some(n) = num_at(&counts, "n_objects", i) else {
+                continue;
+            };
+            let f = sql(
+                ds,
+                &format!(
+                    "SELECT grasp_id, q1 FROM {m} WHERE {used} AND n_objects = {n} ORDER BY q1 DESC, grasp_id LIMIT 1"
+                ),
+            )?;
+            let id = f.column("grasp_id").ok().and_then(|c| c.get(0).ok());
+            let (Some(AnyValue::UInt64(id)), Some(q1)) = (id, num_at(&f, "q1", 0)) else {
+                continue;
+            };
+            if best.get(&(n as usize)).is_none_or(|b| q1 > b.2) {
+                best.insert(n as usize, (m.clone(), id, q1));
+            }
+        }
+    }
+    Ok(best)
+}
+
 fn grasp_lifts(ds: &Dataset, snap: &Snapshot, table: &str) -> anyhow::Result<BTreeMap<u64, f64>> {
     let mut sums: BTreeMap<u64, (f64, usize)> = BTreeMap::new();
     {
