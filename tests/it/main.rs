@@ -24,6 +24,7 @@ mod meshes;
 mod metrics;
 mod mutate;
 mod objects;
+mod paper;
 mod policy;
 mod readers;
 mod readme;

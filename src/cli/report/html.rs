@@ -12,6 +12,7 @@ use anyhow::Context;
 use arrow_array::{Array, FixedSizeListArray, Float32Array, Int32Array, UInt64Array};
 use polars::prelude::{AnyValue, DataFrame};
 
+use super::paper::PaperTable;
 use super::tables::{
     CONTROLLER_COLUMNS, CONTROLLER_NOTE, PAIRED_COLUMNS, PAIRED_NOTE, Rollouts, TABLE_ONE_COLUMNS,
     TABLE_ONE_NOTE, TableOne, UNJUDGED_NOTE, synthesis_metrics_table,
@@ -101,6 +102,7 @@ pub(super) fn write_report(
     dataset: &Path,
     table_one: &TableOne,
     rollouts: &Rollouts,
+    paper: &[PaperTable],
     dir: &Path,
 ) -> anyhow::Result<PathBuf> {
     let figures_dir = dir.join("figures");
@@ -108,7 +110,17 @@ pub(super) fn write_report(
         .with_context(|| format!("creating {}", figures_dir.display()))?;
     let snap_note = format!("snapshot {}", snap.id);
     let mut figures: Vec<Figure> = Vec::new();
-    let mut tables: Vec<HtmlTable> = Vec::new();
+    let mut tables: Vec<HtmlTable> = paper
+        .iter()
+        .enumerate()
+        .map(|(i, t)| HtmlTable {
+            id: format!("paper-{i}"),
+            title: t.title.clone(),
+            caption: format!("{} From {snap_note}.", t.note),
+            columns: t.columns.clone(),
+            rows: t.rows.clone(),
+        })
+        .collect();
     let mut svg = |name: &str, drawn: Drawn, title: String, caption: String| {
         match drawn {
             Drawn::Svg(text) => {

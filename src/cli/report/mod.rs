@@ -7,6 +7,7 @@
 //! - `html`: the HTML report drawn from that data and the dataset's tables.
 
 mod html;
+mod paper;
 mod tables;
 
 pub(super) use tables::synthesis_metrics_table;
@@ -33,6 +34,11 @@ pub struct ReportArgs {
     /// sheets) into this directory.
     #[arg(long, value_name = "DIR")]
     html: Option<PathBuf>,
+    /// The paper's Tables I(a) and II(a-c) instead: each cell ours beside the paper's
+    /// figure, "-" where the dataset has not run that setting (with --html: in the HTML
+    /// report too).
+    #[arg(long)]
+    paper: bool,
 }
 
 pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
@@ -48,6 +54,17 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
         snap.id,
         if a.all { "" } else { ", accepted grasps" }
     )?;
+    let paper = a.paper.then(|| paper::paper_tables(&snap, &table, &rollouts));
+    if let Some(paper) = &paper {
+        for t in paper {
+            write_paper_table(&mut out, t)?;
+        }
+        if let Some(dir) = &a.html {
+            let index = html::write_report(&ds, &snap, &a.dataset, &table, &rollouts, paper, dir)?;
+            writeln!(out, "wrote {}", index.display())?;
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
     let line = |c: &[String]| {
         format!(
             "{:<12} {:<17} {:>8} {:>8} {:>8} {:>8} {:>8} {:>10} {:>10} {:>8}",
@@ -95,8 +112,34 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
         writeln!(out, "{PAIRED_NOTE}")?;
     }
     if let Some(dir) = &a.html {
-        let index = html::write_report(&ds, &snap, &a.dataset, &table, &rollouts, dir)?;
+        let index = html::write_report(&ds, &snap, &a.dataset, &table, &rollouts, &[], dir)?;
         writeln!(out, "wrote {}", index.display())?;
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// One of the paper's tables as text, each column as wide as its widest cell.
+fn write_paper_table(out: &mut impl Write, t: &paper::PaperTable) -> std::io::Result<()> {
+    let mut widths: Vec<usize> = t.columns.iter().map(|c| c.chars().count()).collect();
+    for row in &t.rows {
+        for (w, c) in widths.iter_mut().zip(row) {
+            *w = (*w).max(c.chars().count());
+        }
+    }
+    let line = |cells: &[String]| {
+        cells
+            .iter()
+            .zip(&widths)
+            .map(|(c, w)| format!("{c:<w$}"))
+            .collect::<Vec<_>>()
+            .join("  ")
+            .trim_end()
+            .to_string()
+    };
+    writeln!(out, "\n{}", t.title)?;
+    writeln!(out, "{}", line(&t.columns))?;
+    for row in &t.rows {
+        writeln!(out, "{}", line(row))?;
+    }
+    writeln!(out, "{}", t.note)
 }

@@ -211,11 +211,14 @@ pub(crate) struct Rollouts {
     /// The paired comparisons: one row of [`PAIRED_COLUMNS`] per learned controller's
     /// rollouts table and scripted one that share perturbed starts.
     pub paired: Vec<[String; 10]>,
+    /// Attempts and successes per (grasps origin, split, controller, rollouts table), the
+    /// controllers table's rows as numbers.
+    pub counts: Vec<(Key, usize, usize)>,
 }
 
 /// A rollouts table's rows of one controller, grasps origin and split: (origin, split,
 /// controller, table).
-type Key = (String, String, String, String);
+pub(crate) type Key = (String, String, String, String);
 
 /// Each attempt's perturbation seed (where the table has it) and success, by (grasp id,
 /// attempt).
@@ -283,10 +286,18 @@ pub(crate) fn read_rollouts(ds: &Dataset, snap: &Snapshot) -> anyhow::Result<Rol
             ]
         })
         .collect();
+    let counts = attempts
+        .iter()
+        .map(|(key, starts)| {
+            let lifted = starts.values().filter(|v| v.1).count();
+            (key.clone(), starts.len(), lifted)
+        })
+        .collect();
     Ok(Rollouts {
         scripted,
         controllers,
         paired: paired_rows(&attempts),
+        counts,
     })
 }
 

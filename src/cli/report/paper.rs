@@ -1,0 +1,338 @@
+//! `multigrasp report --paper`: the paper's Tables I and II with our figure in each cell
+//! beside the paper's, every cell from a table of the dataset, "-" where the setting was not
+//! run. The settings are recognised by lineage, not by name:
+//!
+//! - a metrics row is Syn-* when its grasps were made by a `synthesize` stage and Gen-* by a
+//!   `generate` stage (Gen w/o refinement when that stage had `refine = false`); the suffix is
+//!   the split: Pl `test_placement`, Com `test_combination`, Geo `test_geometry`;
+//! - a rollout attempt counts for a specialist when it was driven by a policy trained with a
+//!   `bins` selection (or the rollout itself selected bins), for the generalist when by a
+//!   policy trained on every bin, for "w/o RL" when the scripted controller drove it, and for
+//!   "w/o RL, no squeeze" when that controller had `plan.squeeze_rad = 0`.
+
+use std::collections::BTreeMap;
+
+use super::tables::{Rollouts, TableOne, grasps_origin};
+use crate::store::{Snapshot, StageRecord};
+
+/// One of the report's paper tables, formatted.
+pub(crate) struct PaperTable {
+    /// Heading.
+    pub title: String,
+    /// Column names.
+    pub columns: Vec<String>,
+    /// Rows of cells, "ours (paper)" where the paper has a figure.
+    pub rows: Vec<Vec<String>>,
+    /// What the cells mean.
+    pub note: String,
+}
+
+/// The paper's Table I(a): Q1, PN, Div, time, success specialist / generalist. `None`: not
+/// in the paper; "?": illegible in the copy this project works from.
+const TABLE_ONE: [(&str, [Option<&str>; 5]); 4] = [
+    (
+        "Syn-Pl",
+        [
+            Some("0.30"),
+            Some("1.64"),
+            Some("8.54"),
+            Some(">1200"),
+            Some("68.34 / 44.13"),
+        ],
+    ),
+    (
+        "Gen-Pl",
+        [
+            Some("0.29"),
+            Some("1.67"),
+            Some("9.24"),
+            Some("12.29"),
+            Some("40.20 / 30.24"),
+        ],
+    ),
+    ("Gen-Com", [Some("?"), Some("?"), Some("8.45"), Some("?"), Some("?")]),
+    (
+        "Gen-Geo",
+        [
+            Some("0.29"),
+            Some("1.54"),
+            Some("9.14"),
+            Some("12.29"),
+            Some("- / 15.65"),
+        ],
+    ),
+];
+
+/// Where a metrics row's grasps come from, as the paper's settings name it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum Made {
+    Synthesized,
+    Generated,
+    GeneratedUnrefined,
+}
+
+/// The kind of the stage that made `origin` (a grasps table), as a [`Made`].
+fn made_by(snap: &Snapshot, origin: &str) -> Option<Made> {
+    let rec = stage_of(snap, origin)?;
+    match rec.kind.as_str() {
+        "synthesize" => Some(Made::Synthesized),
+        "generate" if rec.params.get("refine") == Some(&serde_json::Value::Bool(false)) => {
+            Some(Made::GeneratedUnrefined)
+        }
+        "generate" => Some(Made::Generated),
+        _ => None,
+    }
+}
+
+fn stage_of<'a>(snap: &'a Snapshot, table: &str) -> Option<&'a StageRecord> {
+    snap.tables.get(table).and_then(|t| snap.stages.get(&t.stage))
+}
+
+/// The paper's suffix for a split.
+fn suffix(split: &str) -> Option<&'static str> {
+    match split {
+        "test_placement" => Some("Pl"),
+        "test_combination" => Some("Com"),
+        "test_geometry" => Some("Geo"),
+        _ => None,
+    }
+}
+
+/// Who drove a rollouts table's attempts, in the paper's terms.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+enum Driver {
+    Specialist,
+    Generalist,
+    Scripted,
+    ScriptedNoSqueeze,
+}
+
+fn driver(snap: &Snapshot, rollouts: &str, controller: &str) -> Option<Driver> {
+    let rec = stage_of(snap, rollouts)?;
+    let non_empty = |v: Option<&serde_json::Value>| v.and_then(|v| v.as_array()).is_some_and(|a| !a.is_empty());
+    match controller {
+        "scripted" => {
+            let squeeze = rec
+                .params
+                .get("plan")
+                .and_then(|p| p.get("squeeze_rad"))
+                .and_then(|v| v.as_f64());
+            Some(if squeeze == Some(0.0) {
+                Driver::ScriptedNoSqueeze
+            } else {
+                Driver::Scripted
+            })
+        }
+        "policy" => {
+            let policy = rec.inputs.get("policy").and_then(|i| stage_of(snap, &i.table));
+            let specialist = non_empty(rec.params.get("bins"))
+                || policy.is_some_and(|p| non_empty(p.params.get("bins")));
+            Some(if specialist {
+                Driver::Specialist
+            } else {
+                Driver::Generalist
+            })
+        }
+        _ => None,
+    }
+}
+
+/// Rollout attempts and successes by (made, split, driver).
+type Outcomes = BTreeMap<(Made, String, Driver), (usize, usize)>;
+
+fn outcomes(snap: &Snapshot, rollouts: &Rollouts) -> Outcomes {
+    let mut out = Outcomes::new();
+    for ((origin, split, ctrl, table), n, k) in &rollouts.counts {
+        let (Some(made), Some(d)) = (made_by(snap, origin), driver(snap, table, ctrl)) else {
+            continue;
+        };
+        let e = out.entry((made, split.clone(), d)).or_default();
+        e.0 += n;
+        e.1 += k;
+    }
+    out
+}
+
+/// "ours (paper)", or ours alone where the paper has no figure.
+fn cell(ours: &str, paper: Option<&str>) -> String {
+    match paper {
+        Some(p) => format!("{ours} ({p})"),
+        None => ours.to_string(),
+    }
+}
+
+fn rate(o: &Outcomes, made: Made, split: &str, d: Driver) -> String {
+    match o.get(&(made, split.to_string(), d)) {
+        Some(&(n, k)) if n > 0 => format!("{:.2}", 100.0 * k as f64 / n as f64),
+        _ => "-".into(),
+    }
+}
+
+/// Table I's rows of one setting: (metrics table, cells of Table I) per source.
+fn setting_rows<'a>(
+    snap: &Snapshot,
+    one: &'a TableOne,
+    made: Made,
+    split: &str,
+) -> Vec<(&'a str, &'a [String; 10])> {
+    one.rows
+        .iter()
+        .zip(&one.tables)
+        .filter(|(row, metrics)| {
+            row[1] == split
+                && stage_of(snap, metrics)
+                    .and_then(|rec| rec.inputs.get("grasps"))
+                    .and_then(|g| made_by(snap, &grasps_origin(snap, &g.table)))
+                    == Some(made)
+        })
+        .map(|(row, metrics)| (metrics.as_str(), row))
+        .collect()
+}
+
+/// Time per grasp from a Table I row: per accepted grasp where a filter judged them, else
+/// per grasp made.
+fn time_of(row: &[String; 10]) -> &str {
+    if row[8] != "-" { &row[8] } else { &row[7] }
+}
+
+/// The paper's Tables I(a) and II(a-c), ours beside the paper's.
+pub(crate) fn paper_tables(snap: &Snapshot, one: &TableOne, rollouts: &Rollouts) -> Vec<PaperTable> {
+    let o = outcomes(snap, rollouts);
+    let split_of = |setting: &str| match setting.rsplit('-').next() {
+        Some("Pl") => "test_placement",
+        Some("Com") => "test_combination",
+        _ => "test_geometry",
+    };
+    debug_assert!(TABLE_ONE.iter().all(|(s, _)| suffix(split_of(s)).is_some()));
+
+    // Table I(a).
+    let mut rows = Vec::new();
+    for (setting, paper) in TABLE_ONE {
+        let made = if setting.starts_with("Syn") {
+            Made::Synthesized
+        } else {
+            Made::Generated
+        };
+        let split = split_of(setting);
+        let success = format!(
+            "{} / {}",
+            rate(&o, made, split, Driver::Specialist),
+            rate(&o, made, split, Driver::Generalist)
+        );
+        let scripted = rate(&o, made, split, Driver::Scripted);
+        let found = setting_rows(snap, one, made, split);
+        if found.is_empty() {
+            let mut r = vec![setting.to_string()];
+            r.extend(paper[..4].iter().map(|p| cell("-", *p)));
+            r.push(cell(&success, paper[4]));
+            r.push(scripted.clone());
+            r.push("-".into());
+            rows.push(r);
+        }
+        for (metrics, row) in found {
+            let mut r = vec![setting.to_string()];
+            r.push(cell(&row[4], paper[0]));
+            r.push(cell(&row[5], paper[1]));
+            r.push(cell(&row[6], paper[2]));
+            r.push(cell(time_of(row), paper[3]));
+            r.push(cell(&success, paper[4]));
+            r.push(scripted.clone());
+            r.push(format!("{metrics}: {}", row[0].trim_end_matches('*')));
+            rows.push(r);
+        }
+    }
+    let mut tables = vec![PaperTable {
+        title: "Table I(a): our method".into(),
+        columns: [
+            "setting",
+            "Q1",
+            "PN mm",
+            "Div deg",
+            "time s",
+            "success % spec / gen",
+            "scripted %",
+            "from",
+        ]
+        .map(String::from)
+        .to_vec(),
+        rows,
+        note: "(each cell: ours (the paper's); - where not run, ? where the paper's figure is illegible in the copy here. Q1, PN, Div: Table I's, over the accepted grasps of the setting's split; our Div is the mean per-joint standard deviation, the paper's the mean variance. Time: ours CPU seconds per grasp (per accepted one for synthesis) on this machine's cores, the paper's GPU seconds per batch of 256 (synthesis: over 1,200). Success: rollout attempts of the setting's grasps that lifted every object, driven by specialists (policies trained on one bin selection) / by the generalist (one policy for all); scripted: our scripted controller, which the paper does not have.)".into(),
+    }];
+
+    // Table II(a): the generator, on unseen placements.
+    let gen_row = |label: &str, made: Made, paper: [Option<&str>; 3]| {
+        let split = "test_placement";
+        let found = setting_rows(snap, one, made, split);
+        let (q1, pn) = found
+            .first()
+            .map_or(("-".to_string(), "-".to_string()), |(_, r)| {
+                (r[4].clone(), r[5].clone())
+            });
+        let spec = rate(&o, made, split, Driver::Specialist);
+        vec![
+            label.to_string(),
+            cell(&q1, paper[0]),
+            cell(&pn, paper[1]),
+            cell(&spec, paper[2]),
+        ]
+    };
+    let not_built = |label: &str, paper: &[Option<&str>]| {
+        let mut r = vec![label.to_string()];
+        r.extend(paper.iter().map(|p| cell("-", *p)));
+        r
+    };
+    tables.push(PaperTable {
+        title: "Table II(a): the generative model (Gen-Pl)".into(),
+        columns: ["setting", "Q1", "PN mm", "success % spec"]
+            .map(String::from)
+            .to_vec(),
+        rows: vec![
+            gen_row("Ours", Made::Generated, [Some("0.29"), Some("1.67"), Some("40.20")]),
+            not_built("Joint Pos.", &[Some("0.18"), Some("5.50"), Some("19.31")]),
+            not_built("w/o Obj Embd.", &[Some("?"), Some("1.38"), Some("37.21")]),
+            gen_row(
+                "w/o Refinement",
+                Made::GeneratedUnrefined,
+                [Some("0.29"), Some("7.68"), Some("16.24")],
+            ),
+        ],
+        note: "(generated grasps of unseen placements; w/o Refinement: a generate stage with refine = false. Joint Pos. and w/o Obj Embd. are generator variants this project does not build.)".into(),
+    });
+
+    // Table II(b): specialists, on Gen-Pl.
+    let gp = |d: Driver| rate(&o, Made::Generated, "test_placement", d);
+    tables.push(PaperTable {
+        title: "Table II(b): specialist settings (Gen-Pl)".into(),
+        columns: ["setting", "success %"].map(String::from).to_vec(),
+        rows: vec![
+            not_built("Ours", &[Some("40.20")]),
+            not_built("w/o Spe-Pl", &[Some("29.09")]),
+            vec!["w/o Spe-Com".into(), cell(&gp(Driver::Specialist), Some("26.23"))],
+            vec!["w/o Spe".into(), cell(&gp(Driver::Generalist), Some("37.34"))],
+        ],
+        note: "(the paper's specialists are per placement bin and combination: Ours; per combination only: w/o Spe-Pl; per placement bin only: w/o Spe-Com, which our bins specialists are; one teacher: w/o Spe, our generalist. Specialists per combination are not built.)".into(),
+    });
+
+    // Table II(c): other RL designs, on Gen-Pl.
+    let ours = match (gp(Driver::Generalist), gp(Driver::Specialist)) {
+        (g, _) if g != "-" => g,
+        (_, s) => s,
+    };
+    tables.push(PaperTable {
+        title: "Table II(c): other RL designs (Gen-Pl)".into(),
+        columns: ["setting", "success %"].map(String::from).to_vec(),
+        rows: vec![
+            vec!["Ours*".into(), cell(&ours, Some("45.25"))],
+            vec!["w/o RL".into(), cell(&gp(Driver::Scripted), Some("1.37"))],
+            vec![
+                "w/o RL, no squeeze".into(),
+                cell(&gp(Driver::ScriptedNoSqueeze), None),
+            ],
+            not_built("w/o Goal", &[Some("16.79")]),
+            not_built("w/o Adpt.", &[Some("25.05")]),
+            not_built("w/o Curr.", &[Some("24.88")]),
+        ],
+        note: "(Ours*: the generalist's success where one was rolled out, else the specialists'; the paper's on a subset of objects. w/o RL: our scripted controller (reach, squeeze, lift), and without its squeeze (plan.squeeze_rad = 0: reach, close to the pre-grasp, lift), which is nearer the paper's. w/o Goal, w/o Adpt. and w/o Curr. need the curriculum, not built.)".into(),
+    });
+    tables
+}
