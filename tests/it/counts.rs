@@ -47,7 +47,10 @@ fn one_three_and_five_rods_are_placed_synthesized_rolled_out_and_drawn_per_count
         let combo = b.column_by_name("combo_id").unwrap();
         let combo = combo.as_any().downcast_ref::<StringArray>().unwrap();
         let contacts = b.column_by_name("contacts").unwrap();
-        let contacts = contacts.as_any().downcast_ref::<FixedSizeListArray>().unwrap();
+        let contacts = contacts
+            .as_any()
+            .downcast_ref::<FixedSizeListArray>()
+            .unwrap();
         for i in 0..b.num_rows() {
             let k = n.value(i) as usize;
             *per_count.entry(k).or_insert(0) += 1;
@@ -61,7 +64,10 @@ fn one_three_and_five_rods_are_placed_synthesized_rolled_out_and_drawn_per_count
             }
         }
     }
-    assert_eq!(per_count.into_iter().collect::<Vec<_>>(), [(1, 2), (3, 2), (5, 2)]);
+    assert_eq!(
+        per_count.into_iter().collect::<Vec<_>>(),
+        [(1, 2), (3, 2), (5, 2)]
+    );
 
     // A rollout of a five-rod grasp follows all five rods.
     let mut five = 0;
@@ -89,13 +95,25 @@ fn one_three_and_five_rods_are_placed_synthesized_rolled_out_and_drawn_per_count
     // The report's sheet: the best grasp of each of the three counts.
     let out = cli(
         &s.path,
-        &["report", ds.to_str().unwrap(), "--html", s.join("report").to_str().unwrap()],
+        &[
+            "report",
+            ds.to_str().unwrap(),
+            "--html",
+            s.join("report").to_str().unwrap(),
+        ],
     );
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
     let sheet = s.join("report/figures/objects-per-count.png");
     let (w, h) = image_size(&sheet);
-    assert_eq!(w, 3 * 240 + 4 * 4, "three tiles of 240 px in a row, 4 px apart");
-    assert!((180..2 * 180).contains(&h), "one row of 180 px tiles and labels: {h}");
+    assert_eq!(
+        w,
+        3 * 240 + 4 * 4,
+        "three tiles of 240 px in a row, 4 px apart"
+    );
+    assert!(
+        (180..2 * 180).contains(&h),
+        "one row of 180 px tiles and labels: {h}"
+    );
     let html = std::fs::read_to_string(s.join("report/index.html")).unwrap();
     assert!(
         html.contains("for each number of objects that has one (1, 3, 5)"),

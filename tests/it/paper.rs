@@ -14,7 +14,10 @@ fn row<'a>(text: &'a str, label: &str) -> &'a str {
 /// Success in percent with two decimals of the rows of `table` where `predicate` holds.
 fn success(ds: &std::path::Path, table: &str, predicate: &str) -> String {
     let d = multigrasp::store::Dataset::open(ds).unwrap();
-    let n = query_count(&d, &format!("SELECT count(*) AS n FROM {table} WHERE {predicate}"));
+    let n = query_count(
+        &d,
+        &format!("SELECT count(*) AS n FROM {table} WHERE {predicate}"),
+    );
     let k = query_count(
         &d,
         &format!("SELECT count(*) AS n FROM {table} WHERE {predicate} AND success"),
@@ -27,7 +30,8 @@ fn success(ds: &std::path::Path, table: &str, predicate: &str) -> String {
 fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
     let s = Scratch::new("paper");
     let ds = s.join("ds");
-    let loose = "fc_max = 1e6, contact_mm = 1e6, pen_mm = 1e6, table_mm = 1e6, spen_mm = 1e6, joints = 1e6";
+    let loose =
+        "fc_max = 1e6, contact_mm = 1e6, pen_mm = 1e6, table_mm = 1e6, spen_mm = 1e6, joints = 1e6";
     let objs = "placements = \"placements\", objects = \"objects\"";
     let text = format!(
         "{header}[[stage]]\nid = \"objects\"\nkind = \"objects\"\nparams = {{ names = [\"cube\", \"cylinder\"] }}\n\n\
@@ -49,6 +53,16 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
          inputs = {{ model = \"generator\", {objs}, object_points = \"objects\" }}\n\
          params = {{ splits = [\"test_placement\"], per_placement = 3, refine = false }}\n\
          outputs = {{ generated = \"unrefined\" }}\n\n\
+         [[stage]]\nid = \"joints_model\"\nkind = \"train_generator\"\n\
+         inputs = {{ trainset = \"trainset\", trainset_points = \"trainset\", keypoint_stats = \"trainset\" }}\n\
+         params = {{ output = \"joints\", steps = 4, width = 32, layers = 1, placements_per_batch = 1, grasps_per_placement = 2 }}\n\
+         outputs = {{ model = \"joints_model\", training_log = \"joints_log\" }}\n\n\
+         [[stage]]\nid = \"joint_pos\"\nkind = \"generate\"\n\
+         inputs = {{ model = \"joints_model\", {objs}, object_points = \"objects\" }}\n\
+         params = {{ splits = [\"test_placement\"], per_placement = 3 }}\n\
+         outputs = {{ generated = \"joint_pos\" }}\n\n\
+         [[stage]]\nid = \"joint_pos_metrics\"\nkind = \"metrics\"\ninputs = {{ grasps = \"joint_pos\", {objs} }}\n\
+         outputs = {{ metrics = \"joint_pos_metrics\", grasp_contacts = \"joint_pos_contacts\" }}\n\n\
          [[stage]]\nid = \"generated_metrics\"\nkind = \"metrics\"\ninputs = {{ grasps = \"generated\", {objs} }}\n\
          outputs = {{ metrics = \"generated_metrics\", grasp_contacts = \"generated_contacts\" }}\n\n\
          [[stage]]\nid = \"unrefined_metrics\"\nkind = \"metrics\"\ninputs = {{ grasps = \"unrefined\", {objs} }}\n\
@@ -99,7 +113,7 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
         ("Gen-Com", "(8.45)"),
         ("Gen-Geo", "(1.54)"),
         ("Ours", "(0.29)"),
-        ("Joint Pos.", "- (0.18)"),
+        ("Joint Pos.", "(0.18)"),
         ("w/o Obj Embd.", "- (1.38)"),
         ("w/o Refinement", "(7.68)"),
         ("w/o Spe-Pl", "- (29.09)"),
@@ -112,7 +126,11 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
         ("w/o Adpt.", "- (25.05)"),
         ("w/o Curr.", "- (24.88)"),
     ] {
-        assert!(row(&text, label).contains(paper), "{label}: {}", row(&text, label));
+        assert!(
+            row(&text, label).contains(paper),
+            "{label}: {}",
+            row(&text, label)
+        );
     }
 
     // Syn-Pl and Gen-Pl: Table I's cells of the test placements' rows.
@@ -126,20 +144,39 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
     };
     let syn = table_one("filtered");
     let syn_row = row(&text, "Syn-Pl");
-    assert!(syn_row.starts_with(&format!("Syn-Pl   {} (0.30)  {} (1.64)  {} (8.54)", syn[4], syn[5], syn[6])), "{syn_row}\n{syn:?}");
+    assert!(
+        syn_row.starts_with(&format!(
+            "Syn-Pl   {} (0.30)  {} (1.64)  {} (8.54)",
+            syn[4], syn[5], syn[6]
+        )),
+        "{syn_row}\n{syn:?}"
+    );
     assert!(syn_row.ends_with("metrics: filtered"), "{syn_row}");
     let gen_row = row(&text, "Gen-Pl");
     let generated = table_one("generated*");
-    assert!(gen_row.contains(&format!("{} (0.29)", generated[4])), "{gen_row}\n{generated:?}");
-    assert!(gen_row.ends_with("generated_metrics: generated"), "{gen_row}");
+    assert!(
+        gen_row.contains(&format!("{} (0.29)", generated[4])),
+        "{gen_row}\n{generated:?}"
+    );
+    assert!(
+        gen_row.ends_with("generated_metrics: generated"),
+        "{gen_row}"
+    );
     // Unrun settings: ours is "-".
     for label in ["Gen-Com", "Gen-Geo"] {
         let r = row(&text, label);
         assert!(r.contains("- (") && r.ends_with("  -"), "{r}");
     }
+    let joints = table_one("joint_pos*");
+    assert!(
+        row(&text, "Joint Pos.").contains(&format!("{} (0.18)  {} (5.50)", joints[4], joints[5])),
+        "{}",
+        row(&text, "Joint Pos.")
+    );
     let unrefined = table_one("unrefined*");
     assert!(
-        row(&text, "w/o Refinement").contains(&format!("{} (0.29)  {} (7.68)", unrefined[4], unrefined[5])),
+        row(&text, "w/o Refinement")
+            .contains(&format!("{} (0.29)  {} (7.68)", unrefined[4], unrefined[5])),
         "{}",
         row(&text, "w/o Refinement")
     );
@@ -149,15 +186,33 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
     let generalist = success(&ds, "by_generalist", "split = 'test_placement'");
     let scripted = success(&ds, "scripted", "split = 'test_placement'");
     let no_squeeze = success(&ds, "no_squeeze", "split = 'test_placement'");
-    assert!(row(&text, "w/o Spe-Com").contains(&format!("{spec} (26.23)")), "{text}");
-    assert!(row(&text, "w/o RL").contains(&format!("{scripted} (1.37)")), "{text}");
-    assert!(row(&text, "w/o RL, no squeeze").ends_with(&no_squeeze), "{text}");
+    assert!(
+        row(&text, "w/o Spe-Com").contains(&format!("{spec} (26.23)")),
+        "{text}"
+    );
+    assert!(
+        row(&text, "w/o RL").contains(&format!("{scripted} (1.37)")),
+        "{text}"
+    );
+    assert!(
+        row(&text, "w/o RL, no squeeze").ends_with(&no_squeeze),
+        "{text}"
+    );
     // No generalist rolled out generated grasps: w/o Spe is "-", Ours* the specialist's.
     assert!(row(&text, "w/o Spe").contains("- (37.34)"), "{text}");
-    assert!(row(&text, "Ours*").contains(&format!("{spec} (45.25)")), "{text}");
+    assert!(
+        row(&text, "Ours*").contains(&format!("{spec} (45.25)")),
+        "{text}"
+    );
     // Syn-Pl: the generalist drove the synthesized grasps of the test placement.
-    assert!(syn_row.contains(&format!("- / {generalist} (68.34 / 44.13)")), "{syn_row}");
-    assert!(gen_row.contains(&format!("{spec} / - (40.20 / 30.24)")), "{gen_row}");
+    assert!(
+        syn_row.contains(&format!("- / {generalist} (68.34 / 44.13)")),
+        "{syn_row}"
+    );
+    assert!(
+        gen_row.contains(&format!("{spec} / - (40.20 / 30.24)")),
+        "{gen_row}"
+    );
     assert!(gen_row.contains(&format!("  {scripted}  ")), "{gen_row}");
 
     // The HTML report holds the same tables.

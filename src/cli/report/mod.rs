@@ -54,7 +54,9 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
         snap.id,
         if a.all { "" } else { ", accepted grasps" }
     )?;
-    let paper = a.paper.then(|| paper::paper_tables(&snap, &table, &rollouts));
+    let paper = a
+        .paper
+        .then(|| paper::paper_tables(&snap, &table, &rollouts));
     if let Some(paper) = &paper {
         for t in paper {
             write_paper_table(&mut out, t)?;

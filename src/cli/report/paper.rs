@@ -3,8 +3,10 @@
 //! run. The settings are recognised by lineage, not by name:
 //!
 //! - a metrics row is Syn-* when its grasps were made by a `synthesize` stage and Gen-* by a
-//!   `generate` stage (Gen w/o refinement when that stage had `refine = false`); the suffix is
-//!   the split: Pl `test_placement`, Com `test_combination`, Geo `test_geometry`;
+//!   `generate` stage; Table IIa's variants by that stage's parameters and its model's
+//!   (w/o Refinement: `refine = false`; Joint Pos.: a model trained with `output = "joints"`;
+//!   w/o Obj Embd.: one trained with `object_embedding = false`); the suffix is the split:
+//!   Pl `test_placement`, Com `test_combination`, Geo `test_geometry`;
 //! - a rollout attempt counts for a specialist when it was driven by a policy trained with a
 //!   `bins` selection (or the rollout itself selected bins), for the generalist when by a
 //!   policy trained on every bin, for "w/o RL" when the scripted controller drove it, and for
@@ -50,7 +52,10 @@ const TABLE_ONE: [(&str, [Option<&str>; 5]); 4] = [
             Some("40.20 / 30.24"),
         ],
     ),
-    ("Gen-Com", [Some("?"), Some("?"), Some("8.45"), Some("?"), Some("?")]),
+    (
+        "Gen-Com",
+        [Some("?"), Some("?"), Some("8.45"), Some("?"), Some("?")],
+    ),
     (
         "Gen-Geo",
         [
@@ -69,6 +74,8 @@ enum Made {
     Synthesized,
     Generated,
     GeneratedUnrefined,
+    GeneratedJoints,
+    GeneratedNoEmbedding,
 }
 
 /// The kind of the stage that made `origin` (a grasps table), as a [`Made`].
@@ -76,16 +83,41 @@ fn made_by(snap: &Snapshot, origin: &str) -> Option<Made> {
     let rec = stage_of(snap, origin)?;
     match rec.kind.as_str() {
         "synthesize" => Some(Made::Synthesized),
-        "generate" if rec.params.get("refine") == Some(&serde_json::Value::Bool(false)) => {
-            Some(Made::GeneratedUnrefined)
+        "generate" => {
+            let model = rec
+                .inputs
+                .get("model")
+                .and_then(|i| stage_of(snap, &i.table))
+                .map(|m| &m.params);
+            let model_param = |name: &str| model.and_then(|p| p.get(name));
+            let refine = rec.params.get("refine").and_then(|v| v.as_bool());
+            let variants = [
+                (
+                    Made::GeneratedJoints,
+                    model_param("output").and_then(|v| v.as_str()) == Some("joints"),
+                ),
+                (
+                    Made::GeneratedNoEmbedding,
+                    model_param("object_embedding").and_then(|v| v.as_bool()) == Some(false),
+                ),
+                (Made::GeneratedUnrefined, refine == Some(false)),
+            ];
+            let on: Vec<Made> = variants.iter().filter(|v| v.1).map(|v| v.0).collect();
+            match on[..] {
+                [] => Some(Made::Generated),
+                [one] => Some(one),
+                // Two ablations at once are none of the paper's rows.
+                _ => None,
+            }
         }
-        "generate" => Some(Made::Generated),
         _ => None,
     }
 }
 
 fn stage_of<'a>(snap: &'a Snapshot, table: &str) -> Option<&'a StageRecord> {
-    snap.tables.get(table).and_then(|t| snap.stages.get(&t.stage))
+    snap.tables
+        .get(table)
+        .and_then(|t| snap.stages.get(&t.stage))
 }
 
 /// The paper's suffix for a split.
@@ -109,7 +141,8 @@ enum Driver {
 
 fn driver(snap: &Snapshot, rollouts: &str, controller: &str) -> Option<Driver> {
     let rec = stage_of(snap, rollouts)?;
-    let non_empty = |v: Option<&serde_json::Value>| v.and_then(|v| v.as_array()).is_some_and(|a| !a.is_empty());
+    let non_empty =
+        |v: Option<&serde_json::Value>| v.and_then(|v| v.as_array()).is_some_and(|a| !a.is_empty());
     match controller {
         "scripted" => {
             let squeeze = rec
@@ -124,7 +157,10 @@ fn driver(snap: &Snapshot, rollouts: &str, controller: &str) -> Option<Driver> {
             })
         }
         "policy" => {
-            let policy = rec.inputs.get("policy").and_then(|i| stage_of(snap, &i.table));
+            let policy = rec
+                .inputs
+                .get("policy")
+                .and_then(|i| stage_of(snap, &i.table));
             let specialist = non_empty(rec.params.get("bins"))
                 || policy.is_some_and(|p| non_empty(p.params.get("bins")));
             Some(if specialist {
@@ -196,7 +232,11 @@ fn time_of(row: &[String; 10]) -> &str {
 }
 
 /// The paper's Tables I(a) and II(a-c), ours beside the paper's.
-pub(crate) fn paper_tables(snap: &Snapshot, one: &TableOne, rollouts: &Rollouts) -> Vec<PaperTable> {
+pub(crate) fn paper_tables(
+    snap: &Snapshot,
+    one: &TableOne,
+    rollouts: &Rollouts,
+) -> Vec<PaperTable> {
     let o = outcomes(snap, rollouts);
     let split_of = |setting: &str| match setting.rsplit('-').next() {
         Some("Pl") => "test_placement",
@@ -288,15 +328,23 @@ pub(crate) fn paper_tables(snap: &Snapshot, one: &TableOne, rollouts: &Rollouts)
             .to_vec(),
         rows: vec![
             gen_row("Ours", Made::Generated, [Some("0.29"), Some("1.67"), Some("40.20")]),
-            not_built("Joint Pos.", &[Some("0.18"), Some("5.50"), Some("19.31")]),
-            not_built("w/o Obj Embd.", &[Some("?"), Some("1.38"), Some("37.21")]),
+            gen_row(
+                "Joint Pos.",
+                Made::GeneratedJoints,
+                [Some("0.18"), Some("5.50"), Some("19.31")],
+            ),
+            gen_row(
+                "w/o Obj Embd.",
+                Made::GeneratedNoEmbedding,
+                [Some("?"), Some("1.38"), Some("37.21")],
+            ),
             gen_row(
                 "w/o Refinement",
                 Made::GeneratedUnrefined,
                 [Some("0.29"), Some("7.68"), Some("16.24")],
             ),
         ],
-        note: "(generated grasps of unseen placements; w/o Refinement: a generate stage with refine = false. Joint Pos. and w/o Obj Embd. are generator variants this project does not build.)".into(),
+        note: "(generated grasps of unseen placements. Joint Pos.: a generator trained with output = \"joints\"; w/o Obj Embd.: one trained with object_embedding = false; w/o Refinement: a generate stage with refine = false.)".into(),
     });
 
     // Table II(b): specialists, on Gen-Pl.
