@@ -8,8 +8,8 @@
 //!   w/o Obj Embd.: one trained with `object_embedding = false`); the suffix is the split:
 //!   Pl `test_placement`, Com `test_combination`, Geo `test_geometry`;
 //! - a rollout attempt counts for a specialist when it was driven by a policy trained with a
-//!   `bins` selection (or the rollout itself selected bins), for the generalist when by a
-//!   policy trained on every bin, for "w/o RL" when the scripted controller drove it, and for
+//!   `bins` selection, for the generalist when by a policy trained on every bin (whatever
+//!   bins the rollout itself selected), for "w/o RL" when the scripted controller drove it, and for
 //!   "w/o RL, no squeeze" when that controller had `plan.squeeze_rad = 0`.
 
 use std::collections::BTreeMap;
@@ -161,8 +161,7 @@ fn driver(snap: &Snapshot, rollouts: &str, controller: &str) -> Option<Driver> {
                 .inputs
                 .get("policy")
                 .and_then(|i| stage_of(snap, &i.table));
-            let specialist = non_empty(rec.params.get("bins"))
-                || policy.is_some_and(|p| non_empty(p.params.get("bins")));
+            let specialist = policy.is_some_and(|p| non_empty(p.params.get("bins")));
             Some(if specialist {
                 Driver::Specialist
             } else {
@@ -308,12 +307,18 @@ pub(crate) fn paper_tables(
             .map_or(("-".to_string(), "-".to_string()), |(_, r)| {
                 (r[4].clone(), r[5].clone())
             });
-        let spec = rate(&o, made, split, Driver::Specialist);
+        let success = match rate(&o, made, split, Driver::Specialist) {
+            s if s == "-" => match rate(&o, made, split, Driver::Generalist) {
+                g if g == "-" => g,
+                g => format!("{g} gen"),
+            },
+            s => s,
+        };
         vec![
             label.to_string(),
             cell(&q1, paper[0]),
             cell(&pn, paper[1]),
-            cell(&spec, paper[2]),
+            cell(&success, paper[2]),
         ]
     };
     let not_built = |label: &str, paper: &[Option<&str>]| {
@@ -323,7 +328,7 @@ pub(crate) fn paper_tables(
     };
     tables.push(PaperTable {
         title: "Table II(a): the generative model (Gen-Pl)".into(),
-        columns: ["setting", "Q1", "PN mm", "success % spec"]
+        columns: ["setting", "Q1", "PN mm", "success %"]
             .map(String::from)
             .to_vec(),
         rows: vec![
@@ -344,7 +349,7 @@ pub(crate) fn paper_tables(
                 [Some("0.29"), Some("7.68"), Some("16.24")],
             ),
         ],
-        note: "(generated grasps of unseen placements. Joint Pos.: a generator trained with output = \"joints\"; w/o Obj Embd.: one trained with object_embedding = false; w/o Refinement: a generate stage with refine = false.)".into(),
+        note: "(generated grasps of unseen placements; success: the specialists', as the paper's, or the generalist's where no specialist drove them (marked gen). Joint Pos.: a generator trained with output = \"joints\"; w/o Obj Embd.: one trained with object_embedding = false; w/o Refinement: a generate stage with refine = false.)".into(),
     });
 
     // Table II(b): specialists, on Gen-Pl.
