@@ -59,6 +59,10 @@ pub struct TrainPolicyParams {
     /// generalist over every bin, and left out of the stage key.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub bins: Vec<i32>,
+    /// Only a sample of the grasps, as `rollout`'s `sample`: each kept with this
+    /// probability by a hash of its grasp id, before `max_grasps`. Left out: every grasp.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sample: Option<f64>,
     /// Perturbed reaches per grasp (each one task).
     pub variants: usize,
     /// Environments stepped in parallel.
@@ -96,6 +100,7 @@ impl Default for TrainPolicyParams {
             accepted_only: true,
             max_grasps: None,
             bins: Vec::new(),
+            sample: None,
             variants: 4,
             envs: 512,
             iterations: 100,
@@ -122,6 +127,7 @@ impl TrainPolicyParams {
             max_grasps: self.max_grasps,
             splits: self.splits.clone(),
             bins: self.bins.clone(),
+            sample: self.sample,
             perturb_mm: self.perturb_mm,
             perturb_rad: self.perturb_rad,
             perturb_rot_rad: self.perturb_rot_rad,
@@ -179,6 +185,7 @@ impl Stage for TrainPolicyStage {
     fn check(&self, p: &TrainPolicyParams) -> Result<(), ParamError> {
         crate::object::check_splits("splits", &p.splits, false)?;
         crate::sim::check_bins(&p.bins)?;
+        crate::sim::check_sample(p.sample)?;
         if p.max_grasps == Some(0) {
             return Err(ParamError::new(
                 "max_grasps",

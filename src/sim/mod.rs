@@ -22,6 +22,7 @@ pub use rollout::{
 };
 pub use stages::{
     AttemptRow, LiftPolicy, PolicyLoader, RolloutError, RolloutInputs, RolloutParams, RolloutStage,
-    check_bins, perturbed, register, rollout_grasp, rollout_inputs, rollout_setup,
+    check_bins, check_sample, perturbed, register, rollout_grasp, rollout_inputs, rollout_setup,
+    sampled,
 };
 pub use world::{SimError, World};

@@ -65,6 +65,13 @@ pub struct RolloutParams {
     /// out of the stage key.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub bins: Vec<i32>,
+    /// Keep each grasp with this probability (0 < sample <= 1), decided by a hash of its
+    /// grasp id alone: any stage with the same `sample` keeps the same grasps of a table,
+    /// whatever its shards, bins or controller, so that specialists on their bins and a
+    /// generalist on all of them roll out the same sample. Applied before `max_grasps`.
+    /// Left out: every grasp (and out of the stage key).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sample: Option<f64>,
     /// The name the attempts' perturbation seeds are drawn from in place of the stage id:
     /// rollout stages of one pipeline with the same `seeds` start attempt k of a grasp from
     /// the same perturbed reach, whatever their controller or parameters, so that their
@@ -98,6 +105,7 @@ impl Default for RolloutParams {
             max_grasps: None,
             splits: Vec::new(),
             bins: Vec::new(),
+            sample: None,
             seeds: None,
             perturb_mm: 3.0,
             perturb_rad: 0.02,
@@ -298,6 +306,7 @@ impl Stage for RolloutStage {
         let closed = ParamError::check_closed;
         ParamError::check_count("attempts", p.attempts, 1, 1000)?;
         check_bins(&p.bins)?;
+        check_sample(p.sample)?;
         if p.max_grasps == Some(0) {
             return Err(ParamError::new(
                 "max_grasps",
@@ -492,6 +501,24 @@ pub fn check_bins(bins: &[i32]) -> Result<(), ParamError> {
     }
 }
 
+/// Checks a `sample` fraction.
+pub fn check_sample(sample: Option<f64>) -> Result<(), ParamError> {
+    match sample {
+        Some(f) if !(f > 0.0 && f <= 1.0) => Err(ParamError::new(
+            "sample",
+            format!("must be in (0, 1], got {f}"),
+        )),
+        _ => Ok(()),
+    }
+}
+
+/// Whether `sample` keeps grasp `id`: a hash of the id alone, below `fraction` of its range.
+pub fn sampled(id: u64, fraction: f64) -> bool {
+    let h = blake3::hash(&[b"multigrasp sample ".as_slice(), &id.to_le_bytes()].concat());
+    let x = u64::from_le_bytes(h.as_bytes()[..8].try_into().expect("8 bytes"));
+    (x as f64) < fraction * 2f64.powi(64)
+}
+
 /// The grasp ids in `bins` according to input `bins` (None: no selection).
 fn grasps_in_bins(
     ctx: &ShardContext<'_>,
@@ -556,6 +583,9 @@ pub fn rollout_inputs(
                 continue;
             }
             if in_bins.as_ref().is_some_and(|k| !k.contains(&ids.value(i))) {
+                continue;
+            }
+            if p.sample.is_some_and(|f| !sampled(ids.value(i), f)) {
                 continue;
             }
             grasps.push((ids.value(i), pids.value(i), state));
@@ -734,4 +764,18 @@ fn batches(
     )
     .map_err(StageError::batch("trajectories"))?;
     Ok((rb, tb))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::sampled;
+
+    #[test]
+    fn a_sample_keeps_about_its_fraction_by_id_alone() {
+        let kept = (0..20_000u64).filter(|&id| sampled(id, 0.1)).count();
+        assert!((1_800..2_200).contains(&kept), "{kept} of 20,000 at 0.1");
+        assert!((0..1000u64).all(|id| sampled(id, 1.0)));
+        // A smaller fraction keeps a subset of a larger one's.
+        assert!((0..5000u64).all(|id| !sampled(id, 0.2) || sampled(id, 0.4)));
+    }
 }

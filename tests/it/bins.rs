@@ -167,4 +167,44 @@ fn a_scene_turned_90_degrees_about_the_palm_normal_moves_each_grasp_two_bins() {
         rolled.extend(g.values().iter().copied());
     }
     assert_eq!(rolled, want, "the rolled-out grasps are bin 2's");
+
+    // `sample`: the grasps whose id hashes under the fraction, whatever else selects; a
+    // fraction outside (0, 1] is refused.
+    let sampled = |sample: &str| {
+        format!(
+            "{text}\n[[stage]]\nid = \"half\"\nkind = \"rollout\"\n\
+             inputs = {{ grasps = \"synth\", placements = \"placements\", objects = \"objects\" }}\n\
+             params = {{ attempts = 1, accepted_only = false, sample = {sample} }}\n\
+             outputs = {{ rollouts = \"half\", trajectories = \"half_trajectories\" }}\nshards = {{ count = 3 }}\n"
+        )
+    };
+    let f = write_pipeline(&s.path, "bad_sample", &sampled("1.5"));
+    let out = cli(&s.path, &["run", f.to_str().unwrap(), "--quiet"]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("sample: must be in (0, 1], got 1.5"),
+        "{}",
+        stderr(&out)
+    );
+    let f = write_pipeline(&s.path, "half", &sampled("0.5"));
+    let out = cli(&s.path, &["run", f.to_str().unwrap(), "--quiet"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let mut half = std::collections::BTreeSet::new();
+    for b in read_table(&ds, "half") {
+        let g = col(&b, "grasp_id");
+        let g = g.as_any().downcast_ref::<UInt64Array>().unwrap();
+        half.extend(g.values().iter().copied());
+    }
+    let keep: std::collections::BTreeSet<u64> = by_grasp
+        .keys()
+        .copied()
+        .filter(|&g| multigrasp::sim::sampled(g, 0.5))
+        .collect();
+    assert_eq!(half, keep);
+    assert!(
+        !keep.is_empty() && keep.len() < by_grasp.len(),
+        "{} of {}",
+        keep.len(),
+        by_grasp.len()
+    );
 }

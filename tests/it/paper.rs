@@ -11,6 +11,15 @@ fn row<'a>(text: &'a str, label: &str) -> &'a str {
         .unwrap_or_else(|| panic!("no row {label:?} in\n{text}"))
 }
 
+/// The cells of a table row (columns are two or more spaces apart).
+fn cells(line: &str) -> Vec<String> {
+    line.split("  ")
+        .map(str::trim)
+        .filter(|c| !c.is_empty())
+        .map(String::from)
+        .collect()
+}
+
 /// Success in percent with two decimals of the rows of `table` where `predicate` holds.
 fn success(ds: &std::path::Path, table: &str, predicate: &str) -> String {
     let d = multigrasp::store::Dataset::open(ds).unwrap();
@@ -63,16 +72,41 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
          outputs = {{ generated = \"joint_pos\" }}\n\n\
          [[stage]]\nid = \"joint_pos_metrics\"\nkind = \"metrics\"\ninputs = {{ grasps = \"joint_pos\", {objs} }}\n\
          outputs = {{ metrics = \"joint_pos_metrics\", grasp_contacts = \"joint_pos_contacts\" }}\n\n\
+         [[stage]]\nid = \"noemb_model\"\nkind = \"train_generator\"\n\
+         inputs = {{ trainset = \"trainset\", trainset_points = \"trainset\", keypoint_stats = \"trainset\" }}\n\
+         params = {{ object_embedding = false, steps = 4, width = 32, layers = 1, placements_per_batch = 1, grasps_per_placement = 2 }}\n\
+         outputs = {{ model = \"noemb_model\", training_log = \"noemb_log\" }}\n\n\
+         [[stage]]\nid = \"noemb\"\nkind = \"generate\"\n\
+         inputs = {{ model = \"noemb_model\", {objs}, object_points = \"objects\" }}\n\
+         params = {{ splits = [\"test_placement\"], per_placement = 3 }}\n\
+         outputs = {{ generated = \"noemb\" }}\n\n\
+         [[stage]]\nid = \"noemb_metrics\"\nkind = \"metrics\"\ninputs = {{ grasps = \"noemb\", {objs} }}\n\
+         outputs = {{ metrics = \"noemb_metrics\", grasp_contacts = \"noemb_contacts\" }}\n\n\
          [[stage]]\nid = \"generated_metrics\"\nkind = \"metrics\"\ninputs = {{ grasps = \"generated\", {objs} }}\n\
          outputs = {{ metrics = \"generated_metrics\", grasp_contacts = \"generated_contacts\" }}\n\n\
          [[stage]]\nid = \"unrefined_metrics\"\nkind = \"metrics\"\ninputs = {{ grasps = \"unrefined\", {objs} }}\n\
          outputs = {{ metrics = \"unrefined_metrics\", grasp_contacts = \"unrefined_contacts\" }}\n\n\
-         [[stage]]\nid = \"bins\"\nkind = \"bins\"\ninputs = {{ grasps = \"filter\", placements = \"placements\" }}\n\n\
+         [[stage]]\nid = \"bins\"\nkind = \"bins\"\ninputs = {{ grasps = \"filter\", placements = \"placements\" }}\n",
+        header = header("paper", &ds, 2)
+    );
+    let file = write_pipeline(&s.path, "paper", &text);
+    let out = cli(&s.path, &["run", file.to_str().unwrap(), "--quiet"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+
+    // A specialist on the bin of the first training grasp (a bin that has grasps), and a
+    // policy over all four pair bins, which is the generalist.
+    let d = multigrasp::store::Dataset::open(&ds).unwrap();
+    let bin = query_count(
+        &d,
+        "SELECT CAST(b.bin AS BIGINT) AS n FROM bins b JOIN filtered f ON b.grasp_id = f.grasp_id WHERE f.split = 'train' ORDER BY f.grasp_id LIMIT 1",
+    );
+    let text = format!(
+        "{text}\n\
          [[stage]]\nid = \"specialist\"\nkind = \"train_policy\"\ninputs = {{ grasps = \"filter\", {objs}, bins = \"bins\" }}\n\
-         params = {{ bins = [0, 1, 2, 3], max_grasps = 2, variants = 1, envs = 2, iterations = 1 }}\n\
+         params = {{ bins = [{bin}], max_grasps = 2, variants = 1, envs = 2, iterations = 1 }}\n\
          outputs = {{ policy = \"specialist\", policy_log = \"specialist_log\" }}\n\n\
-         [[stage]]\nid = \"generalist\"\nkind = \"train_policy\"\ninputs = {{ grasps = \"filter\", {objs} }}\n\
-         params = {{ max_grasps = 2, variants = 1, envs = 2, iterations = 1 }}\n\
+         [[stage]]\nid = \"generalist\"\nkind = \"train_policy\"\ninputs = {{ grasps = \"filter\", {objs}, bins = \"bins\" }}\n\
+         params = {{ bins = [0, 1, 2, 3], max_grasps = 2, variants = 1, envs = 2, iterations = 1 }}\n\
          outputs = {{ policy = \"generalist\", policy_log = \"generalist_log\" }}\n\n\
          [[stage]]\nid = \"scripted\"\nkind = \"rollout\"\ninputs = {{ grasps = \"generated\", {objs} }}\n\
          params = {{ attempts = 2 }}\noutputs = {{ rollouts = \"scripted\", trajectories = \"scripted_trajectories\" }}\n\n\
@@ -84,8 +118,13 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
          outputs = {{ rollouts = \"by_specialist\", trajectories = \"by_specialist_trajectories\" }}\n\n\
          [[stage]]\nid = \"by_generalist\"\nkind = \"rollout\"\ninputs = {{ grasps = \"filter\", {objs}, policy = \"generalist\" }}\n\
          params = {{ attempts = 2, controller = \"policy\", splits = [\"test_placement\"] }}\n\
-         outputs = {{ rollouts = \"by_generalist\", trajectories = \"by_generalist_trajectories\" }}\n",
-        header = header("paper", &ds, 2)
+         outputs = {{ rollouts = \"by_generalist\", trajectories = \"by_generalist_trajectories\" }}\n\n\
+         [[stage]]\nid = \"gen_by_generalist\"\nkind = \"rollout\"\ninputs = {{ grasps = \"generated\", {objs}, policy = \"generalist\" }}\n\
+         params = {{ attempts = 2, controller = \"policy\", seeds = \"scripted\" }}\n\
+         outputs = {{ rollouts = \"gen_by_generalist\", trajectories = \"gen_by_generalist_trajectories\" }}\n\n\
+         [[stage]]\nid = \"raw_by_generalist\"\nkind = \"rollout\"\ninputs = {{ grasps = \"unrefined\", {objs}, policy = \"generalist\" }}\n\
+         params = {{ attempts = 2, controller = \"policy\" }}\n\
+         outputs = {{ rollouts = \"raw_by_generalist\", trajectories = \"raw_by_generalist_trajectories\" }}\n"
     );
     let file = write_pipeline(&s.path, "paper", &text);
     let out = cli(&s.path, &["run", file.to_str().unwrap(), "--quiet"]);
@@ -114,7 +153,7 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
         ("Gen-Geo", "(1.54)"),
         ("Ours", "(0.29)"),
         ("Joint Pos.", "(0.18)"),
-        ("w/o Obj Embd.", "- (1.38)"),
+        ("w/o Obj Embd.", "(1.38)"),
         ("w/o Refinement", "(7.68)"),
         ("w/o Spe-Pl", "- (29.09)"),
         ("w/o Spe-Com", "(26.23)"),
@@ -133,7 +172,7 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
         );
     }
 
-    // Syn-Pl and Gen-Pl: Table I's cells of the test placements' rows.
+    // Syn-Pl, Gen-Pl and Table IIa: Table I's cells of the test placements' rows.
     let table_one = |source: &str| -> Vec<&str> {
         plain
             .lines()
@@ -143,77 +182,83 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
             .collect()
     };
     let syn = table_one("filtered");
-    let syn_row = row(&text, "Syn-Pl");
-    assert!(
-        syn_row.starts_with(&format!(
-            "Syn-Pl   {} (0.30)  {} (1.64)  {} (8.54)",
-            syn[4], syn[5], syn[6]
-        )),
-        "{syn_row}\n{syn:?}"
+    let syn_row = cells(row(&text, "Syn-Pl"));
+    assert_eq!(
+        syn_row[1..4],
+        [
+            format!("{} (0.30)", syn[4]),
+            format!("{} (1.64)", syn[5]),
+            format!("{} (8.54)", syn[6])
+        ],
+        "{syn_row:?}"
     );
-    assert!(syn_row.ends_with("metrics: filtered"), "{syn_row}");
-    let gen_row = row(&text, "Gen-Pl");
+    assert_eq!(syn_row[7], "metrics: filtered");
     let generated = table_one("generated*");
-    assert!(
-        gen_row.contains(&format!("{} (0.29)", generated[4])),
-        "{gen_row}\n{generated:?}"
+    let gen_row = cells(row(&text, "Gen-Pl"));
+    assert_eq!(
+        gen_row[1],
+        format!("{} (0.29)", generated[4]),
+        "{gen_row:?}"
     );
-    assert!(
-        gen_row.ends_with("generated_metrics: generated"),
-        "{gen_row}"
-    );
+    assert_eq!(gen_row[7], "generated_metrics: generated");
     // Unrun settings: ours is "-".
     for label in ["Gen-Com", "Gen-Geo"] {
-        let r = row(&text, label);
-        assert!(r.contains("- (") && r.ends_with("  -"), "{r}");
+        let r = cells(row(&text, label));
+        assert!(r[1].starts_with("- (") && r[7] == "-", "{r:?}");
     }
-    let joints = table_one("joint_pos*");
-    assert!(
-        row(&text, "Joint Pos.").contains(&format!("{} (0.18)  {} (5.50)", joints[4], joints[5])),
-        "{}",
-        row(&text, "Joint Pos.")
-    );
-    let unrefined = table_one("unrefined*");
-    assert!(
-        row(&text, "w/o Refinement")
-            .contains(&format!("{} (0.29)  {} (7.68)", unrefined[4], unrefined[5])),
-        "{}",
-        row(&text, "w/o Refinement")
-    );
+    for (label, source, paper) in [
+        ("Joint Pos.", "joint_pos*", ["(0.18)", "(5.50)"]),
+        ("w/o Obj Embd.", "noemb*", ["(?)", "(1.38)"]),
+        ("w/o Refinement", "unrefined*", ["(0.29)", "(7.68)"]),
+    ] {
+        let t = table_one(source);
+        let r = cells(row(&text, label));
+        assert_eq!(
+            r[1..3],
+            [
+                format!("{} {}", t[4], paper[0]),
+                format!("{} {}", t[5], paper[1])
+            ],
+            "{label}: {r:?}"
+        );
+    }
 
     // Success: each cell from its rollouts table, counted here with SQL.
-    let spec = success(&ds, "by_specialist", "split = 'test_placement'");
-    let generalist = success(&ds, "by_generalist", "split = 'test_placement'");
-    let scripted = success(&ds, "scripted", "split = 'test_placement'");
-    let no_squeeze = success(&ds, "no_squeeze", "split = 'test_placement'");
-    assert!(
-        row(&text, "w/o Spe-Com").contains(&format!("{spec} (26.23)")),
-        "{text}"
+    let placement = "split = 'test_placement'";
+    let spec = success(&ds, "by_specialist", placement);
+    let syn_generalist = success(&ds, "by_generalist", placement);
+    let generalist = success(&ds, "gen_by_generalist", placement);
+    let raw_generalist = success(&ds, "raw_by_generalist", placement);
+    let scripted = success(&ds, "scripted", placement);
+    let no_squeeze = success(&ds, "no_squeeze", placement);
+    let last = |label: &str| cells(row(&text, label)).last().unwrap().clone();
+    assert_eq!(last("w/o Spe-Com"), format!("{spec} (26.23)"));
+    assert_eq!(last("w/o Spe"), format!("{generalist} (37.34)"));
+    assert_eq!(last("w/o RL"), format!("{scripted} (1.37)"));
+    assert_eq!(last("w/o RL, no squeeze"), no_squeeze);
+    assert_eq!(
+        last("Ours*"),
+        format!("{spec} (45.25)"),
+        "the specialists first"
     );
-    assert!(
-        row(&text, "w/o RL").contains(&format!("{scripted} (1.37)")),
-        "{text}"
+    // Table IIa: the unrefined grasps had only the generalist, so every row is the
+    // generalist's, and Joint Pos., never rolled out, is "-".
+    assert!(text.contains("success % gen"), "{text}");
+    let iia = |label: &str| {
+        let t = &text[text.find("Table II(a)").unwrap()..];
+        cells(row(t, label)).last().unwrap().clone()
+    };
+    assert_eq!(iia("Ours"), format!("{generalist} (40.20)"));
+    assert_eq!(iia("w/o Refinement"), format!("{raw_generalist} (16.24)"));
+    assert_eq!(iia("Joint Pos."), "- (19.31)");
+    // Table I: specialist / generalist, and the scripted controller beside them.
+    assert_eq!(
+        syn_row[5],
+        format!("- / {syn_generalist} (68.34 / 44.13)"),
+        "a policy over all four bins is the generalist"
     );
-    assert!(
-        row(&text, "w/o RL, no squeeze").ends_with(&no_squeeze),
-        "{text}"
-    );
-    // No generalist rolled out generated grasps: w/o Spe is "-", Ours* the specialist's.
-    assert!(row(&text, "w/o Spe").contains("- (37.34)"), "{text}");
-    assert!(
-        row(&text, "Ours*").contains(&format!("{spec} (45.25)")),
-        "{text}"
-    );
-    // Syn-Pl: the generalist drove the synthesized grasps of the test placement.
-    assert!(
-        syn_row.contains(&format!("- / {generalist} (68.34 / 44.13)")),
-        "{syn_row}"
-    );
-    assert!(
-        gen_row.contains(&format!("{spec} / - (40.20 / 30.24)")),
-        "{gen_row}"
-    );
-    assert!(gen_row.contains(&format!("  {scripted}  ")), "{gen_row}");
+    assert_eq!(gen_row[5], format!("{spec} / {generalist} (40.20 / 30.24)"));
+    assert_eq!(gen_row[6], scripted);
 
     // The HTML report holds the same tables.
     let page = std::fs::read_to_string(html.join("index.html")).unwrap();

@@ -455,7 +455,7 @@ pub(super) fn write_report(
         for (n, (m, id, q1)) in &counts {
             let img = grasp_tile(ds, snap, m, *id, View::Front, &tile)?;
             let noun = if *n == 1 { "object" } else { "objects" };
-            tiles.push((img, format!("{n} {noun}\nq1 {q1:.4}")));
+            tiles.push((img, format!("{n} {noun}\nq1 {q1:.4} ({m})")));
         }
         let shown: Vec<String> = counts.keys().map(|n| n.to_string()).collect();
         png(
@@ -463,7 +463,7 @@ pub(super) fn write_report(
             &contact_sheet(&tiles, tiles.len().min(5)),
             "The best grasp of each object count".to_string(),
             format!(
-                "The accepted grasp with the highest Q1 for each number of objects that has one ({}), from tables {}; a count with no accepted grasp has no tile. {snap_note}.",
+                "The grasp with the highest Q1 (of those a filter accepted, or all where none judged them) for each number of objects that has one ({}), its metrics table under it, from tables {}; a count with no such grasp has no tile. {snap_note}.",
                 shown.join(", "),
                 metrics.join(", ")
             ),
@@ -579,16 +579,16 @@ fn lead_picture(
     }))
 }
 
-/// The mean over attempts of each grasp's lowest object lift, from a rollouts table.
-/// The accepted grasp with the highest Q1 of each object count over the metrics tables
-/// (ties: the first table, then the smallest grasp id): count -> (table, grasp id, Q1).
+/// The grasp with the highest Q1 of each object count over the metrics tables, of those a
+/// filter accepted or none judged (ties: the first table, then the smallest grasp id):
+/// count -> (table, grasp id, Q1).
 fn best_per_count(
     ds: &Dataset,
     metrics: &[String],
 ) -> anyhow::Result<BTreeMap<usize, (String, u64, f64)>> {
     let mut best: BTreeMap<usize, (String, u64, f64)> = BTreeMap::new();
     for m in metrics {
-        let used = "accepted AND q1 IS NOT NULL";
+        let used = "(accepted IS NULL OR accepted) AND q1 IS NOT NULL";
         let counts = sql(
             ds,
             &format!("SELECT DISTINCT n_objects FROM {m} WHERE {used} ORDER BY n_objects"),
@@ -615,6 +615,7 @@ fn best_per_count(
     Ok(best)
 }
 
+/// The mean over attempts of each grasp's lowest object lift, from a rollouts table.
 fn grasp_lifts(ds: &Dataset, snap: &Snapshot, table: &str) -> anyhow::Result<BTreeMap<u64, f64>> {
     let mut sums: BTreeMap<u64, (f64, usize)> = BTreeMap::new();
     {

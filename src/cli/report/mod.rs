@@ -34,10 +34,10 @@ pub struct ReportArgs {
     /// sheets) into this directory.
     #[arg(long, value_name = "DIR")]
     html: Option<PathBuf>,
-    /// The paper's Tables I(a) and II(a-c) instead: each cell ours beside the paper's
-    /// figure, "-" where the dataset has not run that setting (with --html: in the HTML
-    /// report too).
-    #[arg(long)]
+    /// The paper's Tables I(a) and II(a-c) instead, over dual-object grasps: each cell ours
+    /// beside the paper's figure, "-" where the dataset has not run that setting (with
+    /// --html: in the HTML report too).
+    #[arg(long, conflicts_with = "all")]
     paper: bool,
 }
 
@@ -45,7 +45,7 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
     let ds = Dataset::open_for_reading(&a.dataset)?;
     let snap = ds.latest()?;
     let rollouts = read_rollouts(&ds, &snap)?;
-    let table = table_one(&ds, &snap, a.all, &rollouts.scripted)?;
+    let table = table_one(&ds, &snap, a.all, 1, &rollouts.scripted)?;
     let mut out = std::io::stdout().lock();
     writeln!(
         out,
@@ -54,15 +54,15 @@ pub(super) fn report(a: ReportArgs) -> anyhow::Result<ExitCode> {
         snap.id,
         if a.all { "" } else { ", accepted grasps" }
     )?;
-    let paper = a
-        .paper
-        .then(|| paper::paper_tables(&snap, &table, &rollouts));
-    if let Some(paper) = &paper {
-        for t in paper {
+    if a.paper {
+        // The paper's tables are of dual-object grasps.
+        let pairs = table_one(&ds, &snap, false, 2, &rollouts.scripted)?;
+        let paper = paper::paper_tables(&snap, &pairs, &rollouts);
+        for t in &paper {
             write_paper_table(&mut out, t)?;
         }
         if let Some(dir) = &a.html {
-            let index = html::write_report(&ds, &snap, &a.dataset, &table, &rollouts, paper, dir)?;
+            let index = html::write_report(&ds, &snap, &a.dataset, &table, &rollouts, &paper, dir)?;
             writeln!(out, "wrote {}", index.display())?;
         }
         return Ok(ExitCode::SUCCESS);

@@ -7,9 +7,9 @@
 //!   (w/o Refinement: `refine = false`; Joint Pos.: a model trained with `output = "joints"`;
 //!   w/o Obj Embd.: one trained with `object_embedding = false`); the suffix is the split:
 //!   Pl `test_placement`, Com `test_combination`, Geo `test_geometry`;
-//! - a rollout attempt counts for a specialist when it was driven by a policy trained with a
-//!   `bins` selection, for the generalist when by a policy trained on every bin (whatever
-//!   bins the rollout itself selected), for "w/o RL" when the scripted controller drove it, and for
+//! - a rollout attempt counts for a specialist when it was driven by a policy trained on some
+//!   but not all of the four pair bins (`bins`), for the generalist when by a policy trained
+//!   on all of them or with no selection (whatever bins the rollout itself selected), for "w/o RL" when the scripted controller drove it, and for
 //!   "w/o RL, no squeeze" when that controller had `plan.squeeze_rad = 0`.
 
 use std::collections::BTreeMap;
@@ -141,8 +141,6 @@ enum Driver {
 
 fn driver(snap: &Snapshot, rollouts: &str, controller: &str) -> Option<Driver> {
     let rec = stage_of(snap, rollouts)?;
-    let non_empty =
-        |v: Option<&serde_json::Value>| v.and_then(|v| v.as_array()).is_some_and(|a| !a.is_empty());
     match controller {
         "scripted" => {
             let squeeze = rec
@@ -161,7 +159,7 @@ fn driver(snap: &Snapshot, rollouts: &str, controller: &str) -> Option<Driver> {
                 .inputs
                 .get("policy")
                 .and_then(|i| stage_of(snap, &i.table));
-            let specialist = policy.is_some_and(|p| non_empty(p.params.get("bins")));
+            let specialist = policy.is_some_and(|p| specialist_bins(p.params.get("bins")));
             Some(if specialist {
                 Driver::Specialist
             } else {
@@ -170,6 +168,16 @@ fn driver(snap: &Snapshot, rollouts: &str, controller: &str) -> Option<Driver> {
         }
         _ => None,
     }
+}
+
+/// Whether a policy's training `bins` make it a specialist: some bins, not all four of the
+/// pairs' (a policy over bins 0-3 is the generalist of the pairs).
+fn specialist_bins(bins: Option<&serde_json::Value>) -> bool {
+    let bins: Vec<i64> = bins
+        .and_then(|v| v.as_array())
+        .map(|a| a.iter().filter_map(|b| b.as_i64()).collect())
+        .unwrap_or_default();
+    !bins.is_empty() && !(0..crate::scene::bins::BINS as i64).all(|b| bins.contains(&b))
 }
 
 /// Rollout attempts and successes by (made, split, driver).
@@ -288,17 +296,36 @@ pub(crate) fn paper_tables(
             "PN mm",
             "Div deg",
             "time s",
-            "success % spec / gen",
+            "success % spec / gen (paper: spec / student)",
             "scripted %",
             "from",
         ]
         .map(String::from)
         .to_vec(),
         rows,
-        note: "(each cell: ours (the paper's); - where not run, ? where the paper's figure is illegible in the copy here. Q1, PN, Div: Table I's, over the accepted grasps of the setting's split; our Div is the mean per-joint standard deviation, the paper's the mean variance. Time: ours CPU seconds per grasp (per accepted one for synthesis) on this machine's cores, the paper's GPU seconds per batch of 256 (synthesis: over 1,200). Success: rollout attempts of the setting's grasps that lifted every object, driven by specialists (policies trained on one bin selection) / by the generalist (one policy for all); scripted: our scripted controller, which the paper does not have.)".into(),
+        note: "(each cell: ours (the paper's); - where not run, ? where the paper's figure is illegible in the copy here. Over dual-object grasps. Q1, PN, Div: Table I's, over the setting's split's grasps that a filter accepted, or all where none judged them; our Div is the mean per-joint standard deviation, the paper's the mean variance. Time: ours CPU seconds per grasp (per accepted one for synthesis) on this machine's cores, the paper's GPU seconds per batch of 256 (synthesis: over 1,200). Success: rollout attempts of the setting's grasps that lifted every object, driven by specialists (policies trained on some of the four bins) / by our generalist (one state-based policy for all bins, the paper's w/o Spe of Table IIb); the paper's second figure is its point-cloud student distilled from the specialists, which this project has not built. Scripted: our scripted controller, which the paper does not have.)".into(),
     }];
 
-    // Table II(a): the generator, on unseen placements.
+    // Table II(a): the generative model, on unseen placements. Success by one driver for
+    // every row: the specialists, as the paper, where each row that was rolled out has them,
+    // else the generalist.
+    let variants = [
+        Made::Generated,
+        Made::GeneratedJoints,
+        Made::GeneratedNoEmbedding,
+        Made::GeneratedUnrefined,
+    ];
+    let rolled = |m: Made, d: Driver| rate(&o, m, "test_placement", d) != "-";
+    let by_specialists = variants.iter().any(|&m| rolled(m, Driver::Specialist))
+        && variants.iter().all(|&m| {
+            rolled(m, Driver::Specialist)
+                || !(rolled(m, Driver::Generalist) || rolled(m, Driver::Scripted))
+        });
+    let (iia_driver, iia_word) = if by_specialists {
+        (Driver::Specialist, "spec")
+    } else {
+        (Driver::Generalist, "gen")
+    };
     let gen_row = |label: &str, made: Made, paper: [Option<&str>; 3]| {
         let split = "test_placement";
         let found = setting_rows(snap, one, made, split);
@@ -307,18 +334,11 @@ pub(crate) fn paper_tables(
             .map_or(("-".to_string(), "-".to_string()), |(_, r)| {
                 (r[4].clone(), r[5].clone())
             });
-        let success = match rate(&o, made, split, Driver::Specialist) {
-            s if s == "-" => match rate(&o, made, split, Driver::Generalist) {
-                g if g == "-" => g,
-                g => format!("{g} gen"),
-            },
-            s => s,
-        };
         vec![
             label.to_string(),
             cell(&q1, paper[0]),
             cell(&pn, paper[1]),
-            cell(&success, paper[2]),
+            cell(&rate(&o, made, split, iia_driver), paper[2]),
         ]
     };
     let not_built = |label: &str, paper: &[Option<&str>]| {
@@ -328,9 +348,12 @@ pub(crate) fn paper_tables(
     };
     tables.push(PaperTable {
         title: "Table II(a): the generative model (Gen-Pl)".into(),
-        columns: ["setting", "Q1", "PN mm", "success %"]
-            .map(String::from)
-            .to_vec(),
+        columns: vec![
+            "setting".into(),
+            "Q1".into(),
+            "PN mm".into(),
+            format!("success % {iia_word}"),
+        ],
         rows: vec![
             gen_row("Ours", Made::Generated, [Some("0.29"), Some("1.67"), Some("40.20")]),
             gen_row(
@@ -349,7 +372,7 @@ pub(crate) fn paper_tables(
                 [Some("0.29"), Some("7.68"), Some("16.24")],
             ),
         ],
-        note: "(generated grasps of unseen placements; success: the specialists', as the paper's, or the generalist's where no specialist drove them (marked gen). Joint Pos.: a generator trained with output = \"joints\"; w/o Obj Embd.: one trained with object_embedding = false; w/o Refinement: a generate stage with refine = false.)".into(),
+        note: "(generated grasps of unseen placements; success: the specialists', as the paper's, where every row rolled out has them, else the generalist's for every row (the column says which). Joint Pos.: a generator trained with output = \"joints\"; w/o Obj Embd.: one trained with object_embedding = false; w/o Refinement: a generate stage with refine = false.)".into(),
     });
 
     // Table II(b): specialists, on Gen-Pl.
@@ -367,9 +390,9 @@ pub(crate) fn paper_tables(
     });
 
     // Table II(c): other RL designs, on Gen-Pl.
-    let ours = match (gp(Driver::Generalist), gp(Driver::Specialist)) {
-        (g, _) if g != "-" => g,
-        (_, s) => s,
+    let ours = match (gp(Driver::Specialist), gp(Driver::Generalist)) {
+        (spec, _) if spec != "-" => spec,
+        (_, g) => g,
     };
     tables.push(PaperTable {
         title: "Table II(c): other RL designs (Gen-Pl)".into(),
@@ -385,7 +408,7 @@ pub(crate) fn paper_tables(
             not_built("w/o Adpt.", &[Some("25.05")]),
             not_built("w/o Curr.", &[Some("24.88")]),
         ],
-        note: "(Ours*: the generalist's success where one was rolled out, else the specialists'; the paper's on a subset of objects. w/o RL: our scripted controller (reach, squeeze, lift), and without its squeeze (plan.squeeze_rad = 0: reach, close to the pre-grasp, lift), which is nearer the paper's. w/o Goal, w/o Adpt. and w/o Curr. need the curriculum, not built.)".into(),
+        note: "(Ours*: the specialists' success, as the paper's four specialists, where they were rolled out, else the generalist's; the paper's on a subset of objects. w/o RL: our scripted controller (reach, squeeze, lift), and without its squeeze (plan.squeeze_rad = 0: reach, close to the pre-grasp, lift), which is nearer the paper's. w/o Goal, w/o Adpt. and w/o Curr. need the curriculum, not built.)".into(),
     });
     tables
 }

@@ -86,11 +86,13 @@ pub(crate) struct TableOne {
 }
 
 /// Computes Table I over every metrics table of `snap`, its success column from the
-/// scripted rollouts of [`Rollouts::scripted`].
+/// scripted rollouts of [`Rollouts::scripted`]; over the grasps of at least `min_objects`
+/// objects (1: all).
 pub(crate) fn table_one(
     ds: &Dataset,
     snap: &Snapshot,
     all: bool,
+    min_objects: i32,
     rollouts: &BTreeMap<String, Outcomes>,
 ) -> anyhow::Result<TableOne> {
     let metric_tables: Vec<(&String, &TableEntry)> = snap
@@ -132,7 +134,7 @@ pub(crate) fn table_one(
             ),
             None => (BTreeMap::new(), None, &no_rollouts),
         };
-        let groups = metric_groups(ds, entry, all, rollouts, &q_by_id)?;
+        let groups = metric_groups(ds, entry, all, min_objects, rollouts, &q_by_id)?;
         let n_dof = q_by_id.values().next().map_or(0, Vec::len);
         // CPU seconds of the producing stage per proposal (every row it made) and per
         // grasp the filter accepted (over the whole table: a stage's time is not split).
@@ -436,11 +438,13 @@ fn metric_groups(
     ds: &Dataset,
     entry: &TableEntry,
     all: bool,
+    min_objects: i32,
     rollouts: &Outcomes,
     q_by_id: &BTreeMap<u64, Vec<f32>>,
 ) -> anyhow::Result<BTreeMap<(String, String), Group>> {
     let mut groups: BTreeMap<(String, String), Group> = BTreeMap::new();
     for b in read_table(ds, entry)? {
+        let n_objects = column_of::<Int32Array>(&b, "n_objects");
         let s = |name: &str| column_of::<StringArray>(&b, name);
         let (Some(source), Some(split)) = (s("source"), s("split")) else {
             continue;
@@ -452,6 +456,9 @@ fn metric_groups(
             continue;
         };
         for i in 0..b.num_rows() {
+            if n_objects.as_ref().is_some_and(|n| n.value(i) < min_objects) {
+                continue;
+            }
             let g = groups
                 .entry((source.value(i).to_string(), split.value(i).to_string()))
                 .or_default();
