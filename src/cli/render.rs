@@ -166,10 +166,7 @@ pub(crate) fn grasp_image(
     opts: &RenderOptions,
 ) -> anyhow::Result<Image> {
     let grasps = Grasps::load(ds, snap, &stages::grasps_table_of(snap, table)?)?;
-    let picture = grasps.picture(id)?;
-    let state = &grasps.row(id)?.state;
-    let cam = camera_for(&picture, view, approach_of(&grasps.hand, state), opts);
-    Ok(render(&picture, &cam, opts))
+    tile_of(&grasps, id, view, opts)
 }
 
 /// The grasp to draw: --id, or the first row of the table in --order-by order.
@@ -221,19 +218,6 @@ pub(crate) fn sheet_of(
         tiles.push((tile_of(&grasps, *id, view, opts)?, caption));
     }
     Ok(contact_sheet(&tiles, cols))
-}
-
-/// One grasp of a table's grasps drawn as a sheet's tile, with no caption.
-pub(crate) fn grasp_tile(
-    ds: &Dataset,
-    snap: &Snapshot,
-    table: &str,
-    id: u64,
-    view: View,
-    opts: &RenderOptions,
-) -> anyhow::Result<Image> {
-    let grasps = Grasps::load(ds, snap, &stages::grasps_table_of(snap, table)?)?;
-    tile_of(&grasps, id, view, opts)
 }
 
 fn tile_of(grasps: &Grasps, id: u64, view: View, opts: &RenderOptions) -> anyhow::Result<Image> {

@@ -372,35 +372,7 @@ impl<'a> Trainer<'a> {
             values,
         );
         let model = self.model.take().expect("a model between steps");
-        let k = self.cfg.diffusion.data_scale as f32;
-        let (x, frame, z0) = noised(self.set, &self.cfg.norm, &self.schedule, &pick, k);
-        let values = 3 * self.cfg.norm.tokens();
-        let target: Vec<f32> = match self.cfg.diffusion.prediction {
-            Prediction::Noise => pick.noise.clone(),
-            Prediction::Sample => {
-                let mut out = Vec::with_capacity(x.len());
-                for (j, &t) in pick.t.iter().enumerate() {
-                    let (skip, scale) = self.cfg.diffusion.precondition(&self.schedule, t);
-                    for i in 0..values {
-                        let at = j * values + i;
-                        out.push((k * z0[at] - skip * x[at]) / scale);
-                    }
-                }
-                out
-            }
-        };
-        let b = pick.examples.len();
-        let n = self.cfg.norm.tokens();
-        let conds: Vec<&Condition> = pick
-            .placements
-            .iter()
-            .map(|&p| &self.set.conditions[p])
-            .collect();
-        let objects = model.encode(&object_inputs(&conds, &self.device));
-        let tensor =
-            |v: Vec<f32>| Tensor::<3>::from_data(TensorData::new(v, [b, n, 3]), &self.device);
-        let pred = model.forward(tensor(x), tensor(frame), &pick.t, objects);
-        let loss = (pred - tensor(target)).powi_scalar(2).mean();
+        let loss = self.batch_loss(&model, self.set, &pick);
         let value = loss.clone().into_data().try_into_vec::<f32>().expect("f32")[0];
         if !value.is_finite() {
             self.model = Some(model);
@@ -434,8 +406,64 @@ impl<'a> Trainer<'a> {
             step: self.step,
             loss: value,
             lr,
-            samples: b,
+            samples: pick.examples.len(),
         })
+    }
+
+    /// The mean loss of the current weights over `batches` batches of `set` (grasps the run
+    /// does not train on, e.g. held-out placements), each drawn as a training batch is but
+    /// from a fixed stream, so that every evaluation of a run sees the same batches, noise
+    /// and diffusion steps. No gradient step.
+    pub fn loss_on(&self, set: &TrainSet, batches: usize) -> f32 {
+        let model = self.model.as_ref().expect("a model between steps");
+        let values = 3 * self.cfg.norm.tokens();
+        let mut sum = 0.0f64;
+        for i in 0..batches {
+            let mut rng = Rng::new(mix_seed(self.seed ^ 0x7661_6c69_6400, i as u64));
+            let pick = set.sampler.draw(
+                &mut rng,
+                self.opts.placements_per_batch,
+                self.opts.grasps_per_placement,
+                self.schedule.len(),
+                values,
+            );
+            let loss = self.batch_loss(model, set, &pick);
+            sum += f64::from(loss.into_data().try_into_vec::<f32>().expect("f32")[0]);
+        }
+        (sum / batches.max(1) as f64) as f32
+    }
+
+    /// The loss of `model` on one batch of `set`.
+    fn batch_loss(&self, model: &Denoiser, set: &TrainSet, pick: &BatchPick) -> Tensor<1> {
+        let k = self.cfg.diffusion.data_scale as f32;
+        let (x, frame, z0) = noised(set, &self.cfg.norm, &self.schedule, pick, k);
+        let values = 3 * self.cfg.norm.tokens();
+        let target: Vec<f32> = match self.cfg.diffusion.prediction {
+            Prediction::Noise => pick.noise.clone(),
+            Prediction::Sample => {
+                let mut out = Vec::with_capacity(x.len());
+                for (j, &t) in pick.t.iter().enumerate() {
+                    let (skip, scale) = self.cfg.diffusion.precondition(&self.schedule, t);
+                    for i in 0..values {
+                        let at = j * values + i;
+                        out.push((k * z0[at] - skip * x[at]) / scale);
+                    }
+                }
+                out
+            }
+        };
+        let b = pick.examples.len();
+        let n = self.cfg.norm.tokens();
+        let conds: Vec<&Condition> = pick
+            .placements
+            .iter()
+            .map(|&p| &set.conditions[p])
+            .collect();
+        let objects = model.encode(&object_inputs(&conds, &self.device));
+        let tensor =
+            |v: Vec<f32>| Tensor::<3>::from_data(TensorData::new(v, [b, n, 3]), &self.device);
+        let pred = model.forward(tensor(x), tensor(frame), &pick.t, objects);
+        (pred - tensor(target)).powi_scalar(2).mean()
     }
 
     /// Writes the optimiser state to `file` (burn's burnpack format) and returns the

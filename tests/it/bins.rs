@@ -160,13 +160,11 @@ fn a_scene_turned_90_degrees_about_the_palm_normal_moves_each_grasp_two_bins() {
     let f = write_pipeline(&s.path, "roll", &rollout("[2]", true));
     let out = cli(&s.path, &["run", f.to_str().unwrap(), "--quiet"]);
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
-    let mut rolled = std::collections::BTreeSet::new();
-    for b in read_table(&ds, "rollouts") {
-        let g = col(&b, "grasp_id");
-        let g = g.as_any().downcast_ref::<UInt64Array>().unwrap();
-        rolled.extend(g.values().iter().copied());
-    }
-    assert_eq!(rolled, want, "the rolled-out grasps are bin 2's");
+    assert_eq!(
+        grasp_ids(&ds, "rollouts"),
+        want,
+        "the rolled-out grasps are bin 2's"
+    );
 
     // `sample`: the grasps whose id hashes under the fraction, whatever else selects; a
     // fraction outside (0, 1] is refused.
@@ -189,12 +187,7 @@ fn a_scene_turned_90_degrees_about_the_palm_normal_moves_each_grasp_two_bins() {
     let f = write_pipeline(&s.path, "half", &sampled("0.5"));
     let out = cli(&s.path, &["run", f.to_str().unwrap(), "--quiet"]);
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
-    let mut half = std::collections::BTreeSet::new();
-    for b in read_table(&ds, "half") {
-        let g = col(&b, "grasp_id");
-        let g = g.as_any().downcast_ref::<UInt64Array>().unwrap();
-        half.extend(g.values().iter().copied());
-    }
+    let half = grasp_ids(&ds, "half");
     let keep: std::collections::BTreeSet<u64> = by_grasp
         .keys()
         .copied()
@@ -207,4 +200,15 @@ fn a_scene_turned_90_degrees_about_the_palm_normal_moves_each_grasp_two_bins() {
         keep.len(),
         by_grasp.len()
     );
+}
+
+/// The grasp ids of a table's rows.
+fn grasp_ids(ds: &std::path::Path, table: &str) -> std::collections::BTreeSet<u64> {
+    let mut ids = std::collections::BTreeSet::new();
+    for b in read_table(ds, table) {
+        let g = b.column_by_name("grasp_id").unwrap();
+        let g = g.as_any().downcast_ref::<UInt64Array>().unwrap();
+        ids.extend(g.values().iter().copied());
+    }
+    ids
 }

@@ -946,3 +946,74 @@ fn generate_refuses_a_combination_no_placement_has_naming_the_ones_there_are() {
     );
     assert!(!snap.tables.contains_key("generated"), "nothing generated");
 }
+
+#[test]
+fn held_out_placements_give_a_validation_curve_from_fixed_batches() {
+    let s = Scratch::new("generate_validation");
+    let ds = s.join("ds");
+    // Two placements: validation = 2 leaves nothing to train on.
+    let file = write_pipeline(
+        &s.path,
+        "gen",
+        &pipeline(&ds, "steps = 20, validation = 2", "per_placement = 1"),
+    );
+    let out = cli(&s.path, &["run", file.to_str().unwrap(), "--quiet"]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains(
+            "validation: 2 held-out placements leave none to train on (the trainset has 2)"
+        ),
+        "{}",
+        stderr(&out)
+    );
+
+    let train = "steps = 20, log_every = 5, validation = 1, validation_batches = 3";
+    rerun(&s, &ds, train, "per_placement = 1");
+    let d = Dataset::open(&ds).unwrap();
+    let curve = |d: &Dataset| {
+        let f = multigrasp::store::query_dataset(
+            d,
+            "SELECT step, loss, val_loss FROM training_log ORDER BY step",
+        )
+        .unwrap()
+        .frame;
+        let col = |name: &str| -> Vec<f32> {
+            column_strings(&f, name)
+                .iter()
+                .map(|v| v.parse().expect("a number, no nulls"))
+                .collect()
+        };
+        (column_i64(&f, "step"), col("loss"), col("val_loss"))
+    };
+    let (steps, loss, val) = curve(&d);
+    assert_eq!(steps, [5, 10, 15, 20]);
+    assert!(val.iter().all(|v| v.is_finite() && *v > 0.0), "{val:?}");
+    assert_ne!(val, loss, "the held-out loss is its own measurement");
+    // The same batches every time: a forced rerun gives the same curve.
+    let file = write_pipeline(&s.path, "gen", &pipeline(&ds, train, "per_placement = 1"));
+    let out = cli(
+        &s.path,
+        &[
+            "run",
+            file.to_str().unwrap(),
+            "--force",
+            "generator",
+            "--quiet",
+        ],
+    );
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    assert_eq!(curve(&Dataset::open(&ds).unwrap()).2, val);
+    // Without validation the column is there and null, and the stage key has no new field.
+    rerun(&s, &ds, "steps = 20, log_every = 5", "per_placement = 1");
+    let d = Dataset::open(&ds).unwrap();
+    assert_eq!(
+        query_count(
+            &d,
+            "SELECT count(*) AS n FROM training_log WHERE val_loss IS NULL"
+        ),
+        4
+    );
+    let snap = d.latest().unwrap();
+    let rec = &snap.stages[&snap.tables["training_log"].stage];
+    assert!(rec.params.get("validation").is_none(), "{}", rec.params);
+}

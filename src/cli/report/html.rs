@@ -17,7 +17,7 @@ use super::tables::{
     CONTROLLER_COLUMNS, CONTROLLER_NOTE, PAIRED_COLUMNS, PAIRED_NOTE, Rollouts, TABLE_ONE_COLUMNS,
     TABLE_ONE_NOTE, TableOne, UNJUDGED_NOTE, synthesis_metrics_table,
 };
-use crate::cli::render::{grasp_image, grasp_tile, rollout_images, sheet_of};
+use crate::cli::render::{grasp_image, rollout_images, sheet_of};
 use crate::store::{Dataset, Snapshot, query_dataset};
 use crate::viz::encode::{write_file, write_png};
 use crate::viz::plot::{Drawn, histogram_svg, lines_svg, rate_bars_svg};
@@ -325,21 +325,40 @@ pub(super) fn write_report(
 
     // Training curves of every learned stage.
     for t in tables_of(snap, "training_log") {
-        let f = sql(ds, &format!("SELECT step, loss FROM {t} ORDER BY step"))?;
-        let pts: Vec<(f64, f64)> = (0..f.height())
-            .filter_map(|i| Some((num_at(&f, "step", i)?, num_at(&f, "loss", i)?)))
-            .collect();
+        // Logs written before the held-out column existed have no val_loss.
+        let f = sql(
+            ds,
+            &format!("SELECT step, loss, val_loss FROM {t} ORDER BY step"),
+        )
+        .or_else(|_| sql(ds, &format!("SELECT step, loss FROM {t} ORDER BY step")))?;
+        let series = |col: &str| -> Vec<(f64, f64)> {
+            (0..f.height())
+                .filter_map(|i| Some((num_at(&f, "step", i)?, num_at(&f, col, i)?)))
+                .collect()
+        };
+        let mut lines = vec![("loss".to_string(), series("loss"))];
+        let held = series("val_loss");
+        if !held.is_empty() {
+            lines.push(("held out".to_string(), held));
+        }
         svg(
             &format!("{t}-loss.svg"),
             lines_svg(
                 &format!("Training loss ({t})"),
                 "step",
                 "loss",
-                &[("loss".into(), pts)],
+                &lines,
                 true,
             )?,
             format!("Training loss ({t})"),
-            format!("Mean training loss per logging interval. Table {t}, {snap_note}."),
+            format!(
+                "Mean training loss per logging interval{}. Table {t}, {snap_note}.",
+                if lines.len() > 1 {
+                    ", and the loss on the held-out placements (validation)"
+                } else {
+                    ""
+                }
+            ),
         )?;
     }
 
@@ -453,7 +472,7 @@ pub(super) fn write_report(
     if counts.len() >= 3 {
         let mut tiles = Vec::with_capacity(counts.len());
         for (n, (m, id, q1)) in &counts {
-            let img = grasp_tile(ds, snap, m, *id, View::Front, &tile)?;
+            let img = grasp_image(ds, snap, m, *id, View::Front, &tile)?;
             let noun = if *n == 1 { "object" } else { "objects" };
             tiles.push((img, format!("{n} {noun}\nq1 {q1:.4} ({m})")));
         }

@@ -75,6 +75,25 @@ pub struct TrainGeneratorParams {
     pub log_every: usize,
     /// A resumable checkpoint in staging every this many steps.
     pub checkpoint_every: usize,
+    /// Placements of the trainset held out of training (chosen by a hash of their ids, so
+    /// the same set whatever the table's order): their grasps' loss is measured at every
+    /// log row (`val_loss`, over `validation_batches` fixed batches), a held-out curve
+    /// beside the training one. 0: none, and left out of the stage key.
+    #[serde(skip_serializing_if = "is_zero_usize")]
+    pub validation: usize,
+    /// Batches the held-out loss is averaged over (with `validation`).
+    #[serde(skip_serializing_if = "is_default_batches")]
+    pub validation_batches: usize,
+}
+
+fn is_zero_usize(n: &usize) -> bool {
+    *n == 0
+}
+
+const DEFAULT_VALIDATION_BATCHES: usize = 8;
+
+fn is_default_batches(n: &usize) -> bool {
+    *n == DEFAULT_VALIDATION_BATCHES
 }
 
 impl Default for TrainGeneratorParams {
@@ -88,6 +107,8 @@ impl Default for TrainGeneratorParams {
             seed: 0,
             log_every: 25,
             checkpoint_every: 250,
+            validation: 0,
+            validation_batches: DEFAULT_VALIDATION_BATCHES,
         }
     }
 }
@@ -159,7 +180,9 @@ impl Stage for TrainGeneratorStage {
         ParamError::check_closed("clip_norm", t.clip_norm, 0.0, 1e6)?;
         ParamError::check_below("ema", t.ema, 0.0, 1.0)?;
         ParamError::check_count("log_every", p.log_every, 1, 10_000_000)?;
-        ParamError::check_count("checkpoint_every", p.checkpoint_every, 1, 10_000_000)
+        ParamError::check_count("checkpoint_every", p.checkpoint_every, 1, 10_000_000)?;
+        ParamError::check_count("validation", p.validation, 0, 1_000_000)?;
+        ParamError::check_count("validation_batches", p.validation_batches, 1, 10_000)
     }
 
     fn run_shard(
@@ -190,35 +213,37 @@ impl Stage for TrainGeneratorStage {
             .flat_map(|c| c.iter().map(|(_, p)| p.len()))
             .next()
             .unwrap_or(0);
-        // Conditions of the placements the examples use, in placement id order.
-        let mut index: BTreeMap<u64, usize> = BTreeMap::new();
-        for r in &rows {
-            let next = index.len();
-            index.entry(r.placement).or_insert(next);
+        // The held-out placements: the `validation` ones whose ids hash lowest.
+        let mut ids: Vec<u64> = rows.iter().map(|r| r.placement).collect();
+        ids.sort_unstable();
+        ids.dedup();
+        if p.validation > 0 && p.validation >= ids.len() {
+            return Err(ParamError::new(
+                "validation",
+                format!(
+                    "{} held-out placements leave none to train on (the trainset has {})",
+                    p.validation,
+                    ids.len()
+                ),
+            )
+            .into());
         }
-        let mut conditions = vec![None; index.len()];
-        for (pid, &i) in &index {
-            let objs = clouds
-                .get(pid)
-                .ok_or_else(|| StageError::area(GeneratorError::NoClouds(*pid)))?;
-            conditions[i] = Some(condition(objs, &norm, &p.net.grouping()));
-        }
-        let conditions: Vec<_> = conditions.into_iter().map(|c| c.expect("filled")).collect();
-        let examples: Vec<Example> = rows
-            .iter()
-            .map(|r| {
-                let v: Vec<f32> = match p.output {
-                    Output::Keypoints => r.keypoints.clone(),
-                    Output::Joints => r.state.iter().map(|x| *x as f32).collect(),
-                };
-                Example {
-                    grasp_id: r.grasp_id,
-                    placement: index[&r.placement],
-                    x0: norm.encode(&v),
-                }
-            })
-            .collect();
-        let set = TrainSet::new(conditions, examples);
+        ids.sort_by_key(|id| {
+            (
+                blake3::hash(&id.to_le_bytes()).as_bytes()[..8].to_vec(),
+                *id,
+            )
+        });
+        let held: std::collections::BTreeSet<u64> = ids.into_iter().take(p.validation).collect();
+        let (val_rows, train_rows): (Vec<&TrainRow>, Vec<&TrainRow>) =
+            rows.iter().partition(|r| held.contains(&r.placement));
+        let build = |rows: &[&TrainRow]| train_set(rows, &clouds, &norm, p);
+        let set = build(&train_rows)?;
+        let validation = if val_rows.is_empty() {
+            None
+        } else {
+            Some(build(&val_rows)?)
+        };
         let cfg = ModelConfig {
             net: p.net,
             diffusion: p.diffusion,
@@ -278,7 +303,7 @@ impl Stage for TrainGeneratorStage {
             }),
         )
         .map_err(|e| StageError::area(GeneratorError::from(e)))?;
-        log.rows.retain(|r| r.0 <= trainer.step_count() as i64);
+        log.rows.retain(|r| r.step <= trainer.step_count() as i64);
         // The weights' moving average of the checkpoint's step (without one, the average
         // restarts from the checkpoint's weights).
         if let Some((s, _)) = &resumed
@@ -325,18 +350,23 @@ impl Stage for TrainGeneratorStage {
             if r.step % p.log_every == 0 || trainer.done() {
                 let secs = interval.elapsed().as_secs_f64();
                 let loss = (sum / count as f64) as f32;
-                log.rows.push((
-                    r.step as i64,
+                let val = validation
+                    .as_ref()
+                    .map(|v| trainer.loss_on(v, p.validation_batches));
+                log.rows.push(LogRow {
+                    step: r.step as i64,
                     loss,
-                    r.lr as f32,
-                    secs as f32,
-                    (samples as f64 / secs.max(1e-9)) as f32,
-                ));
+                    lr: r.lr as f32,
+                    seconds: secs as f32,
+                    samples_per_s: (samples as f64 / secs.max(1e-9)) as f32,
+                    val_loss: val,
+                });
                 ctx.progress(
                     r.step as u64,
                     p.train.steps as u64,
                     format!(
-                        "loss {loss:.4}, {:.0} samples/s",
+                        "loss {loss:.4}{}, {:.0} samples/s",
+                        val.map_or(String::new(), |v| format!(", held out {v:.4}")),
                         samples as f64 / secs.max(1e-9)
                     ),
                 );
@@ -419,15 +449,27 @@ struct OptimizerState {
     interval: (f64, usize, usize),
 }
 
-/// Rows of `training_log`: step, loss, lr, seconds, samples/s.
+/// One row of `training_log`.
+#[derive(Debug, Clone, Copy)]
+struct LogRow {
+    step: i64,
+    loss: f32,
+    lr: f32,
+    seconds: f32,
+    samples_per_s: f32,
+    /// The held-out loss, with `validation`.
+    val_loss: Option<f32>,
+}
+
+/// Rows of `training_log`.
 #[derive(Debug, Default)]
 struct LogRows {
-    rows: Vec<(i64, f32, f32, f32, f32)>,
+    rows: Vec<LogRow>,
 }
 
 impl LogRows {
     fn batch(&self) -> Result<RecordBatch, StageError> {
-        let col = |f: fn(&(i64, f32, f32, f32, f32)) -> f32| -> ArrayRef {
+        let col = |f: fn(&LogRow) -> f32| -> ArrayRef {
             Arc::new(Float32Array::from(
                 self.rows.iter().map(f).collect::<Vec<_>>(),
             ))
@@ -436,12 +478,15 @@ impl LogRows {
             SchemaSet::shipped_arrow("training_log", &[]),
             vec![
                 Arc::new(arrow_array::Int64Array::from(
-                    self.rows.iter().map(|r| r.0).collect::<Vec<_>>(),
+                    self.rows.iter().map(|r| r.step).collect::<Vec<_>>(),
                 )),
-                col(|r| r.1),
-                col(|r| r.2),
-                col(|r| r.3),
-                col(|r| r.4),
+                col(|r| r.loss),
+                col(|r| r.lr),
+                col(|r| r.seconds),
+                col(|r| r.samples_per_s),
+                Arc::new(Float32Array::from(
+                    self.rows.iter().map(|r| r.val_loss).collect::<Vec<_>>(),
+                )),
             ],
         )
         .map_err(StageError::batch("training_log"))
@@ -453,8 +498,22 @@ impl LogRows {
             let s = column::<arrow_array::Int64Array>(b, "step")?;
             let f = |n: &str| column::<Float32Array>(b, n);
             let (l, r, t, x) = (f("loss")?, f("lr")?, f("seconds")?, f("samples_per_s")?);
+            // A log written before `val_loss` existed has no such column.
+            let v = b
+                .column_by_name("val_loss")
+                .and_then(|c| c.as_any().downcast_ref::<Float32Array>().cloned());
             for i in 0..b.num_rows() {
-                rows.push((s.value(i), l.value(i), r.value(i), t.value(i), x.value(i)));
+                rows.push(LogRow {
+                    step: s.value(i),
+                    loss: l.value(i),
+                    lr: r.value(i),
+                    seconds: t.value(i),
+                    samples_per_s: x.value(i),
+                    val_loss: v
+                        .as_ref()
+                        .filter(|v| arrow_array::Array::is_valid(*v, i))
+                        .map(|v| v.value(i)),
+                });
             }
         }
         Ok(LogRows { rows })
@@ -483,6 +542,44 @@ struct TrainRow {
     placement: u64,
     keypoints: Vec<f32>,
     state: Vec<f64>,
+}
+
+/// The training data of `rows`: the conditions of their placements (in placement id order)
+/// and their examples in `p.output`'s values.
+fn train_set(
+    rows: &[&TrainRow],
+    clouds: &BTreeMap<u64, PosedClouds>,
+    norm: &Normalisation,
+    p: &TrainGeneratorParams,
+) -> Result<TrainSet, StageError> {
+    let mut index: BTreeMap<u64, usize> = BTreeMap::new();
+    for r in rows {
+        let next = index.len();
+        index.entry(r.placement).or_insert(next);
+    }
+    let mut conditions = vec![None; index.len()];
+    for (pid, &i) in &index {
+        let objs = clouds
+            .get(pid)
+            .ok_or_else(|| StageError::area(GeneratorError::NoClouds(*pid)))?;
+        conditions[i] = Some(condition(objs, norm, &p.net.grouping()));
+    }
+    let conditions: Vec<_> = conditions.into_iter().map(|c| c.expect("filled")).collect();
+    let examples: Vec<Example> = rows
+        .iter()
+        .map(|r| {
+            let v: Vec<f32> = match p.output {
+                Output::Keypoints => r.keypoints.clone(),
+                Output::Joints => r.state.iter().map(|x| *x as f32).collect(),
+            };
+            Example {
+                grasp_id: r.grasp_id,
+                placement: index[&r.placement],
+                x0: norm.encode(&v),
+            }
+        })
+        .collect();
+    Ok(TrainSet::new(conditions, examples))
 }
 
 /// The trainset rows of `splits`, and their hand's name and model hash.
