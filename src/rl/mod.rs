@@ -5,6 +5,8 @@
 //! observation and action layout ([`layout`]) are shared by the environment and the trained
 //! policy ([`policy`]).
 
+pub mod decide;
+mod decide_stage;
 pub mod env;
 pub mod layout;
 pub mod lift;
@@ -12,6 +14,8 @@ pub mod policy;
 pub mod ppo;
 mod stages;
 
+pub use decide::{DecideConfig, DecisionLift, DecisionModel, FitOptions};
+pub use decide_stage::{TrainDecisionParams, TrainDecisionStage, read_decision};
 pub use env::{Env, Envs, Episodes, Outcome, PointReach};
 pub use layout::{LAYOUT, LiftConfig};
 pub use lift::{LiftEnv, LiftTask, Snapshot, policy_attempt};

@@ -41,6 +41,7 @@ use crate::store::{SchemaSet, TableWriter, read_parquet_files, write_atomic};
 pub fn register(registry: &mut Registry) {
     registry.register(TrainPolicyStage);
     registry.register(BinsStage);
+    registry.register(super::decide_stage::TrainDecisionStage);
 }
 
 /// Parameters of `train_policy`.
@@ -438,7 +439,7 @@ impl Stage for TrainPolicyStage {
     }
 }
 
-fn policy_error(table: &str, message: String) -> StageError {
+pub(crate) fn policy_error(table: &str, message: String) -> StageError {
     StageError::area(PolicyError::Tensors {
         table: table.to_string(),
         message,
@@ -570,11 +571,21 @@ impl LiftPolicy for LearnedLift {
 pub fn load_policy(
     ctx: &ShardContext<'_>,
     exec: &HandModel,
-    _: &RolloutParams,
+    p: &RolloutParams,
 ) -> Result<Arc<dyn LiftPolicy>, StageError> {
     let input = ctx.input("policy")?;
     let table = input.table.clone();
     let batches = input.read_all()?;
+    if p.controller == "decision" {
+        let model = super::decide_stage::read_decision(
+            &batches,
+            &table,
+            &exec.name,
+            &exec.content_hash(),
+            exec.dofs.len(),
+        )?;
+        return Ok(Arc::new(super::decide::DecisionLift(model)));
+    }
     let (cfg, tensors) = read_policy(&batches, &table)?;
     cfg.check_fits(&table, &exec.name, &exec.content_hash(), exec.dofs.len())
         .map_err(StageError::area)?;

@@ -17,12 +17,12 @@ mod world;
 pub use mjcf::{SimOptions, collision_geometry, joint_name, scene_xml};
 pub use plan::{Plan, PlanOptions, plan, to_execution};
 pub use rollout::{
-    Action, Controller, Ended, Observation, Outcome, Protocol, Sample, Scripted, Start, divergence,
-    judge, read_view, simulate, write_targets,
+    Action, Controller, Ended, Observation, Outcome, Protocol, Run, Sample, Scripted, Start,
+    divergence, judge, read_view, simulate, write_targets,
 };
 pub use stages::{
     AttemptRow, LiftPolicy, PolicyLoader, RolloutError, RolloutInputs, RolloutParams, RolloutStage,
-    check_bins, check_sample, perturbed, register, rollout_grasp, rollout_inputs, rollout_setup,
-    sampled,
+    attempt_seed, check_bins, check_sample, perturbed, register, rollout_grasp, rollout_inputs,
+    rollout_setup, sampled,
 };
 pub use world::{SimError, World};

@@ -225,91 +225,158 @@ pub fn simulate(
     protocol: &Protocol,
     controller: &mut dyn Controller,
 ) -> Outcome {
-    let mut data = MjData::new(&*world.model);
-    start.pose(world, data.qpos_mut());
-    data.forward();
-    let start_z: Vec<f64> = world
-        .object_body
-        .iter()
-        .map(|&b| data.xipos()[b][2])
-        .collect();
-    let dt = world.model.opt().timestep;
-    let steps = (protocol.duration() / dt).round() as usize;
-    let n_dof = world.dof_qpos.len();
-    let mut action = start.action();
-    let mut q = vec![0.0; n_dof];
-    let mut objects = vec![[0.0; 3]; world.object_body.len()];
-    let mut trajectory = Vec::with_capacity(steps / protocol.record_every.max(1) + 2);
-    let mut failure = String::new();
-    let mut detail = String::new();
-    let mut max_z = start_z.clone();
-    let mut done = 0;
-    for step in 0..steps {
-        let mut base = [0.0; 6];
-        read_view(&data, world, &mut base, &mut q, &mut objects);
-        for (&b, m) in world.object_body.iter().zip(&mut max_z) {
-            *m = m.max(data.xipos()[b][2]);
-        }
-        if !data.qpos().iter().all(|v| v.is_finite() && v.abs() < 1e3) {
-            failure = "unstable".into();
-            detail = format!(
-                "the state left the finite range at t = {:.3} s",
-                step as f64 * dt
-            );
-            break;
-        }
-        if protocol.record_every > 0 && step % protocol.record_every == 0 {
-            trajectory.push(Sample {
-                step,
-                time: step as f64 * dt,
-                base,
-                q: q.clone(),
-                objects_z: objects.iter().map(|o| o[2]).collect(),
-            });
-        }
-        let obs = Observation {
-            time: step as f64 * dt,
-            base,
-            q: &q,
-            objects: &objects,
-        };
-        controller.act(&obs, &mut action);
-        write_targets(&mut data, &action);
-        data.step();
-        done = step + 1;
-        // MuJoCo resets a diverging state itself and counts a warning: that is a failure too.
-        if let Some(k) = divergence(&data) {
-            failure = "unstable".into();
-            detail = format!(
-                "MuJoCo reset a diverging state ({k:?}) at t = {:.3} s",
-                done as f64 * dt
-            );
-            break;
+    let mut run = Run::new(world, start, protocol);
+    let steps = run.steps;
+    run.advance(world, controller, steps);
+    run.finish(world, protocol)
+}
+
+/// A rollout in progress: the simulation state and what the protocol's verdict needs (the
+/// start heights, the highest heights so far, the samples, an instability found). It
+/// advances to a given step and can be cloned there, so that several controllers can go on
+/// from one shared state; [`simulate`] is one `Run` from the first step to the last.
+#[derive(Clone)]
+pub struct Run<'w> {
+    /// The simulation state.
+    pub data: MjData<&'w MjModel>,
+    /// Steps simulated so far.
+    pub step: usize,
+    /// Steps of the whole protocol.
+    pub steps: usize,
+    /// The targets in force (a controller updates them in place).
+    pub action: Action,
+    start_z: Vec<f64>,
+    max_z: Vec<f64>,
+    q: Vec<f64>,
+    objects: Vec<[f64; 3]>,
+    trajectory: Vec<Sample>,
+    record_every: usize,
+    failure: String,
+    detail: String,
+}
+
+impl<'w> Run<'w> {
+    /// A rollout of `world` posed at `start`, before its first step.
+    pub fn new(world: &'w World, start: &Start, protocol: &Protocol) -> Run<'w> {
+        let mut data = MjData::new(&*world.model);
+        start.pose(world, data.qpos_mut());
+        data.forward();
+        let start_z: Vec<f64> = world
+            .object_body
+            .iter()
+            .map(|&b| data.xipos()[b][2])
+            .collect();
+        let dt = world.model.opt().timestep;
+        let steps = (protocol.duration() / dt).round() as usize;
+        Run {
+            data,
+            step: 0,
+            steps,
+            action: start.action(),
+            max_z: start_z.clone(),
+            start_z,
+            q: vec![0.0; world.dof_qpos.len()],
+            objects: vec![[0.0; 3]; world.object_body.len()],
+            trajectory: Vec::with_capacity(steps / protocol.record_every.max(1) + 2),
+            record_every: protocol.record_every,
+            failure: String::new(),
+            detail: String::new(),
         }
     }
-    let lifts: Vec<f64> = world
-        .object_body
-        .iter()
-        .zip(&start_z)
-        .map(|(&b, z0)| {
-            let z = data.xipos()[b][2];
-            if z.is_finite() { z - z0 } else { f64::NAN }
-        })
-        .collect();
-    let max_lifts: Vec<f64> = max_z.iter().zip(&start_z).map(|(m, z0)| m - z0).collect();
-    let finite = data.qpos().iter().all(|v| v.is_finite());
-    judge(
-        Ended {
-            lifts,
-            max_lifts,
-            failure,
-            detail,
-            finite,
-            steps: done,
-        },
-        trajectory,
-        protocol,
-    )
+
+    /// Whether the rollout has ended (all its steps done, or the simulation diverged).
+    pub fn ended(&self) -> bool {
+        self.step >= self.steps || !self.failure.is_empty()
+    }
+
+    /// Object centre-of-mass heights at the start (m).
+    pub fn start_z(&self) -> &[f64] {
+        &self.start_z
+    }
+
+    /// Steps on with `controller` until step `until` (at most the protocol's last), or
+    /// until the simulation diverges.
+    pub fn advance(&mut self, world: &World, controller: &mut dyn Controller, until: usize) {
+        let dt = world.model.opt().timestep;
+        let until = until.min(self.steps);
+        while self.step < until && self.failure.is_empty() {
+            let step = self.step;
+            let data = &mut self.data;
+            let mut base = [0.0; 6];
+            read_view(data, world, &mut base, &mut self.q, &mut self.objects);
+            for (&b, m) in world.object_body.iter().zip(&mut self.max_z) {
+                *m = m.max(data.xipos()[b][2]);
+            }
+            if !data.qpos().iter().all(|v| v.is_finite() && v.abs() < 1e3) {
+                self.failure = "unstable".into();
+                self.detail = format!(
+                    "the state left the finite range at t = {:.3} s",
+                    step as f64 * dt
+                );
+                break;
+            }
+            if self.record_every > 0 && step % self.record_every == 0 {
+                self.trajectory.push(Sample {
+                    step,
+                    time: step as f64 * dt,
+                    base,
+                    q: self.q.clone(),
+                    objects_z: self.objects.iter().map(|o| o[2]).collect(),
+                });
+            }
+            let obs = Observation {
+                time: step as f64 * dt,
+                base,
+                q: &self.q,
+                objects: &self.objects,
+            };
+            controller.act(&obs, &mut self.action);
+            write_targets(data, &self.action);
+            data.step();
+            self.step = step + 1;
+            // MuJoCo resets a diverging state itself and counts a warning: a failure too.
+            if let Some(k) = divergence(data) {
+                self.failure = "unstable".into();
+                self.detail = format!(
+                    "MuJoCo reset a diverging state ({k:?}) at t = {:.3} s",
+                    self.step as f64 * dt
+                );
+            }
+        }
+    }
+
+    /// The protocol's verdict on the rollout as it stands.
+    pub fn finish(self, world: &World, protocol: &Protocol) -> Outcome {
+        let data = &self.data;
+        let lifts: Vec<f64> = world
+            .object_body
+            .iter()
+            .zip(&self.start_z)
+            .map(|(&b, z0)| {
+                let z = data.xipos()[b][2];
+                if z.is_finite() { z - z0 } else { f64::NAN }
+            })
+            .collect();
+        let max_lifts: Vec<f64> = self
+            .max_z
+            .iter()
+            .zip(&self.start_z)
+            .map(|(m, z0)| m - z0)
+            .collect();
+        let finite = data.qpos().iter().all(|v| v.is_finite());
+        judge(
+            Ended {
+                lifts,
+                max_lifts,
+                failure: self.failure,
+                detail: self.detail,
+                finite,
+                steps: self.step,
+            },
+            self.trajectory,
+            protocol,
+        )
+    }
 }
 
 /// How a rollout ended, before it is judged: height gains at the end and at their highest,

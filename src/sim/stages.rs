@@ -49,8 +49,9 @@ pub struct RolloutParams {
     pub hand: String,
     /// Attempts per pre-grasp.
     pub attempts: usize,
-    /// `"scripted"` (the baseline) or `"policy"` (the learned lifting policy of the
-    /// `policy` input, trained by `train_policy`).
+    /// `"scripted"` (the baseline), `"policy"` (the learned lifting policy of the
+    /// `policy` input, trained by `train_policy`) or `"decision"` (the one-step decision
+    /// of the `policy` input, trained by `train_decision`).
     pub controller: String,
     /// Only grasps the filter accepted (when the input has the column).
     pub accepted_only: bool,
@@ -314,11 +315,11 @@ impl Stage for RolloutStage {
             ));
         }
         crate::object::check_splits("splits", &p.splits, true)?;
-        if p.controller != "scripted" && p.controller != "policy" {
+        if !["scripted", "policy", "decision"].contains(&p.controller.as_str()) {
             return Err(ParamError::new(
                 "controller",
                 format!(
-                    "unknown controller {:?} (controllers: scripted, policy)",
+                    "unknown controller {:?} (controllers: scripted, policy, decision)",
                     p.controller
                 ),
             ));
@@ -402,11 +403,12 @@ impl Stage for RolloutStage {
         let syn = p.planning_hand()?;
         let exec = p.execution_hand(&syn.model)?;
         let policy = match (p.controller.as_str(), ctx.input("policy").is_ok()) {
-            ("policy", true) => {
+            ("policy" | "decision", true) => {
                 let load = self.policy.ok_or_else(|| {
-                    StageError::area(RolloutError(
-                        "this build has no learned controller (controller = \"policy\")".into(),
-                    ))
+                    StageError::area(RolloutError(format!(
+                        "this build has no learned controller (controller = {:?})",
+                        p.controller
+                    )))
                 })?;
                 Some(load(ctx, &exec, p)?)
             }
@@ -415,9 +417,14 @@ impl Stage for RolloutStage {
                     "controller = \"policy\" needs a policy input (inputs.policy = \"<train_policy stage>.policy\")".into(),
                 )));
             }
+            ("decision", false) => {
+                return Err(StageError::area(RolloutError(
+                    "controller = \"decision\" needs a policy input (inputs.policy = \"<train_decision stage>.policy\")".into(),
+                )));
+            }
             (_, true) => {
                 return Err(StageError::area(RolloutError(format!(
-                    "a policy input was given but controller = {:?}: set controller = \"policy\" or drop the input",
+                    "a policy input was given but controller = {:?}: set controller = \"policy\" (train_policy) or \"decision\" (train_decision), or drop the input",
                     p.controller
                 ))));
             }
@@ -622,7 +629,12 @@ pub struct RolloutError(pub String);
 
 /// The perturbation seed of attempt `attempt` of grasp `grasp`: from the stage's own seeds,
 /// or with `seeds` from those a stage of that id would have.
-fn attempt_seed(ctx: &ShardContext<'_>, seeds: Option<&str>, grasp: u64, attempt: usize) -> u64 {
+pub fn attempt_seed(
+    ctx: &ShardContext<'_>,
+    seeds: Option<&str>,
+    grasp: u64,
+    attempt: usize,
+) -> u64 {
     let item = content_id("rollout", &format!("{grasp}/{attempt}"));
     match seeds {
         None => ctx.item_seed(item),

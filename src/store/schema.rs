@@ -329,6 +329,14 @@ impl TableSchema {
 /// The schema files of `schemas/`, compiled into the binary.
 const EMBEDDED: &[(&str, &str)] = &[
     (
+        "decision_data",
+        include_str!("../../schemas/decision_data.toml"),
+    ),
+    (
+        "decision_log",
+        include_str!("../../schemas/decision_log.toml"),
+    ),
+    (
         "derived_grasps",
         include_str!("../../schemas/derived_grasps.toml"),
     ),

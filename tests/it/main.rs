@@ -12,6 +12,7 @@ mod cli;
 mod cluster;
 mod counts;
 mod crash;
+mod decide;
 mod energy;
 mod external;
 mod faults;
