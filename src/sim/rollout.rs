@@ -315,7 +315,7 @@ impl<'w> Run<'w> {
                 );
                 break;
             }
-            if self.record_every > 0 && step % self.record_every == 0 {
+            if self.record_every > 0 && step.is_multiple_of(self.record_every) {
                 self.trajectory.push(Sample {
                     step,
                     time: step as f64 * dt,

@@ -39,7 +39,7 @@ fn pipeline(ds: &Path, decide: &str) -> String {
          outputs = {{ rollouts = \"decided_rollouts\", trajectories = \"decided_trajectories\" }}\n\n\
          [[stage]]\nid = \"one_arm\"\nkind = \"train_decision\"\n\
          inputs = {{ grasps = \"synth\", placements = \"placements\", objects = \"objects\" }}\n\
-         params = {{ splits = [\"train\", \"test_placement\", \"test_combination\", \"test_geometry\"], accepted_only = false, attempts = 1, fit = {{ iterations = 10 }}, decide = {{ levels = [0.0] }} }}\n\
+         params = {{ splits = [\"train\", \"test_placement\", \"test_combination\", \"test_geometry\"], accepted_only = false, attempts = 1, fit = {{ iterations = 10 }}, decide = {{ scales = [1.0], levels = [0.0] }} }}\n\
          outputs = {{ policy = \"one_arm_policy\", decision_log = \"one_arm_log\", decision_data = \"one_arm_data\" }}\n\n\
          [[stage]]\nid = \"one_arm_rollouts\"\nkind = \"rollout\"\n\
          inputs = {{ grasps = \"synth\", placements = \"placements\", objects = \"objects\", policy = \"one_arm.policy\" }}\n\
@@ -74,7 +74,11 @@ fn attempts(ds: &Path, table: &str) -> Attempts {
             let c = col(n);
             let l = c.as_any().downcast_ref::<FixedSizeListArray>().unwrap();
             let v = l.value(i);
-            v.as_any().downcast_ref::<Float32Array>().unwrap().values().to_vec()
+            v.as_any()
+                .downcast_ref::<Float32Array>()
+                .unwrap()
+                .values()
+                .to_vec()
         };
         for i in 0..b.num_rows() {
             out.insert(
@@ -94,7 +98,9 @@ fn attempts(ds: &Path, table: &str) -> Attempts {
 }
 
 /// decision_data by (grasp id, attempt): seed, reached, per-arm lifted, chosen arm.
-fn branches(ds: &Path, table: &str) -> BTreeMap<(u64, i32), (u64, bool, Vec<f32>, i32)> {
+type Branched = BTreeMap<(u64, i32), (u64, bool, Vec<f32>, i32)>;
+
+fn branches(ds: &Path, table: &str) -> Branched {
     let mut out = BTreeMap::new();
     for b in read_table(ds, table) {
         let col = |n: &str| b.column_by_name(n).unwrap().clone();
@@ -112,7 +118,12 @@ fn branches(ds: &Path, table: &str) -> BTreeMap<(u64, i32), (u64, bool, Vec<f32>
         let l = l.as_any().downcast_ref::<FixedSizeListArray>().unwrap();
         for i in 0..b.num_rows() {
             let v = l.value(i);
-            let v = v.as_any().downcast_ref::<Float32Array>().unwrap().values().to_vec();
+            let v = v
+                .as_any()
+                .downcast_ref::<Float32Array>()
+                .unwrap()
+                .values()
+                .to_vec();
             out.insert(
                 (g.value(i), a.value(i)),
                 (s.value(i), r.value(i), v, c.value(i)),
@@ -162,7 +173,11 @@ fn a_decision_branches_from_the_scripted_starts_and_its_rollouts_follow_its_choi
         assert_eq!(*seed, r.5, "{k:?}: the scripted rollout's start");
         assert!(*reached, "{k:?}");
         assert_eq!(lifted.len(), arms);
-        assert_eq!(lifted[0] == 1.0, r.0, "{k:?}: arm 0 is the scripted rollout");
+        assert_eq!(
+            lifted[0] == 1.0,
+            r.0,
+            "{k:?}: arm 0 is the scripted rollout"
+        );
         differ += usize::from(lifted.iter().any(|v| *v != lifted[0]));
     }
     // The read-back model decides as the trained one: each decided rollout lifts exactly
@@ -170,7 +185,11 @@ fn a_decision_branches_from_the_scripted_starts_and_its_rollouts_follow_its_choi
     let decided = attempts(&ds, "decided_rollouts");
     for (k, (_, _, lifted, chosen)) in &data {
         assert!((0..arms as i32).contains(chosen));
-        assert_eq!(decided[k].0, lifted[*chosen as usize] == 1.0, "{k:?} arm {chosen}");
+        assert_eq!(
+            decided[k].0,
+            lifted[*chosen as usize] == 1.0,
+            "{k:?} arm {chosen}"
+        );
     }
     // One arm: the scripted controller, row for row.
     let one = attempts(&ds, "one_arm_rollouts");
@@ -181,7 +200,11 @@ fn a_decision_branches_from_the_scripted_starts_and_its_rollouts_follow_its_choi
         .iter()
         .flat_map(|b| {
             let c = b.column_by_name("loss").unwrap();
-            c.as_any().downcast_ref::<Float32Array>().unwrap().values().to_vec()
+            c.as_any()
+                .downcast_ref::<Float32Array>()
+                .unwrap()
+                .values()
+                .to_vec()
         })
         .collect();
     assert_eq!(loss.len(), 7);
@@ -201,10 +224,8 @@ fn bad_decision_settings_are_refused_naming_the_field() {
         ("decide = { probe_s = 2.0 }", "decide.probe_s"),
         ("fit = { lr = 0.0 }", "fit.lr"),
     ] {
-        let text = pipeline(&ds, decide).replace(
-            "fit = { iterations = 300, log_every = 50 }, ",
-            "",
-        );
+        let text =
+            pipeline(&ds, decide).replace("fit = { iterations = 300, log_every = 50 }, ", "");
         let file = write_pipeline(&s.path, "p", &text);
         let out = cli(&s.path, &["run", file.to_str().unwrap()]);
         let err = stderr(&out);
