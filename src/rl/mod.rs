@@ -6,7 +6,6 @@
 //! policy ([`policy`]).
 
 pub mod decide;
-mod decide_stage;
 pub mod env;
 pub mod layout;
 pub mod lift;
@@ -15,13 +14,12 @@ pub mod ppo;
 mod stages;
 
 pub use decide::{DecideConfig, DecisionLift, DecisionModel, FitOptions};
-pub use decide_stage::{TrainDecisionParams, TrainDecisionStage, read_decision};
 pub use env::{Env, Envs, Episodes, Outcome, PointReach};
 pub use layout::{LAYOUT, LiftConfig};
 pub use lift::{LiftEnv, LiftTask, Snapshot, policy_attempt};
 pub use policy::{Policy, PolicyConfig, PolicyError};
 pub use ppo::{ActorCritic, Iteration, ObsNorm, Ppo, PpoConfig, Restore};
 pub use stages::{
-    BinsParams, BinsStage, TrainPolicyError, TrainPolicyParams, TrainPolicyStage, load_policy,
-    read_policy, register,
+    BinsParams, BinsStage, TrainDecisionParams, TrainDecisionStage, TrainPolicyError,
+    TrainPolicyParams, TrainPolicyStage, load_policy, read_decision, read_policy, register,
 };

@@ -1,4 +1,4 @@
-//! Stage kind `train_decision`: the one-step lifting decision of [`super::decide`], learnt
+//! Stage kind `train_decision`: the one-step lifting decision of [`crate::rl::decide`], learnt
 //! from branches of the training grasps' attempts. Writes the model as a table of schema
 //! `policy` (its tensors, and its configuration with the hand's model hash and the feature
 //! layout), the branches as `decision_data` and the fitting as `decision_log`. The rollout
@@ -12,12 +12,12 @@ use arrow_array::{
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::decide::{
-    Branches, DECISION_LAYOUT, DecideConfig, DecisionConfig, DecisionModel, FEATURES, FitOptions,
-    branch, fit,
-};
 use crate::pipeline::{
     InputSlot, OutputDecl, ParamError, ShardContext, Stage, StageError, tensor_batch,
+};
+use crate::rl::decide::{
+    Branches, DECISION_LAYOUT, DecideConfig, DecisionConfig, DecisionModel, FEATURES, FitOptions,
+    branch, fit,
 };
 use crate::scene::grasp_scene_inputs;
 use crate::sim::{
@@ -116,6 +116,27 @@ impl TrainDecisionParams {
     }
 }
 
+/// What `train_decision` refuses.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum TrainDecisionError {
+    /// No grasp to learn from.
+    #[error(
+        "no grasps to learn from: the grasps input has none in splits {splits:?}{accepted} (check the split names and the filter)"
+    )]
+    NoGrasps {
+        /// The splits asked for.
+        splits: Vec<String>,
+        /// ", accepted" when only accepted grasps were used.
+        accepted: String,
+    },
+    /// Every attempt diverged before the decision.
+    #[error(
+        "none of the {0} attempts of the selected grasps reached the decision: nothing to learn from"
+    )]
+    NoTasks(usize),
+}
+
 /// Stage kind `train_decision`.
 pub struct TrainDecisionStage;
 
@@ -172,7 +193,7 @@ impl Stage for TrainDecisionStage {
         let exec = rp.execution_hand(&syn.model)?;
         let RolloutInputs { grasps, scenes, .. } = rollout_inputs(ctx, &rp, &syn)?;
         if grasps.is_empty() {
-            return Err(StageError::area(super::TrainPolicyError::NoGrasps {
+            return Err(StageError::area(TrainDecisionError::NoGrasps {
                 splits: p.splits.clone(),
                 accepted: if p.accepted_only { ", accepted" } else { "" }.into(),
             }));
@@ -270,7 +291,7 @@ impl Stage for TrainDecisionStage {
             }
         }
         if xs.is_empty() {
-            return Err(StageError::area(super::TrainPolicyError::NoTasks(
+            return Err(StageError::area(TrainDecisionError::NoTasks(
                 grasps.len() * p.attempts,
             )));
         }
@@ -385,7 +406,12 @@ pub fn read_decision(
     hash: &str,
     dofs: usize,
 ) -> Result<DecisionModel, StageError> {
-    let bad = |m: String| super::stages::policy_error(table, m);
+    let bad = |m: String| {
+        StageError::area(crate::rl::PolicyError::Tensors {
+            table: table.to_string(),
+            message: m,
+        })
+    };
     let (config, _, tensors) = crate::pipeline::read_tensor_table(batches, table, bad)?;
     let cfg: DecisionConfig = serde_json::from_str(&config).map_err(|e| {
         bad(format!(

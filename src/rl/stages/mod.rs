@@ -10,6 +10,10 @@
 //! log) is kept in the stage's scratch folder every `checkpoint_every` iterations; a killed
 //! run resumes from it (the optimiser's moments and the environments restart).
 
+mod decision;
+
+pub use decision::{TrainDecisionParams, TrainDecisionStage, read_decision};
+
 use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -41,7 +45,7 @@ use crate::store::{SchemaSet, TableWriter, read_parquet_files, write_atomic};
 pub fn register(registry: &mut Registry) {
     registry.register(TrainPolicyStage);
     registry.register(BinsStage);
-    registry.register(super::decide_stage::TrainDecisionStage);
+    registry.register(TrainDecisionStage);
 }
 
 /// Parameters of `train_policy`.
@@ -439,7 +443,7 @@ impl Stage for TrainPolicyStage {
     }
 }
 
-pub(crate) fn policy_error(table: &str, message: String) -> StageError {
+fn policy_error(table: &str, message: String) -> StageError {
     StageError::area(PolicyError::Tensors {
         table: table.to_string(),
         message,
@@ -577,14 +581,14 @@ pub fn load_policy(
     let table = input.table.clone();
     let batches = input.read_all()?;
     if p.controller == "decision" {
-        let model = super::decide_stage::read_decision(
+        let model = read_decision(
             &batches,
             &table,
             &exec.name,
             &exec.content_hash(),
             exec.dofs.len(),
         )?;
-        return Ok(Arc::new(super::decide::DecisionLift(model)));
+        return Ok(Arc::new(crate::rl::decide::DecisionLift(model)));
     }
     let (cfg, tensors) = read_policy(&batches, &table)?;
     cfg.check_fits(&table, &exec.name, &exec.content_hash(), exec.dofs.len())
