@@ -240,8 +240,8 @@ fn hand_frame(run: &Run<'_>, world: &World) -> (Vector3<f64>, Matrix3<f64>) {
     )
 }
 
-/// What the features compare with: the state as the lift starts.
-struct LiftStart {
+/// What the features compare with: the reference state (the lift's start, or the start of the rate window when that comes first).
+struct Reference {
     hand_z: f64,
     objects_z: Vec<f64>,
     in_hand: Vec<Vector3<f64>>,
@@ -280,7 +280,7 @@ fn rotations(run: &Run<'_>, world: &World) -> Vec<UnitQuaternion<f64>> {
 }
 
 /// Each object's lag behind the hand since the lift started (m).
-fn lags(run: &Run<'_>, world: &World, at: &LiftStart) -> Vec<f64> {
+fn lags(run: &Run<'_>, world: &World, at: &Reference) -> Vec<f64> {
     let hand = hand_frame(run, world).0.z - at.hand_z;
     object_z(run, world)
         .iter()
@@ -351,7 +351,7 @@ pub fn run_to_decision(
     if run.ended() {
         return None;
     }
-    let reference = LiftStart {
+    let reference = Reference {
         hand_z: hand_frame(run, world).0.z,
         objects_z: object_z(run, world),
         in_hand: in_hand(run, world),

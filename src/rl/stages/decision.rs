@@ -437,6 +437,5 @@ pub fn read_decision(
     {
         return Err(bad(format!("its {field} {message}")));
     }
-    let tensors: crate::nn::Tensors = tensors;
     DecisionModel::from_tensors(cfg, &tensors).map_err(bad)
 }
