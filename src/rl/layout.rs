@@ -98,7 +98,13 @@ pub fn obs_len(dofs: usize, cfg: &LiftConfig) -> usize {
     } else {
         0
     };
-    12 + 3 * dofs + 1 + OBJECT_SLOTS * OBJECT_VALUES + applied
+    proprio_len(dofs) + OBJECT_SLOTS * OBJECT_VALUES + applied
+}
+
+/// Length of the hand's own part at the start of the observation (hand pose and velocity,
+/// q, q velocity, q - q_goal, time left), which the point-cloud student observes as well.
+pub fn proprio_len(dofs: usize) -> usize {
+    12 + 3 * dofs + 1
 }
 
 /// Action length for a hand with `dofs` degrees of freedom: base offsets, joint offsets and

@@ -49,7 +49,7 @@ use crate::sim::{
 };
 
 /// The simulation state of one environment, on a model shared by all of them.
-type Data = MjData<Arc<MjModel>>;
+pub(super) type Data = MjData<Arc<MjModel>>;
 
 /// A saved MuJoCo state.
 #[derive(Debug, Clone, PartialEq)]
@@ -106,7 +106,8 @@ impl Velocities {
     }
 }
 
-fn hand_frame(data: &Data, world: &World) -> (Vector3<f64>, Matrix3<f64>) {
+/// The hand frame: the base body's position and rotation (world).
+pub(super) fn hand_frame(data: &Data, world: &World) -> (Vector3<f64>, Matrix3<f64>) {
     let p = data.xpos()[world.base_body];
     let m = data.xmat()[world.base_body];
     (
@@ -115,7 +116,8 @@ fn hand_frame(data: &Data, world: &World) -> (Vector3<f64>, Matrix3<f64>) {
     )
 }
 
-fn diverged(data: &Data) -> bool {
+/// Whether the simulation has diverged (a MuJoCo warning, or a position out of bounds).
+pub(super) fn diverged(data: &Data) -> bool {
     divergence(data).is_some() || !data.qpos().iter().all(|v| v.is_finite() && v.abs() < 1e3)
 }
 
@@ -225,6 +227,86 @@ impl LiftTask {
     pub fn dofs(&self) -> usize {
         self.world.dof_qpos.len()
     }
+
+    /// The scene.
+    pub fn world(&self) -> &Arc<World> {
+        &self.world
+    }
+
+    /// The scripted controller of the attempt (its plan, perturbed).
+    pub fn controller(&self) -> &Scripted {
+        &self.controller
+    }
+
+    /// The protocol's timing and threshold.
+    pub fn protocol(&self) -> &Protocol {
+        &self.protocol
+    }
+
+    /// A simulation state at the pre-grasp, where episodes start.
+    pub(super) fn start(&self) -> Data {
+        let mut data = MjData::new(self.world.model.clone());
+        data.qpos_mut().copy_from_slice(&self.pregrasp.qpos);
+        data.qvel_mut().copy_from_slice(&self.pregrasp.qvel);
+        data.ctrl_mut().copy_from_slice(&self.pregrasp.ctrl);
+        data.forward();
+        data.qacc_warmstart_mut()
+            .copy_from_slice(&self.pregrasp.warmstart);
+        data
+    }
+
+    /// Control substeps per action at `control_hz`, and actions per episode (the squeeze,
+    /// lift and hold).
+    pub(super) fn schedule(&self, control_hz: f64) -> (usize, usize) {
+        let dt = self.world.model.opt().timestep;
+        let substeps = ((1.0 / control_hz) / dt).round().max(1.0) as usize;
+        let p = &self.protocol;
+        let episode_s = p.squeeze_s + p.lift_s + p.hold_s;
+        let steps = ((episode_s / dt).round() as usize / substeps).max(1);
+        (substeps, steps)
+    }
+
+    /// Object height gains since the rollout's start (m) in state `d`.
+    pub(super) fn heights(&self, d: &Data) -> Vec<f64> {
+        self.world
+            .object_body
+            .iter()
+            .zip(&self.start_z)
+            .map(|(&b, z0)| d.xipos()[b][2] - z0)
+            .collect()
+    }
+
+    /// The hand's own part of the observation (the first [`super::layout::proprio_len`]
+    /// values of the layout): its pose relative to the pre-grasp and velocity in the hand
+    /// frame, q, q velocity, q - q_goal and the time left.
+    pub(super) fn proprioception(&self, d: &Data, time_left: f64, out: &mut Vec<f64>) {
+        let w = &self.world;
+        let (p, r) = hand_frame(d, w);
+        let rt = r.transpose();
+        let (gp, gr) = &self.goal_pose;
+        out.extend((rt * (p - gp)).iter());
+        let rel = Rotation3::from_matrix_unchecked(gr.transpose() * r);
+        out.extend(rel.scaled_axis().iter());
+        let qvel = d.qvel();
+        let qpos = d.qpos();
+        // Slides' velocities are world velocities; the hinges' are already about hand axes.
+        let vb = &self.vel.base;
+        let v = Vector3::new(qvel[vb[0]], qvel[vb[1]], qvel[vb[2]]);
+        out.extend((rt * v).iter());
+        for &k in &vb[3..] {
+            out.push(qvel[k]);
+        }
+        for &a in &w.dof_qpos {
+            out.push(qpos[a]);
+        }
+        for &k in &self.vel.dofs {
+            out.push(qvel[k]);
+        }
+        for (i, &a) in w.dof_qpos.iter().enumerate() {
+            out.push(qpos[a] - self.goal_q[i]);
+        }
+        out.push(time_left);
+    }
 }
 
 /// The velocity (dof) address of the joint whose position starts at qpos address `qadr`.
@@ -322,19 +404,9 @@ impl LiftEnv {
     pub fn reset_to(&mut self, task: usize, obs: &mut [f32]) {
         self.task = task;
         let t = &self.tasks[task];
-        let mut data = MjData::new(t.world.model.clone());
-        data.qpos_mut().copy_from_slice(&t.pregrasp.qpos);
-        data.qvel_mut().copy_from_slice(&t.pregrasp.qvel);
-        data.ctrl_mut().copy_from_slice(&t.pregrasp.ctrl);
-        data.forward();
-        data.qacc_warmstart_mut()
-            .copy_from_slice(&t.pregrasp.warmstart);
-        let dt = t.world.model.opt().timestep;
-        self.substeps = ((1.0 / self.cfg.control_hz) / dt).round().max(1.0) as usize;
-        let episode_s = t.protocol.squeeze_s + t.protocol.lift_s + t.protocol.hold_s;
-        self.steps = ((episode_s / dt).round() as usize / self.substeps).max(1);
+        (self.substeps, self.steps) = t.schedule(self.cfg.control_hz);
         self.step = 0;
-        self.data = Some(data);
+        self.data = Some(t.start());
         self.drive = Drive::new(t);
         self.applied.iter_mut().for_each(|v| *v = 0.0);
         let h = self.heights();
@@ -343,14 +415,7 @@ impl LiftEnv {
 
     /// Object height gains since the rollout's start (m).
     pub fn heights(&self) -> Vec<f64> {
-        let t = &self.tasks[self.task];
-        let d = self.data.as_ref().expect("an episode");
-        t.world
-            .object_body
-            .iter()
-            .zip(&t.start_z)
-            .map(|(&b, z0)| d.xipos()[b][2] - z0)
-            .collect()
+        self.tasks[self.task].heights(self.data.as_ref().expect("an episode"))
     }
 
     /// A trajectory sample of the current state (as the rollout stage records them).
@@ -377,30 +442,9 @@ impl LiftEnv {
         let d = self.data.as_ref().expect("an episode");
         let (p, r) = hand_frame(d, w);
         let rt = r.transpose();
-        let (gp, gr) = &t.goal_pose;
         let mut out: Vec<f64> = Vec::with_capacity(obs.len());
-        out.extend((rt * (p - gp)).iter());
-        let rel = Rotation3::from_matrix_unchecked(gr.transpose() * r);
-        out.extend(rel.scaled_axis().iter());
+        t.proprioception(d, 1.0 - self.step as f64 / self.steps as f64, &mut out);
         let qvel = d.qvel();
-        let qpos = d.qpos();
-        // Slides' velocities are world velocities; the hinges' are already about hand axes.
-        let vb = &t.vel.base;
-        let v = Vector3::new(qvel[vb[0]], qvel[vb[1]], qvel[vb[2]]);
-        out.extend((rt * v).iter());
-        for &k in &vb[3..] {
-            out.push(qvel[k]);
-        }
-        for &a in &w.dof_qpos {
-            out.push(qpos[a]);
-        }
-        for &k in &t.vel.dofs {
-            out.push(qvel[k]);
-        }
-        for (i, &a) in w.dof_qpos.iter().enumerate() {
-            out.push(qpos[a] - t.goal_q[i]);
-        }
-        out.push(1.0 - self.step as f64 / self.steps as f64);
         for j in 0..OBJECT_SLOTS {
             if j >= w.object_body.len() {
                 out.extend([0.0; OBJECT_VALUES]);
@@ -571,6 +615,18 @@ impl Env for LiftEnv {
     }
 }
 
+/// The end of an attempt whose simulation diverged (or whose reach did) after `steps`.
+pub(super) fn unstable(detail: String, objects: usize, steps: usize) -> Ended {
+    Ended {
+        lifts: vec![f64::NAN; objects],
+        max_lifts: vec![f64::NAN; objects],
+        failure: "unstable".into(),
+        detail,
+        finite: false,
+        steps,
+    }
+}
+
 /// One rollout attempt of the rollout stage with the learned controller: the scripted
 /// reach of `plan` (as [`LiftTask::new`]), then `policy`'s mean actions at its control rate
 /// for the squeeze, lift and hold; judged like every rollout ([`judge`]). Trajectory samples
@@ -584,18 +640,7 @@ pub fn policy_attempt(
 ) -> Rollout {
     let n = world.object_body.len();
     let unstable = |detail: String, steps: usize, trajectory: Vec<Sample>| {
-        judge(
-            Ended {
-                lifts: vec![f64::NAN; n],
-                max_lifts: vec![f64::NAN; n],
-                failure: "unstable".into(),
-                detail,
-                finite: false,
-                steps,
-            },
-            trajectory,
-            protocol,
-        )
+        judge(unstable(detail, n, steps), trajectory, protocol)
     };
     let task = match LiftTask::new(world.clone(), plan, protocol, bodies) {
         Ok(t) => t,

@@ -12,6 +12,7 @@ pub mod lift;
 pub mod policy;
 pub mod ppo;
 mod stages;
+pub mod student;
 
 pub use decide::{DecideConfig, DecisionLift, DecisionModel, FitOptions};
 pub use env::{Env, Envs, Episodes, Outcome, PointReach};
@@ -20,6 +21,7 @@ pub use lift::{LiftEnv, LiftTask, Snapshot, policy_attempt};
 pub use policy::{Policy, PolicyConfig, PolicyError};
 pub use ppo::{ActorCritic, Iteration, ObsNorm, Ppo, PpoConfig, Restore};
 pub use stages::{
-    BinsParams, BinsStage, TrainDecisionParams, TrainDecisionStage, TrainPolicyError,
-    TrainPolicyParams, TrainPolicyStage, load_policy, read_decision, read_policy, register,
+    BinsParams, BinsStage, DistillParams, DistillStage, TrainDecisionParams, TrainDecisionStage,
+    TrainPolicyError, TrainPolicyParams, TrainPolicyStage, load_policy, read_decision, read_policy,
+    read_student, register,
 };

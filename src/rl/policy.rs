@@ -126,15 +126,17 @@ impl PolicyConfig {
 
 /// One dense layer: `y = x W + b`, `W` stored `[inputs, outputs]` row-major (burn's layout).
 #[derive(Debug, Clone)]
-struct Dense {
+pub(super) struct Dense {
     w: Vec<f32>,
     b: Vec<f32>,
     inputs: usize,
-    outputs: usize,
+    /// Output width.
+    pub(super) outputs: usize,
 }
 
 impl Dense {
-    fn of(tensors: &Tensors, name: &str, inputs: usize) -> Result<Dense, String> {
+    /// Tensors `{name}.weight` and `{name}.bias` of `tensors`, for `inputs` inputs.
+    pub(super) fn of(tensors: &Tensors, name: &str, inputs: usize) -> Result<Dense, String> {
         let get = |t: &str| {
             tensors
                 .get(&format!("{name}.{t}"))
@@ -155,7 +157,20 @@ impl Dense {
         })
     }
 
-    fn apply(&self, x: &[f32], y: &mut Vec<f32>) {
+    /// Its tensors `{name}.weight` and `{name}.bias`: (path, shape, values).
+    pub(super) fn tensors(&self, name: &str) -> [(String, Vec<usize>, Vec<f32>); 2] {
+        [
+            (
+                format!("{name}.weight"),
+                vec![self.inputs, self.outputs],
+                self.w.clone(),
+            ),
+            (format!("{name}.bias"), vec![self.outputs], self.b.clone()),
+        ]
+    }
+
+    /// `y = x W + b`.
+    pub(super) fn apply(&self, x: &[f32], y: &mut Vec<f32>) {
         y.clear();
         y.extend_from_slice(&self.b);
         for (i, &xi) in x.iter().enumerate().take(self.inputs) {

@@ -178,11 +178,11 @@ impl ActorCritic {
             value: LinearConfig::new(h, 1).init(device),
             log_std: Param::from_tensor(Tensor::<1>::zeros([act], device)),
         };
-        net.map(&mut Init {
-            rng: Rng::new(mix_seed(cfg.seed, 0x0061_6374_6f72)),
-            path: Vec::new(),
-            log_std: cfg.init_log_std as f32,
-        })
+        seeded(
+            net,
+            mix_seed(cfg.seed, 0x0061_6374_6f72),
+            cfg.init_log_std as f32,
+        )
     }
 
     /// Action means `[B, A]` and values `[B, 1]` of normalised observations `[B, O]`.
@@ -196,6 +196,15 @@ impl ActorCritic {
     pub fn log_std(&self) -> Tensor<1> {
         self.log_std.val()
     }
+}
+
+/// `m` with seeded weights ([`Init`]'s rule), `log_std` for parameters of that name.
+pub(super) fn seeded<M: Module>(m: M, seed: u64, log_std: f32) -> M {
+    m.map(&mut Init {
+        rng: Rng::new(seed),
+        path: Vec::new(),
+        log_std,
+    })
 }
 
 /// Seeded weights: linear weights uniform in +-gain * sqrt(3 / fan-in) (unit variance

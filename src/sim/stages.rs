@@ -51,7 +51,8 @@ pub struct RolloutParams {
     pub attempts: usize,
     /// `"scripted"` (the baseline), `"policy"` (the learned lifting policy of the
     /// `policy` input, trained by `train_policy`) or `"decision"` (the one-step decision
-    /// of the `policy` input, trained by `train_decision`).
+    /// of the `policy` input, trained by `train_decision`) or `"student"` (the point-cloud
+    /// student of the `policy` input, distilled by `distill_policy`).
     pub controller: String,
     /// Only grasps the filter accepted (when the input has the column).
     pub accepted_only: bool,
@@ -315,11 +316,11 @@ impl Stage for RolloutStage {
             ));
         }
         crate::object::check_splits("splits", &p.splits, true)?;
-        if !["scripted", "policy", "decision"].contains(&p.controller.as_str()) {
+        if !["scripted", "policy", "decision", "student"].contains(&p.controller.as_str()) {
             return Err(ParamError::new(
                 "controller",
                 format!(
-                    "unknown controller {:?} (controllers: scripted, policy, decision)",
+                    "unknown controller {:?} (controllers: scripted, policy, decision, student)",
                     p.controller
                 ),
             ));
@@ -403,7 +404,7 @@ impl Stage for RolloutStage {
         let syn = p.planning_hand()?;
         let exec = p.execution_hand(&syn.model)?;
         let policy = match (p.controller.as_str(), ctx.input("policy").is_ok()) {
-            ("policy" | "decision", true) => {
+            ("policy" | "decision" | "student", true) => {
                 let load = self.policy.ok_or_else(|| {
                     StageError::area(RolloutError(format!(
                         "this build has no learned controller (controller = {:?})",
@@ -422,9 +423,14 @@ impl Stage for RolloutStage {
                     "controller = \"decision\" needs a policy input (inputs.policy = \"<train_decision stage>.policy\")".into(),
                 )));
             }
+            ("student", false) => {
+                return Err(StageError::area(RolloutError(
+                    "controller = \"student\" needs a policy input (inputs.policy = \"<distill_policy stage>.policy\")".into(),
+                )));
+            }
             (_, true) => {
                 return Err(StageError::area(RolloutError(format!(
-                    "a policy input was given but controller = {:?}: set controller = \"policy\" (train_policy) or \"decision\" (train_decision), or drop the input",
+                    "a policy input was given but controller = {:?}: set controller = \"policy\" (train_policy), \"decision\" (train_decision) or \"student\" (distill_policy), or drop the input",
                     p.controller
                 ))));
             }

@@ -341,6 +341,10 @@ const EMBEDDED: &[(&str, &str)] = &[
         include_str!("../../schemas/derived_grasps.toml"),
     ),
     (
+        "distill_log",
+        include_str!("../../schemas/distill_log.toml"),
+    ),
+    (
         "filtered_grasps",
         include_str!("../../schemas/filtered_grasps.toml"),
     ),

@@ -33,6 +33,7 @@ mod refine;
 mod rl;
 mod sim;
 mod store;
+mod student;
 mod synth;
 mod target;
 mod viz;

@@ -11,8 +11,10 @@
 //! run resumes from it (the optimiser's moments and the environments restart).
 
 mod decision;
+mod student;
 
 pub use decision::{TrainDecisionParams, TrainDecisionStage, read_decision};
+pub use student::{DistillParams, DistillStage, read_student};
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -46,6 +48,7 @@ pub fn register(registry: &mut Registry) {
     registry.register(TrainPolicyStage);
     registry.register(BinsStage);
     registry.register(TrainDecisionStage);
+    registry.register(DistillStage);
 }
 
 /// Parameters of `train_policy`.
@@ -589,6 +592,16 @@ pub fn load_policy(
             exec.dofs.len(),
         )?;
         return Ok(Arc::new(crate::rl::decide::DecisionLift(model)));
+    }
+    if p.controller == "student" {
+        let student = read_student(
+            &batches,
+            &table,
+            &exec.name,
+            &exec.content_hash(),
+            exec.dofs.len(),
+        )?;
+        return Ok(Arc::new(crate::rl::student::StudentLift(student)));
     }
     let (cfg, tensors) = read_policy(&batches, &table)?;
     cfg.check_fits(&table, &exec.name, &exec.content_hash(), exec.dofs.len())
