@@ -17,10 +17,10 @@
 //!   environment's observation), two ReLU layers and a tanh.
 //! - Its actions are targets, not residuals on the scripted controller, so that a scripted
 //!   teacher has something to teach: base offsets across (times `move_m`) and up (times
-//!   `lift_m`), base hinge
-//!   offsets (times `turn_rad`) and joint offsets (times `q_rad`) from the hold, the scripted
-//!   controller's targets at the end of the reach (the pre-grasp the attempt aims at: the
-//!   goal every policy of the paper is given). One action holds for a control step.
+//!   `lift_m`), base hinge offsets (times `turn_rad`) and joint offsets (times `q_rad`) from
+//!   the hold, the scripted controller's targets at the end of the reach (the pre-grasp the
+//!   attempt aims at: the goal every policy of the paper is given). One action holds for a
+//!   control step.
 //! - The teacher is the scripted controller (squeeze, then lift): its label at a state is its
 //!   target at that instant in the same terms, clipped to [-1, 1]. Round 0 lets the teacher
 //!   act; each later round lets the student act (DAgger with beta = 0), the teacher labels
