@@ -221,7 +221,7 @@ impl Stage for DistillStage {
             0,
             rounds,
             format!(
-                "{} attempts ({} grasps x {}, {} unstable dropped); the teacher's round, {} {} rounds, an evaluation",
+                "{} attempts ({} grasps x {}, {} unstable dropped); the teacher's round, {} {} round{}, an evaluation",
                 tasks.len(),
                 grasps.len(),
                 p.attempts,
@@ -230,7 +230,8 @@ impl Stage for DistillStage {
                 match p.dagger.mode {
                     crate::rl::student::Mode::Dagger => "DAgger",
                     crate::rl::student::Mode::Bc => "behaviour-cloning",
-                }
+                },
+                if p.dagger.rounds == 1 { "" } else { "s" }
             ),
         );
         // The configuration as the table will give it back (parsed from its JSON), so that
