@@ -36,7 +36,7 @@ use crate::pipeline::{
     InputSlot, OutputDecl, ParamError, Registry, ShardContext, Stage, StageError,
     read_tensor_table, tensor_batch,
 };
-use crate::scene::{PlacedBody, grasp_scene_inputs};
+use crate::scene::{HandSetup, PlacedBody, Scene, grasp_scene_inputs};
 use crate::sim::{
     LiftPolicy, Outcome, Plan, PlanOptions, Protocol, RolloutInputs, RolloutParams, SimOptions,
     World, perturbed, rollout_inputs, rollout_setup,
@@ -270,15 +270,7 @@ impl Stage for TrainPolicyStage {
             .with_max_len(1)
             .filter_map(|&(g, seed)| {
                 let (_, pid, state) = &grasps[g];
-                let scene = &scenes[pid];
-                let (world, base) = rollout_setup(&exec, &syn, scene, state, &rp).ok()?;
-                let (start, controller) = perturbed(&base, &rp, seed);
-                let plan = Plan {
-                    start,
-                    controller,
-                    ..base
-                };
-                LiftTask::new(Arc::new(world), &plan, &rp.protocol, &scene.bodies).ok()
+                reached(&exec, &syn, &scenes[pid], state, &rp, seed).map(|(task, _)| task)
             })
             .collect();
         if tasks.is_empty() {
@@ -556,6 +548,28 @@ impl LogRows {
         }
         Ok(LogRows { rows })
     }
+}
+
+/// One training task: the attempt of seed `seed` on a grasp (`state` in `scene`), reached
+/// once by the rollout stage's scripted reach, with the attempt's plan; none when the scene
+/// cannot be built or the reach diverges.
+fn reached(
+    exec: &HandModel,
+    syn: &HandSetup,
+    scene: &Scene,
+    state: &[f64],
+    rp: &RolloutParams,
+    seed: u64,
+) -> Option<(LiftTask, Plan)> {
+    let (world, base) = rollout_setup(exec, syn, scene, state, rp).ok()?;
+    let (start, controller) = perturbed(&base, rp, seed);
+    let plan = Plan {
+        start,
+        controller,
+        ..base
+    };
+    let task = LiftTask::new(Arc::new(world), &plan, &rp.protocol, &scene.bodies).ok()?;
+    Some((task, plan))
 }
 
 /// The learned controller of a policy table, as the rollout stage runs it.

@@ -10,6 +10,7 @@ use arrow_array::{ArrayRef, Float32Array, Int64Array, RecordBatch, StringArray};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use super::{TrainPolicyError, reached};
 use crate::pipeline::{
     InputSlot, OutputDecl, ParamError, ShardContext, Stage, StageError, tensor_batch,
 };
@@ -22,8 +23,7 @@ use crate::rl::student::{
 };
 use crate::scene::grasp_scene_inputs;
 use crate::sim::{
-    Plan, PlanOptions, Protocol, RolloutInputs, RolloutParams, SimOptions, attempt_seed, perturbed,
-    rollout_inputs, rollout_setup,
+    PlanOptions, Protocol, RolloutInputs, RolloutParams, SimOptions, attempt_seed, rollout_inputs,
 };
 use crate::store::SchemaSet;
 
@@ -117,25 +117,6 @@ impl DistillParams {
     }
 }
 
-/// What `distill_policy` refuses.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[non_exhaustive]
-pub enum DistillError {
-    /// No grasp to learn from.
-    #[error(
-        "no grasps to learn from: the grasps input has none in splits {splits:?}{accepted} (check the split names and the filter)"
-    )]
-    NoGrasps {
-        /// The splits asked for.
-        splits: Vec<String>,
-        /// ", accepted" when only accepted grasps were used.
-        accepted: String,
-    },
-    /// Every reach diverged.
-    #[error("all {0} reaches of the selected grasps diverged: nothing to learn from")]
-    NoTasks(usize),
-}
-
 /// Stage kind `distill_policy`.
 pub struct DistillStage;
 
@@ -183,7 +164,7 @@ impl Stage for DistillStage {
         let exec = rp.execution_hand(&syn.model)?;
         let RolloutInputs { grasps, scenes, .. } = rollout_inputs(ctx, &rp, &syn)?;
         if grasps.is_empty() {
-            return Err(StageError::area(DistillError::NoGrasps {
+            return Err(StageError::area(TrainPolicyError::NoGrasps {
                 splits: p.splits.clone(),
                 accepted: if p.accepted_only { ", accepted" } else { "" }.into(),
             }));
@@ -198,22 +179,12 @@ impl Stage for DistillStage {
             .with_max_len(1)
             .filter_map(|&(g, seed)| {
                 let (_, pid, state) = &grasps[g];
-                let scene = &scenes[pid];
-                let (world, base) = rollout_setup(&exec, &syn, scene, state, &rp).ok()?;
-                let (start, controller) = perturbed(&base, &rp, seed);
-                let plan = Plan {
-                    start,
-                    controller,
-                    ..base
-                };
-                let noise = noise_seed(&plan);
-                LiftTask::new(Arc::new(world), &plan, &rp.protocol, &scene.bodies)
-                    .ok()
-                    .map(|t| (t, noise))
+                reached(&exec, &syn, &scenes[pid], state, &rp, seed)
+                    .map(|(task, plan)| (task, noise_seed(&plan)))
             })
             .collect();
         if tasks.is_empty() {
-            return Err(StageError::area(DistillError::NoTasks(jobs.len())));
+            return Err(StageError::area(TrainPolicyError::NoTasks(jobs.len())));
         }
         let dofs = exec.dofs.len();
         let rounds = p.dagger.rounds as u64 + 2;
