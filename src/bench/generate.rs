@@ -8,7 +8,9 @@
 //!
 //! - training: seconds per step and samples/s at batch 64 (8 placements x 8 grasps, two
 //!   objects each), medians over `--runs` timed steps after warm-up; the bench trains
-//!   `--size` steps (default 150) so the sampled keypoints are near the poses;
+//!   `--size` steps (default 150) so the sampled keypoints are near the poses; the same for
+//!   `pipelines/generator.toml`'s model (width 128, 4 blocks: `*_w128l4`), `--runs` timed
+//!   steps after two of warm-up;
 //! - generation of 256 grasps for one dual-object placement: sampling (25 strided steps,
 //!   the `generate` default), keypoint IK, refinement (Eq. 3: the paper's settings, the
 //!   `generate` default, and [`RefineOptions::wide`], what `pipelines/generator.toml` uses),
@@ -133,6 +135,40 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
     if let Some(mb) = peak_rss_mb() {
         figures.push(Figure::new("generate", "train_peak_rss_mb", mb, "MB"));
     }
+    // generator.toml's model (width 128, 4 blocks, learning rate 3e-3): step time only.
+    let big = ModelConfig {
+        net: NetConfig {
+            width: 128,
+            layers: 4,
+            ..cfg.net
+        },
+        ..cfg.clone()
+    };
+    let big_opts = TrainOptions {
+        steps: runs + 2,
+        lr: 3e-3,
+        ..TrainOptions::default()
+    };
+    let mut big_trainer = Trainer::new(&set, big, big_opts, None)?;
+    let mut big_times = Vec::new();
+    while !big_trainer.done() {
+        let t0 = Instant::now();
+        big_trainer.step()?;
+        big_times.push(t0.elapsed().as_secs_f64());
+    }
+    let big_step_s = median(&mut big_times[2..].to_vec());
+    figures.push(Figure::new(
+        "generate",
+        "train_step_b64_w128l4_s",
+        big_step_s,
+        "s",
+    ));
+    figures.push(Figure::new(
+        "generate",
+        "train_samples_per_s_w128l4",
+        batch / big_step_s,
+        "samples/s",
+    ));
     let generator = Generator::from_trained(trainer.into_model(), cfg);
     let sample = SampleOptions::default();
     let solver = Solver::new(&hand.model, &hand.keypoints, Default::default());

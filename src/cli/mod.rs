@@ -65,8 +65,26 @@ pub enum Command {
     Bench(bench::BenchArgs),
 }
 
+/// Keeps freed memory in the process instead of handing it back to the kernel after each
+/// tensor: glibc serves allocations over 128 KiB with fresh `mmap`s (zeroed, faulted in page
+/// by page) and trims the heap's top as soon as 128 KiB are free, so a training step, which
+/// allocates and frees tens of megabytes, paid about a tenth of its time in page faults
+/// and zeroing (`bench generate`: 255 -> 290 samples/s for generator.toml's model).
+/// Allocations under 32 MiB now come from the heap, which keeps what it grew to.
+fn tune_allocator() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: `mallopt` only sets allocator parameters; it is called before any thread
+    // starts.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+        libc::mallopt(libc::M_TOP_PAD, 64 << 20);
+    }
+}
+
 /// Parses the process arguments and runs the command.
 pub fn main() -> ExitCode {
+    tune_allocator();
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
         Err(e) => {

@@ -140,11 +140,11 @@ impl Attention {
         let [_, lk, _] = kv.dims();
         let h = self.heads;
         let split = |x: Tensor<3>, l: usize| x.reshape([b, l, h, d / h]).swap_dims(1, 2);
-        let qh = split(self.query.forward(q), lq);
-        let kh = split(self.key.forward(kv.clone()), lk);
-        let vh = split(self.value.forward(kv), lk);
+        let qh = split(rows(&self.query, q), lq);
+        let kh = split(rows(&self.key, kv.clone()), lk);
+        let vh = split(rows(&self.value, kv), lk);
         let ctx = attention(qh, kh, vh, None, None, Default::default());
-        self.output.forward(ctx.swap_dims(1, 2).reshape([b, lq, d]))
+        rows(&self.output, ctx.swap_dims(1, 2).reshape([b, lq, d]))
     }
 }
 
@@ -185,7 +185,7 @@ impl Block {
             .reshape([p, (b / p) * n, d]);
         let h = h + self.cross_attn.forward(x, objects).reshape([b, n, d]);
         let x = self.norm_mlp.forward(h.clone());
-        h + self.mlp_b.forward(relu(self.mlp_a.forward(x)))
+        h + rows(&self.mlp_b, relu(rows(&self.mlp_a, x)))
     }
 }
 
@@ -312,14 +312,25 @@ impl Denoiser {
         let temb =
             Tensor::<2>::from_data(TensorData::new(timestep_features(t, d), [b, d]), &device);
         let temb = self.time_b.forward(relu(self.time_a.forward(temb)));
-        let mut h = self.hand_in.forward(Tensor::cat(vec![x, frame], 2))
+        let mut h = rows(&self.hand_in, Tensor::cat(vec![x, frame], 2))
             + self.token.forward(ids)
             + temb.reshape([b, 1, d]);
         for block in &self.blocks {
             h = block.forward(h, objects.clone());
         }
-        self.head.forward(self.norm_out.forward(h))
+        rows(&self.head, self.norm_out.forward(h))
     }
+}
+
+/// `linear` applied to every row of `x` (`[b, n, d_in]` -> `[b, n, d_out]`) as one
+/// `[b*n, d_in] x [d_in, d_out]` product. burn keeps a 3-d input batched (`b` products of
+/// `n` rows each, and so its gradient) when `n` rows look square enough, which for a few
+/// dozen tokens is several times slower on the CPU than the one product.
+fn rows(linear: &Linear, x: Tensor<3>) -> Tensor<3> {
+    let [b, n, d] = x.dims();
+    let y = linear.forward(x.reshape([b * n, d]));
+    let out = y.dims()[1];
+    y.reshape([b, n, out])
 }
 
 /// Sinusoidal timestep features `[len(t) * d]` (half sines, half cosines, geometric
