@@ -872,47 +872,61 @@ fn an_interrupted_training_resumes_from_its_checkpoint() {
 }
 
 #[test]
-fn generator_toml_refines_with_the_wide_settings() {
+fn generator_toml_refines_with_the_wide_settings_on_graspem() {
     // The README and `RefineOptions::wide` describe what generator.toml's Gen rows use: the
-    // file must say the same, and its paper-refinement row must keep the defaults.
+    // file must say the same, and its paper-refinement row must keep the defaults. It trains
+    // on Grasp'Em: its first stages are graspem.toml's, word for word, so that running it
+    // after graspem.toml reuses that build instead of synthesizing again.
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let text = std::fs::read_to_string(root.join("pipelines/generator.toml")).unwrap();
-    let file: toml::Value = toml::from_str(&text).unwrap();
+    let read = |name: &str| -> toml::Value {
+        let text = std::fs::read_to_string(root.join("pipelines").join(name)).unwrap();
+        toml::from_str(&text).unwrap()
+    };
+    let (file, graspem) = (read("generator.toml"), read("graspem.toml"));
+    assert_eq!(file["pipeline"]["dataset"], graspem["pipeline"]["dataset"]);
     let stages = file["stage"].as_array().unwrap();
-    let refinement = |id: &str| -> multigrasp::refine::RefineOptions {
-        let stage = stages
-            .iter()
-            .find(|s| s["id"].as_str() == Some(id))
-            .unwrap_or_else(|| panic!("no stage {id}"));
-        match stage["params"].get("refinement") {
+    let built = graspem["stage"].as_array().unwrap();
+    assert_eq!(
+        &stages[..built.len()],
+        &built[..],
+        "graspem.toml's stages first"
+    );
+    let wide = multigrasp::refine::RefineOptions::wide();
+    let mut rows = Vec::new();
+    for stage in stages
+        .iter()
+        .filter(|s| s["kind"].as_str() == Some("generate"))
+    {
+        let id = stage["id"].as_str().unwrap();
+        let params = &stage["params"];
+        if params.get("refine").and_then(|v| v.as_bool()) == Some(false) {
+            continue;
+        }
+        let refinement: multigrasp::refine::RefineOptions = match params.get("refinement") {
             Some(v) => v.clone().try_into().unwrap(),
             None => multigrasp::refine::RefineOptions::default(),
+        };
+        if id.ends_with("_paper") {
+            assert_eq!(
+                refinement,
+                multigrasp::refine::RefineOptions::default(),
+                "{id}"
+            );
+        } else {
+            assert_eq!(refinement, wide, "{id}");
+            rows.push(id);
         }
-    };
-    let wide = multigrasp::refine::RefineOptions::wide();
-    for id in [
-        "gen_pl",
-        "gen_com",
-        "gen_geo",
-        "gen_pl_joints",
-        "gen_pl_noembed",
-        "gen_pl_iso",
-    ] {
-        assert_eq!(refinement(id), wide, "{id}");
     }
-    assert_eq!(
-        refinement("gen_pl_paper"),
-        multigrasp::refine::RefineOptions::default()
-    );
-    // Its ablation row: the wide schedule without the force-closure term.
-    assert_eq!(
-        refinement("gen_pl_nofc"),
-        multigrasp::refine::RefineOptions {
-            fc_weight: 0.0,
-            fc_dis_weight: 0.0,
-            ..wide
+    // The scaling table: Gen-Pl, Gen-Com and Gen-Geo for each trainset size.
+    for r in ["432", "5k", "20k", "all"] {
+        for set in ["pl", "com", "geo"] {
+            let id = format!("gen_{set}_{r}");
+            assert!(
+                rows.contains(&id.as_str()),
+                "{id} refined with the wide settings"
+            );
         }
-    );
+    }
     assert!(wide.tau_start_mm > 10.0 * multigrasp::refine::RefineOptions::default().tau_start_mm);
     assert!(wide.fc_weight > 0.0);
 }

@@ -196,6 +196,30 @@ fn outcomes(snap: &Snapshot, rollouts: &Rollouts) -> Outcomes {
     out
 }
 
+/// Rollout attempts and successes by (grasps origin, split, driver): the rows of one
+/// setting apart, where a dataset has several (generator.toml's trainset sizes).
+type ByOrigin = BTreeMap<(String, String, Driver), (usize, usize)>;
+
+fn outcomes_by_origin(snap: &Snapshot, rollouts: &Rollouts) -> ByOrigin {
+    let mut out = ByOrigin::new();
+    for ((origin, split, ctrl, table), n, k) in &rollouts.counts {
+        let Some(d) = driver(snap, table, ctrl) else {
+            continue;
+        };
+        let e = out.entry((origin.clone(), split.clone(), d)).or_default();
+        e.0 += n;
+        e.1 += k;
+    }
+    out
+}
+
+fn origin_rate(o: &ByOrigin, origin: &str, split: &str, d: Driver) -> String {
+    match o.get(&(origin.to_string(), split.to_string(), d)) {
+        Some(&(n, k)) if n > 0 => format!("{:.2}", 100.0 * k as f64 / n as f64),
+        _ => "-".into(),
+    }
+}
+
 /// "ours (paper)", or ours alone where the paper has no figure.
 fn cell(ours: &str, paper: Option<&str>) -> String {
     match paper {
@@ -245,6 +269,7 @@ pub(crate) fn paper_tables(
     rollouts: &Rollouts,
 ) -> Vec<PaperTable> {
     let o = outcomes(snap, rollouts);
+    let by_origin = outcomes_by_origin(snap, rollouts);
     let split_of = |setting: &str| match setting.rsplit('-').next() {
         Some("Pl") => "test_placement",
         Some("Com") => "test_combination",
@@ -277,13 +302,29 @@ pub(crate) fn paper_tables(
             rows.push(r);
         }
         for (metrics, row) in found {
+            // The success of this row's own grasps (a setting's rows pooled would give
+            // every trainset size of generator.toml one figure).
+            let origin = stage_of(snap, metrics)
+                .and_then(|rec| rec.inputs.get("grasps"))
+                .map(|g| grasps_origin(snap, &g.table));
+            let (success, scripted) = match &origin {
+                Some(origin) => (
+                    format!(
+                        "{} / {}",
+                        origin_rate(&by_origin, origin, split, Driver::Specialist),
+                        origin_rate(&by_origin, origin, split, Driver::Generalist)
+                    ),
+                    origin_rate(&by_origin, origin, split, Driver::Scripted),
+                ),
+                None => (success.clone(), scripted.clone()),
+            };
             let mut r = vec![setting.to_string()];
             r.push(cell(&row[4], paper[0]));
             r.push(cell(&row[5], paper[1]));
             r.push(cell(&row[6], paper[2]));
             r.push(cell(time_of(row), paper[3]));
             r.push(cell(&success, paper[4]));
-            r.push(scripted.clone());
+            r.push(scripted);
             r.push(format!("{metrics}: {}", row[0].trim_end_matches('*')));
             rows.push(r);
         }

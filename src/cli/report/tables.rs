@@ -213,8 +213,8 @@ pub(crate) struct Rollouts {
     /// The paired comparisons: one row of [`PAIRED_COLUMNS`] per learned controller's
     /// rollouts table and scripted one that share perturbed starts.
     pub paired: Vec<[String; 10]>,
-    /// Attempts and successes per (grasps origin, split, controller, rollouts table), the
-    /// controllers table's rows as numbers.
+    /// Attempts and successes of dual-object grasps (the paper's tables are over pairs) per
+    /// (grasps origin, split, controller, rollouts table).
     pub counts: Vec<(Key, usize, usize)>,
 }
 
@@ -230,6 +230,7 @@ type Starts = BTreeMap<(u64, i32), (Option<u64>, bool)>;
 pub(crate) fn read_rollouts(ds: &Dataset, snap: &Snapshot) -> anyhow::Result<Rollouts> {
     let mut scripted: BTreeMap<String, Outcomes> = BTreeMap::new();
     let mut attempts: BTreeMap<Key, Starts> = BTreeMap::new();
+    let mut pairs: BTreeMap<Key, (usize, usize)> = BTreeMap::new();
     for (dir, t) in snap.tables.iter().filter(|(_, t)| t.schema == "rollouts") {
         let Some(input) = snap
             .stages
@@ -251,6 +252,7 @@ pub(crate) fn read_rollouts(ds: &Dataset, snap: &Snapshot) -> anyhow::Result<Rol
             let split = column_of::<StringArray>(&b, "split");
             let attempt = column_of::<Int32Array>(&b, "attempt");
             let seed = column_of::<UInt64Array>(&b, "seed");
+            let objects = column_of::<Int32Array>(&b, "n_objects");
             for i in 0..b.num_rows() {
                 if ctrl.as_ref().is_none_or(|c| c.value(i) == "scripted") {
                     let e = outcomes.entry(ids.value(i)).or_default();
@@ -264,6 +266,11 @@ pub(crate) fn read_rollouts(ds: &Dataset, snap: &Snapshot) -> anyhow::Result<Rol
                         ctrl.value(i).to_string(),
                         dir.clone(),
                     );
+                    if objects.as_ref().is_none_or(|n| n.value(i) == 2) {
+                        let e = pairs.entry(key.clone()).or_default();
+                        e.0 += 1;
+                        e.1 += usize::from(ok.value(i));
+                    }
                     attempts.entry(key).or_default().insert(
                         (ids.value(i), attempt.value(i)),
                         (seed.as_ref().map(|s| s.value(i)), ok.value(i)),
@@ -288,13 +295,7 @@ pub(crate) fn read_rollouts(ds: &Dataset, snap: &Snapshot) -> anyhow::Result<Rol
             ]
         })
         .collect();
-    let counts = attempts
-        .iter()
-        .map(|(key, starts)| {
-            let lifted = starts.values().filter(|v| v.1).count();
-            (key.clone(), starts.len(), lifted)
-        })
-        .collect();
+    let counts = pairs.into_iter().map(|(key, (n, k))| (key, n, k)).collect();
     Ok(Rollouts {
         scripted,
         controllers,
