@@ -3,8 +3,8 @@
 //! object's points, the noise schedule matches its closed form, checkpoints round-trip
 //! bit-exactly and bad ones are refused naming the tensor, NaN stops training naming the
 //! batch, the weights' moving average (exact, and exactly resumed), and the stages: staleness, determinism, resuming an interrupted training, and
-//! generator.toml's refinement settings (`RefineOptions::wide`, and without its force-closure
-//! term for the ablation row).
+//! generator.toml: Grasp'Em's stages first, and its refinement settings
+//! (`RefineOptions::wide` for every row, the defaults for the paper-refinement row).
 
 use std::collections::BTreeMap;
 use std::path::Path;
