@@ -19,7 +19,6 @@ use crate::rl::decide::{
     Branches, DECISION_LAYOUT, DecideConfig, DecisionConfig, DecisionModel, FEATURES, FitOptions,
     branch, fit,
 };
-use crate::scene::grasp_scene_inputs;
 use crate::sim::{
     Plan, PlanOptions, Protocol, RolloutInputs, RolloutParams, SimOptions, attempt_seed, perturbed,
     rollout_inputs, rollout_setup,
@@ -147,9 +146,7 @@ impl Stage for TrainDecisionStage {
     const ABOUT: &'static str = "learns a one-step lifting decision (an extra squeeze per object, chosen once the lift has started) from branched rollouts";
 
     fn inputs(&self) -> Vec<InputSlot> {
-        let mut slots = grasp_scene_inputs();
-        slots.push(InputSlot::optional("bins", "grasp_bins"));
-        slots
+        super::learning_inputs()
     }
 
     fn outputs(&self, _: &TrainDecisionParams) -> Vec<OutputDecl> {
@@ -162,12 +159,7 @@ impl Stage for TrainDecisionStage {
 
     fn check(&self, p: &TrainDecisionParams) -> Result<(), ParamError> {
         crate::object::check_splits("splits", &p.splits, false)?;
-        if p.max_grasps == Some(0) {
-            return Err(ParamError::new(
-                "max_grasps",
-                "must be at least 1 (leave it out for every grasp)",
-            ));
-        }
+        super::check_max_grasps(p.max_grasps)?;
         ParamError::check_count("attempts", p.attempts, 1, 1000)?;
         if let Some((field, message)) = p.decide.problem(&p.protocol) {
             return Err(ParamError::new(field, message));

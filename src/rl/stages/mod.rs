@@ -178,9 +178,7 @@ impl Stage for TrainPolicyStage {
         "trains the lifting policy with PPO over parallel MuJoCo environments";
 
     fn inputs(&self) -> Vec<InputSlot> {
-        let mut slots = grasp_scene_inputs();
-        slots.push(InputSlot::optional("bins", "grasp_bins"));
-        slots
+        learning_inputs()
     }
 
     fn outputs(&self, _: &TrainPolicyParams) -> Vec<OutputDecl> {
@@ -194,12 +192,7 @@ impl Stage for TrainPolicyStage {
         crate::object::check_splits("splits", &p.splits, false)?;
         crate::sim::check_bins(&p.bins)?;
         crate::sim::check_sample(p.sample)?;
-        if p.max_grasps == Some(0) {
-            return Err(ParamError::new(
-                "max_grasps",
-                "must be at least 1 (leave it out for every grasp)",
-            ));
-        }
+        check_max_grasps(p.max_grasps)?;
         ParamError::check_count("variants", p.variants, 1, 1000)?;
         ParamError::check_count("envs", p.envs, 1, 65_536)?;
         ParamError::check_count("iterations", p.iterations, 1, 10_000_000)?;
@@ -570,6 +563,25 @@ fn reached(
     };
     let task = LiftTask::new(Arc::new(world), &plan, &rp.protocol, &scene.bodies).ok()?;
     Some((task, plan))
+}
+
+/// The inputs of a stage that learns from grasps (`train_policy`, `train_decision`,
+/// `distill_policy`): the grasps' scene, and the optional `bins`.
+pub(super) fn learning_inputs() -> Vec<InputSlot> {
+    let mut slots = grasp_scene_inputs();
+    slots.push(InputSlot::optional("bins", "grasp_bins"));
+    slots
+}
+
+/// A learning stage's `max_grasps`: at least 1 where given.
+pub(super) fn check_max_grasps(max: Option<usize>) -> Result<(), ParamError> {
+    if max == Some(0) {
+        return Err(ParamError::new(
+            "max_grasps",
+            "must be at least 1 (leave it out for every grasp)",
+        ));
+    }
+    Ok(())
 }
 
 /// The learned controller of a policy table, as the rollout stage runs it.

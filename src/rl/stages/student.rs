@@ -21,7 +21,6 @@ use crate::rl::student::{
     Cancelled, DaggerOptions, STUDENT_LAYOUT, StudentConfig, StudentPolicy, StudentPolicyConfig,
     distill, noise_seed,
 };
-use crate::scene::grasp_scene_inputs;
 use crate::sim::{
     PlanOptions, Protocol, RolloutInputs, RolloutParams, SimOptions, attempt_seed, rollout_inputs,
 };
@@ -127,9 +126,7 @@ impl Stage for DistillStage {
     const ABOUT: &'static str = "distils a point-cloud student (depth-camera points + proprioception, a PointNet) from the scripted teacher by DAgger";
 
     fn inputs(&self) -> Vec<InputSlot> {
-        let mut slots = grasp_scene_inputs();
-        slots.push(InputSlot::optional("bins", "grasp_bins"));
-        slots
+        super::learning_inputs()
     }
 
     fn outputs(&self, _: &DistillParams) -> Vec<OutputDecl> {
@@ -141,12 +138,7 @@ impl Stage for DistillStage {
 
     fn check(&self, p: &DistillParams) -> Result<(), ParamError> {
         crate::object::check_splits("splits", &p.splits, false)?;
-        if p.max_grasps == Some(0) {
-            return Err(ParamError::new(
-                "max_grasps",
-                "must be at least 1 (leave it out for every grasp)",
-            ));
-        }
+        super::check_max_grasps(p.max_grasps)?;
         ParamError::check_count("attempts", p.attempts, 1, 1000)?;
         if let Some((field, message)) = p.student.problem().or_else(|| p.dagger.problem()) {
             return Err(ParamError::new(field, message));
