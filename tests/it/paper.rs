@@ -272,3 +272,65 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
     }
     assert!(page.contains(&format!("{spec} (26.23)")));
 }
+
+/// Two Syn-Pl rows of one dataset (two synthesis stages, as generator.toml has a Gen-Pl row per
+/// trainset size), on placements of single objects and pairs: each row's scripted success is
+/// its own rollouts' over dual-object attempts, never the setting's pooled figure, and never
+/// counts the singles.
+#[test]
+fn report_paper_gives_each_row_its_own_pairs_success() {
+    let s = Scratch::new("paper_rows");
+    let ds = s.join("ds");
+    let objs = "placements = \"placements\", objects = \"objects\"";
+    let mut text = format!(
+        "{header}[[stage]]\nid = \"objects\"\nkind = \"objects\"\nparams = {{ names = [\"cube\", \"cylinder\"] }}\n\n\
+         [[stage]]\nid = \"placements\"\nkind = \"placements\"\ninputs = {{ objects = \"objects\" }}\n\
+         params = {{ sizes = [1, 2], per_combo = 2, test_fraction = 0.5, held_out_pairs = [] }}\n",
+        header = header("paper_rows", &ds, 3)
+    );
+    for (row, proposals, steps) in [("syn_a", 4, 400), ("syn_b", 3, 250)] {
+        text.push_str(&format!(
+            "\n[[stage]]\nid = \"{row}\"\nkind = \"synthesize\"\ninputs = {{ {objs} }}\n\
+             params = {{ proposals = {proposals}, steps = {steps}, mala_steps = {steps} }}\n\
+             outputs = {{ grasps = \"{row}\" }}\n\n\
+             [[stage]]\nid = \"{row}_metrics\"\nkind = \"metrics\"\ninputs = {{ grasps = \"{row}\", {objs} }}\n\
+             outputs = {{ metrics = \"{row}_metrics\", grasp_contacts = \"{row}_contacts\" }}\n\n\
+             [[stage]]\nid = \"{row}_rollouts\"\nkind = \"rollout\"\ninputs = {{ grasps = \"{row}\", {objs} }}\n\
+             params = {{ attempts = 3 }}\n\
+             outputs = {{ rollouts = \"{row}_rollouts\", trajectories = \"{row}_trajectories\" }}\n"
+        ));
+    }
+    let file = write_pipeline(&s.path, "paper_rows", &text);
+    let out = cli(&s.path, &["run", file.to_str().unwrap(), "--quiet"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+
+    let out = cli(&s.path, &["report", ds.to_str().unwrap(), "--paper"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let text = stdout(&out);
+    let syn_rows: Vec<Vec<String>> = text
+        .lines()
+        .filter(|l| l.starts_with("Syn-Pl  "))
+        .map(cells)
+        .collect();
+    assert_eq!(syn_rows.len(), 2, "one Syn-Pl row per synthesis:\n{text}");
+
+    let pairs = "split = 'test_placement' AND n_objects = 2";
+    let every = "split = 'test_placement'";
+    let mut figures = Vec::new();
+    for row in ["syn_a", "syn_b"] {
+        let r = syn_rows
+            .iter()
+            .find(|r| r.last().unwrap() == &format!("{row}_metrics: {row}"))
+            .unwrap_or_else(|| panic!("no Syn-Pl row of {row}:\n{text}"));
+        let own = success(&ds, &format!("{row}_rollouts"), pairs);
+        assert_eq!(r[6], own, "{row}: its own pairs' scripted success");
+        figures.push((own, success(&ds, &format!("{row}_rollouts"), every)));
+    }
+    // The checks above could not tell the right count from a wrong one if the figures
+    // coincided: the two rows differ, and each row's singles move its figure.
+    assert_ne!(figures[0].0, figures[1].0, "{figures:?}");
+    assert!(
+        figures.iter().all(|(pairs, all)| pairs != all),
+        "{figures:?}"
+    );
+}
