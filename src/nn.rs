@@ -3,7 +3,45 @@
 //! bit-exactly (refusing missing, extra or mis-shaped tensors by name).
 
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param, ParamId};
-use burn::tensor::{Tensor, TensorData};
+use burn::tensor::{Device, Tensor, TensorData};
+
+/// The environment variable that picks the generator's device: `flex` (burn's CPU backend,
+/// the default) or, in a build with the `wgpu` cargo feature, `wgpu` (the default GPU
+/// adapter). Rows made on wgpu are not bit-equal to flex's: floating-point sums run in
+/// another order.
+pub const DEVICE_VAR: &str = "MULTIGRASP_DEVICE";
+
+/// The devices this build can run the generator on.
+pub const DEVICES: &[&str] = if cfg!(feature = "wgpu") {
+    &["flex", "wgpu"]
+} else {
+    &["flex"]
+};
+
+/// Whether [`DEVICE_VAR`] names a device of this build (unset: flex).
+pub fn check_device() -> Result<(), String> {
+    match std::env::var(DEVICE_VAR) {
+        Err(std::env::VarError::NotPresent) => Ok(()),
+        Ok(v) if DEVICES.contains(&v.as_str()) => Ok(()),
+        Ok(v) if v == "wgpu" => Err(format!(
+            "{DEVICE_VAR}=wgpu, but this build has no wgpu backend: build with `--features wgpu`"
+        )),
+        Ok(v) => Err(format!(
+            "{DEVICE_VAR}={v:?} names no device; this build has {}",
+            DEVICES.join(", ")
+        )),
+        Err(e) => Err(format!("{DEVICE_VAR}: {e}")),
+    }
+}
+
+/// The device the generator trains (`.autodiff()`) and samples on: see [`DEVICE_VAR`].
+pub fn device() -> Device {
+    #[cfg(feature = "wgpu")]
+    if std::env::var(DEVICE_VAR).as_deref() == Ok("wgpu") {
+        return Device::wgpu(burn::tensor::DeviceKind::DefaultDevice);
+    }
+    Device::flex()
+}
 
 /// Every float parameter's id by path (what an optimiser's state is keyed by).
 pub fn parameter_ids<M: Module>(m: &M) -> std::collections::BTreeMap<String, u64> {

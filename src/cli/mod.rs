@@ -93,6 +93,10 @@ pub fn main() -> ExitCode {
             return ExitCode::from(code);
         }
     };
+    if let Err(e) = crate::nn::check_device() {
+        let _ = writeln!(std::io::stderr().lock(), "error: {e}");
+        return ExitCode::from(2);
+    }
     match execute(cli) {
         Ok(code) => code,
         Err(e) => {

@@ -314,7 +314,7 @@ impl<'a> Trainer<'a> {
         if set.sampler.is_empty() {
             return Err(TrainError::Empty);
         }
-        let device = Device::flex().autodiff();
+        let device = crate::nn::device().autodiff();
         let mut model = Denoiser::new(&cfg.net, cfg.norm.tokens(), cfg.seed, &device);
         let mut step = 0;
         let mut adam = AdamWConfig::new().with_weight_decay(opts.weight_decay as f32);
@@ -620,7 +620,7 @@ impl Generator {
         cfg: ModelConfig,
         tensors: &BTreeMap<String, (Vec<usize>, Vec<f32>)>,
     ) -> Result<Generator, LoadError> {
-        let device = Device::flex();
+        let device = crate::nn::device();
         let model = Denoiser::new(&cfg.net, cfg.norm.tokens(), cfg.seed, &device);
         let model = load_parameters(model, tensors)?;
         Ok(Generator { model, cfg, device })
@@ -631,7 +631,7 @@ impl Generator {
         Generator {
             model,
             cfg,
-            device: Device::flex(),
+            device: crate::nn::device(),
         }
     }
 

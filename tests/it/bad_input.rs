@@ -394,3 +394,34 @@ fn synthesis_and_metrics_parameters_out_of_range_are_refused_by_name() {
         refused(name, &text, &[field, message]);
     }
 }
+
+/// `MULTIGRASP_DEVICE` naming a device this build lacks (wgpu without the `wgpu` feature, or
+/// no device at all): exit 2 before anything runs, the variable named, the dataset unchanged.
+#[test]
+fn unknown_device() {
+    let s = Scratch::new("unknown_device");
+    let (ds, before) = committed_dataset(&s);
+    let file = write_pipeline(&s.path, "device", &gen_and_summary("device", &ds, 3000, 2));
+    let wgpu_built = cfg!(feature = "wgpu");
+    for (value, expect) in [
+        ("tpu", "MULTIGRASP_DEVICE=\"tpu\" names no device"),
+        ("wgpu", "build with `--features wgpu`"),
+    ] {
+        if value == "wgpu" && wgpu_built {
+            continue;
+        }
+        let out = std::process::Command::new(bin())
+            .args(["run", file.to_str().unwrap()])
+            .current_dir(&s.path)
+            .env("MULTIGRASP_DEVICE", value)
+            .output()
+            .unwrap();
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(2), "{value}: {err}");
+        assert!(
+            err.contains(expect),
+            "{value}: expected {expect:?} in: {err}"
+        );
+    }
+    assert_eq!(tree_digest(&ds), before, "the dataset changed");
+}

@@ -124,7 +124,13 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
          outputs = {{ rollouts = \"gen_by_generalist\", trajectories = \"gen_by_generalist_trajectories\" }}\n\n\
          [[stage]]\nid = \"raw_by_generalist\"\nkind = \"rollout\"\ninputs = {{ grasps = \"unrefined\", {objs}, policy = \"generalist\" }}\n\
          params = {{ attempts = 2, controller = \"policy\" }}\n\
-         outputs = {{ rollouts = \"raw_by_generalist\", trajectories = \"raw_by_generalist_trajectories\" }}\n"
+         outputs = {{ rollouts = \"raw_by_generalist\", trajectories = \"raw_by_generalist_trajectories\" }}\n\n\
+         [[stage]]\nid = \"student\"\nkind = \"distill_policy\"\ninputs = {{ grasps = \"filter\", {objs} }}\n\
+         params = {{ max_grasps = 2, attempts = 1, dagger = {{ rounds = 1, epochs = 2 }} }}\n\
+         outputs = {{ policy = \"student_policy\" }}\n\n\
+         [[stage]]\nid = \"by_student\"\nkind = \"rollout\"\ninputs = {{ grasps = \"generated\", {objs}, policy = \"student.policy\" }}\n\
+         params = {{ attempts = 2, controller = \"student\", seeds = \"scripted\" }}\n\
+         outputs = {{ rollouts = \"by_student\", trajectories = \"by_student_trajectories\" }}\n"
     );
     let file = write_pipeline(&s.path, "paper", &text);
     let out = cli(&s.path, &["run", file.to_str().unwrap(), "--quiet"]);
@@ -192,7 +198,7 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
         ],
         "{syn_row:?}"
     );
-    assert_eq!(syn_row[7], "metrics: filtered");
+    assert_eq!(syn_row[8], "metrics: filtered");
     let generated = table_one("generated*");
     let gen_row = cells(row(&text, "Gen-Pl"));
     assert_eq!(
@@ -200,11 +206,11 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
         format!("{} (0.29)", generated[4]),
         "{gen_row:?}"
     );
-    assert_eq!(gen_row[7], "generated_metrics: generated");
+    assert_eq!(gen_row[8], "generated_metrics: generated");
     // Unrun settings: ours is "-".
     for label in ["Gen-Com", "Gen-Geo"] {
         let r = cells(row(&text, label));
-        assert!(r[1].starts_with("- (") && r[7] == "-", "{r:?}");
+        assert!(r[1].starts_with("- (") && r[8] == "-", "{r:?}");
     }
     for (label, source, paper) in [
         ("Joint Pos.", "joint_pos*", ["(0.18)", "(5.50)"]),
@@ -258,7 +264,13 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
         "a policy over all four bins is the generalist"
     );
     assert_eq!(gen_row[5], format!("{spec} / {generalist} (40.20 / 30.24)"));
-    assert_eq!(gen_row[6], scripted);
+    assert_eq!(gen_row[7], scripted);
+    // The student column: its rollouts' success beside the paper's student (its second
+    // figure); "-" where no student drove a setting's grasps.
+    let student = success(&ds, "by_student", placement);
+    assert_eq!(gen_row[6], format!("{student} (30.24)"), "{gen_row:?}");
+    assert_eq!(syn_row[6], "- (44.13)", "{syn_row:?}");
+    assert_eq!(cells(row(&text, "Gen-Geo"))[6], "- (15.65)");
 
     // The HTML report holds the same tables.
     let page = std::fs::read_to_string(html.join("index.html")).unwrap();
@@ -323,7 +335,7 @@ fn report_paper_gives_each_row_its_own_pairs_success() {
             .find(|r| r.last().unwrap() == &format!("{row}_metrics: {row}"))
             .unwrap_or_else(|| panic!("no Syn-Pl row of {row}:\n{text}"));
         let own = success(&ds, &format!("{row}_rollouts"), pairs);
-        assert_eq!(r[6], own, "{row}: its own pairs' scripted success");
+        assert_eq!(r[7], own, "{row}: its own pairs' scripted success");
         figures.push((own, success(&ds, &format!("{row}_rollouts"), every)));
     }
     // The checks above could not tell the right count from a wrong one if the figures

@@ -10,7 +10,9 @@
 //! - a rollout attempt counts for a specialist when it was driven by a policy trained on some
 //!   but not all of the four pair bins (`bins`), for the generalist when by a policy trained
 //!   on all of them or with no selection (whatever bins the rollout itself selected), for "w/o RL" when the scripted controller drove it, and for
-//!   "w/o RL, no squeeze" when that controller had `plan.squeeze_rad = 0`.
+//!   "w/o RL, no squeeze" when that controller had `plan.squeeze_rad = 0`; an attempt driven
+//!   by the point-cloud student (`controller = "student"`, a `distill_policy` table) counts
+//!   for Table I's student column, the paper's second success figure.
 
 use std::collections::BTreeMap;
 
@@ -135,6 +137,7 @@ fn suffix(split: &str) -> Option<&'static str> {
 enum Driver {
     Specialist,
     Generalist,
+    Student,
     Scripted,
     ScriptedNoSqueeze,
 }
@@ -154,6 +157,7 @@ fn driver(snap: &Snapshot, rollouts: &str, controller: &str) -> Option<Driver> {
                 Driver::Scripted
             })
         }
+        "student" => Some(Driver::Student),
         "policy" => {
             let policy = rec
                 .inputs
@@ -292,11 +296,15 @@ pub(crate) fn paper_tables(
             rate(&o, made, split, Driver::Generalist)
         );
         let scripted = rate(&o, made, split, Driver::Scripted);
+        let student = rate(&o, made, split, Driver::Student);
+        // The paper's second figure is its student's.
+        let paper_student = paper[4].map(|p| p.rsplit(" / ").next().unwrap_or(p));
         let found = setting_rows(snap, one, made, split);
         if found.is_empty() {
             let mut r = vec![setting.to_string()];
             r.extend(paper[..4].iter().map(|p| cell("-", *p)));
             r.push(cell(&success, paper[4]));
+            r.push(cell(&student, paper_student));
             r.push(scripted.clone());
             r.push("-".into());
             rows.push(r);
@@ -307,16 +315,17 @@ pub(crate) fn paper_tables(
             let origin = stage_of(snap, metrics)
                 .and_then(|rec| rec.inputs.get("grasps"))
                 .map(|g| grasps_origin(snap, &g.table));
-            let (success, scripted) = match &origin {
+            let (success, student, scripted) = match &origin {
                 Some(origin) => (
                     format!(
                         "{} / {}",
                         origin_rate(&by_origin, origin, split, Driver::Specialist),
                         origin_rate(&by_origin, origin, split, Driver::Generalist)
                     ),
+                    origin_rate(&by_origin, origin, split, Driver::Student),
                     origin_rate(&by_origin, origin, split, Driver::Scripted),
                 ),
-                None => (success.clone(), scripted.clone()),
+                None => (success.clone(), student.clone(), scripted.clone()),
             };
             let mut r = vec![setting.to_string()];
             r.push(cell(&row[4], paper[0]));
@@ -324,6 +333,7 @@ pub(crate) fn paper_tables(
             r.push(cell(&row[6], paper[2]));
             r.push(cell(time_of(row), paper[3]));
             r.push(cell(&success, paper[4]));
+            r.push(cell(&student, paper_student));
             r.push(scripted);
             r.push(format!("{metrics}: {}", row[0].trim_end_matches('*')));
             rows.push(r);
@@ -338,13 +348,14 @@ pub(crate) fn paper_tables(
             "Div deg",
             "time s",
             "success % spec / gen (paper: spec / student)",
+            "student %",
             "scripted %",
             "from",
         ]
         .map(String::from)
         .to_vec(),
         rows,
-        note: "(each cell: ours (the paper's); - where not run, ? where the paper's figure is illegible in the copy here. Over dual-object grasps. Q1, PN, Div: Table I's, over the setting's split's grasps that a filter accepted, or all where none judged them; our Div is the mean per-joint standard deviation, the paper's the mean variance. Time: ours CPU seconds per grasp (per accepted one for synthesis) on this machine's cores, the paper's GPU seconds per batch of 256 (synthesis: over 1,200). Success: rollout attempts of the setting's grasps that lifted every object, driven by specialists (policies trained on some of the four bins) / by our generalist (one state-based policy for all bins, the paper's w/o Spe of Table IIb); the paper's second figure is its point-cloud student distilled from the specialists, which this project has not built. Scripted: our scripted controller, which the paper does not have.)".into(),
+        note: "(each cell: ours (the paper's); - where not run, ? where the paper's figure is illegible in the copy here. Over dual-object grasps. Q1, PN, Div: Table I's, over the setting's split's grasps that a filter accepted, or all where none judged them; our Div is the mean per-joint standard deviation, the paper's the mean variance. Time: ours CPU seconds per grasp (per accepted one for synthesis) on this machine's cores, the paper's GPU seconds per batch of 256 (synthesis: over 1,200). Success: rollout attempts of the setting's grasps that lifted every object, driven by specialists (policies trained on some of the four bins) / by our generalist (one state-based policy for all bins, the paper's w/o Spe of Table IIb); the paper's second figure is its point-cloud student distilled from the specialists. Student: attempts driven by our point-cloud student (distill_policy, controller = \"student\"), distilled from the teacher its stage names (the scripted controller until a learned one beats it), beside the paper's student. Scripted: our scripted controller, which the paper does not have.)".into(),
     }];
 
     // Table II(a): the generative model, on unseen placements. Success by one driver for
