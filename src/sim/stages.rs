@@ -67,6 +67,11 @@ pub struct RolloutParams {
     /// out of the stage key.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub bins: Vec<i32>,
+    /// Only grasps of placements of these combinations (as `generate`'s `combos`, e.g.
+    /// `"cube+cylinder"`): a specialist per combination. Empty: all, and left out of the
+    /// stage key.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub combos: Vec<String>,
     /// Keep each grasp with this probability (0 < sample <= 1), decided by a hash of its
     /// grasp id alone: any stage with the same `sample` keeps the same grasps of a table,
     /// whatever its shards, bins or controller, so that specialists on their bins and a
@@ -107,6 +112,7 @@ impl Default for RolloutParams {
             max_grasps: None,
             splits: Vec::new(),
             bins: Vec::new(),
+            combos: Vec::new(),
             sample: None,
             seeds: None,
             perturb_mm: 3.0,
@@ -308,6 +314,7 @@ impl Stage for RolloutStage {
         let closed = ParamError::check_closed;
         ParamError::check_count("attempts", p.attempts, 1, 1000)?;
         check_bins(&p.bins)?;
+        check_combos(&p.combos)?;
         check_sample(p.sample)?;
         if p.max_grasps == Some(0) {
             return Err(ParamError::new(
@@ -514,6 +521,19 @@ pub fn check_bins(bins: &[i32]) -> Result<(), ParamError> {
     }
 }
 
+/// Checks a `combos` selection: names, each once.
+pub fn check_combos(combos: &[String]) -> Result<(), ParamError> {
+    for (i, c) in combos.iter().enumerate() {
+        if c.trim().is_empty() {
+            return Err(ParamError::new("combos", "a combination must be named"));
+        }
+        if combos[..i].contains(c) {
+            return Err(ParamError::new("combos", format!("{c:?} is named twice")));
+        }
+    }
+    Ok(())
+}
+
 /// Checks a `sample` fraction.
 pub fn check_sample(sample: Option<f64>) -> Result<(), ParamError> {
     match sample {
@@ -570,6 +590,19 @@ pub fn rollout_inputs(
         load_object_defs(ctx, "objects")?.into_iter().collect();
     let placements = load_placements(ctx, "placements")?;
     let in_bins = grasps_in_bins(ctx, &p.bins)?;
+    if let Some(c) = p
+        .combos
+        .iter()
+        .find(|c| !placements.values().any(|pl| &pl.combo == *c))
+    {
+        let mut known: Vec<&str> = placements.values().map(|pl| pl.combo.as_str()).collect();
+        known.sort();
+        known.dedup();
+        return Err(StageError::area(RolloutError(format!(
+            "combos: no placement of input `placements` is a {c:?} (combinations: {})",
+            known.join(", ")
+        ))));
+    }
     let input = ctx.input("grasps")?;
     let range = ctx.shard.rows_of(input.rows);
     // The grasps to roll out: (grasp id, placement id, state).
@@ -596,6 +629,13 @@ pub fn rollout_inputs(
                 continue;
             }
             if in_bins.as_ref().is_some_and(|k| !k.contains(&ids.value(i))) {
+                continue;
+            }
+            if !p.combos.is_empty()
+                && !placements
+                    .get(&pids.value(i))
+                    .is_some_and(|pl| p.combos.contains(&pl.combo))
+            {
                 continue;
             }
             if p.sample.is_some_and(|f| !sampled(ids.value(i), f)) {

@@ -200,6 +200,44 @@ fn a_scene_turned_90_degrees_about_the_palm_normal_moves_each_grasp_two_bins() {
         keep.len(),
         by_grasp.len()
     );
+
+    // `combos`: the grasps of those combinations' placements (here the single cubes, bin
+    // -1); a combination no placement has, or one named twice, is refused by name.
+    let by_combo = |combos: &str| {
+        format!(
+            "{text}\n[[stage]]\nid = \"cubes\"\nkind = \"rollout\"\n\
+             inputs = {{ grasps = \"synth\", placements = \"placements\", objects = \"objects\" }}\n\
+             params = {{ attempts = 1, accepted_only = false, combos = {combos} }}\n\
+             outputs = {{ rollouts = \"cubes\", trajectories = \"cubes_trajectories\" }}\n"
+        )
+    };
+    for (name, combos, expect) in [
+        (
+            "unknown_combo",
+            "[\"cube+sphere\"]",
+            "combos: no placement of input `placements` is a \"cube+sphere\" (combinations: cube, cube+cylinder)",
+        ),
+        (
+            "twice",
+            "[\"cube\", \"cube\"]",
+            "combos: \"cube\" is named twice",
+        ),
+    ] {
+        let f = write_pipeline(&s.path, name, &by_combo(combos));
+        let out = cli(&s.path, &["run", f.to_str().unwrap(), "--quiet"]);
+        assert_eq!(out.status.code(), Some(2), "{name}: {}", stderr(&out));
+        assert!(stderr(&out).contains(expect), "{name}: {}", stderr(&out));
+    }
+    let f = write_pipeline(&s.path, "cubes", &by_combo("[\"cube\"]"));
+    let out = cli(&s.path, &["run", f.to_str().unwrap(), "--quiet"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let singles: std::collections::BTreeSet<u64> = by_grasp
+        .iter()
+        .filter(|(_, (bin, _))| *bin == -1)
+        .map(|(g, _)| *g)
+        .collect();
+    assert!(!singles.is_empty() && singles.len() < by_grasp.len());
+    assert_eq!(grasp_ids(&ds, "cubes"), singles, "the single cubes' grasps");
 }
 
 /// The grasp ids of a table's rows.

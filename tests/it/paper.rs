@@ -108,6 +108,18 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
          [[stage]]\nid = \"generalist\"\nkind = \"train_policy\"\ninputs = {{ grasps = \"filter\", {objs}, bins = \"bins\" }}\n\
          params = {{ bins = [0, 1, 2, 3], max_grasps = 2, variants = 1, envs = 2, iterations = 1 }}\n\
          outputs = {{ policy = \"generalist\", policy_log = \"generalist_log\" }}\n\n\
+         [[stage]]\nid = \"by_combo\"\nkind = \"train_policy\"\ninputs = {{ grasps = \"filter\", {objs} }}\n\
+         params = {{ combos = [\"cube+cylinder\"], max_grasps = 2, variants = 1, envs = 2, iterations = 1 }}\n\
+         outputs = {{ policy = \"by_combo\", policy_log = \"by_combo_log\" }}\n\n\
+         [[stage]]\nid = \"by_both\"\nkind = \"train_policy\"\ninputs = {{ grasps = \"filter\", {objs}, bins = \"bins\" }}\n\
+         params = {{ bins = [{bin}], combos = [\"cube+cylinder\"], max_grasps = 2, variants = 1, envs = 2, iterations = 1 }}\n\
+         outputs = {{ policy = \"by_both\", policy_log = \"by_both_log\" }}\n\n\
+         [[stage]]\nid = \"gen_by_combo\"\nkind = \"rollout\"\ninputs = {{ grasps = \"generated\", {objs}, policy = \"by_combo\" }}\n\
+         params = {{ attempts = 2, controller = \"policy\", seeds = \"scripted\", combos = [\"cube+cylinder\"] }}\n\
+         outputs = {{ rollouts = \"gen_by_combo\", trajectories = \"gen_by_combo_trajectories\" }}\n\n\
+         [[stage]]\nid = \"gen_by_both\"\nkind = \"rollout\"\ninputs = {{ grasps = \"generated\", {objs}, policy = \"by_both\" }}\n\
+         params = {{ attempts = 2, controller = \"policy\", seeds = \"scripted\" }}\n\
+         outputs = {{ rollouts = \"gen_by_both\", trajectories = \"gen_by_both_trajectories\" }}\n\n\
          [[stage]]\nid = \"scripted\"\nkind = \"rollout\"\ninputs = {{ grasps = \"generated\", {objs} }}\n\
          params = {{ attempts = 2 }}\noutputs = {{ rollouts = \"scripted\", trajectories = \"scripted_trajectories\" }}\n\n\
          [[stage]]\nid = \"no_squeeze\"\nkind = \"rollout\"\ninputs = {{ grasps = \"generated\", {objs} }}\n\
@@ -161,7 +173,7 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
         ("Joint Pos.", "(0.18)"),
         ("w/o Obj Embd.", "(1.38)"),
         ("w/o Refinement", "(7.68)"),
-        ("w/o Spe-Pl", "- (29.09)"),
+        ("w/o Spe-Pl", "(29.09)"),
         ("w/o Spe-Com", "(26.23)"),
         ("w/o Spe", "(37.34)"),
         ("Ours*", "(45.25)"),
@@ -237,6 +249,8 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
     let raw_generalist = success(&ds, "raw_by_generalist", placement);
     let scripted = success(&ds, "scripted", placement);
     let no_squeeze = success(&ds, "no_squeeze", placement);
+    let both = success(&ds, "gen_by_both", placement);
+    let combo = success(&ds, "gen_by_combo", placement);
     let last = |label: &str| cells(row(&text, label)).last().unwrap().clone();
     assert_eq!(last("w/o Spe-Com"), format!("{spec} (26.23)"));
     assert_eq!(last("w/o Spe"), format!("{generalist} (37.34)"));
@@ -244,9 +258,16 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
     assert_eq!(last("w/o RL, no squeeze"), no_squeeze);
     assert_eq!(
         last("Ours*"),
-        format!("{spec} (45.25)"),
-        "the specialists first"
+        format!("{both} (45.25)"),
+        "the specialists first, the paper's kind (by bin and combination) before those by bin"
     );
+    // Table IIb: specialists by bin and combination (Ours), by combination (w/o Spe-Pl).
+    let iib = |label: &str| {
+        let t = &text[text.find("Table II(b)").unwrap()..];
+        cells(row(t, label)).last().unwrap().clone()
+    };
+    assert_eq!(iib("Ours"), format!("{both} (40.20)"));
+    assert_eq!(iib("w/o Spe-Pl"), format!("{combo} (29.09)"));
     // Table IIa: the unrefined grasps had only the generalist, so every row is the
     // generalist's, and Joint Pos., never rolled out, is "-".
     assert!(text.contains("success % gen"), "{text}");
@@ -263,7 +284,7 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
         format!("- / {syn_generalist} (68.34 / 44.13)"),
         "a policy over all four bins is the generalist"
     );
-    assert_eq!(gen_row[5], format!("{spec} / {generalist} (40.20 / 30.24)"));
+    assert_eq!(gen_row[5], format!("{both} / {generalist} (40.20 / 30.24)"));
     assert_eq!(gen_row[7], scripted);
     // The student column: its rollouts' success beside the paper's student (its second
     // figure); "-" where no student drove a setting's grasps.

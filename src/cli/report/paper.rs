@@ -8,8 +8,9 @@
 //!   w/o Obj Embd.: one trained with `object_embedding = false`); the suffix is the split:
 //!   Pl `test_placement`, Com `test_combination`, Geo `test_geometry`;
 //! - a rollout attempt counts for a specialist when it was driven by a policy trained on some
-//!   but not all of the four pair bins (`bins`), for the generalist when by a policy trained
-//!   on all of them or with no selection (whatever bins the rollout itself selected), for "w/o RL" when the scripted controller drove it, and for
+//!   but not all of the four pair bins (`bins`: Table IIb's w/o Spe-Com), on some
+//!   combinations (`combos`: w/o Spe-Pl) or on both (the paper's own specialists, Ours), for
+//!   the generalist when by a policy trained on all bins and combinations or with no selection (whatever bins the rollout itself selected), for "w/o RL" when the scripted controller drove it, and for
 //!   "w/o RL, no squeeze" when that controller had `plan.squeeze_rad = 0`; an attempt driven
 //!   by the point-cloud student (`controller = "student"`, a `distill_policy` table) counts
 //!   for Table I's student column, the paper's second success figure.
@@ -135,6 +136,11 @@ fn suffix(split: &str) -> Option<&'static str> {
 /// Who drove a rollouts table's attempts, in the paper's terms.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 enum Driver {
+    /// A policy of some bins and some combinations: the paper's specialists.
+    SpecialistBoth,
+    /// Of some combinations, every bin (Table IIb's w/o Spe-Pl).
+    SpecialistCombo,
+    /// Of some bins, every combination (w/o Spe-Com).
     Specialist,
     Generalist,
     Student,
@@ -163,11 +169,18 @@ fn driver(snap: &Snapshot, rollouts: &str, controller: &str) -> Option<Driver> {
                 .inputs
                 .get("policy")
                 .and_then(|i| stage_of(snap, &i.table));
-            let specialist = policy.is_some_and(|p| specialist_bins(p.params.get("bins")));
-            Some(if specialist {
-                Driver::Specialist
-            } else {
-                Driver::Generalist
+            let by_bin = policy.is_some_and(|p| specialist_bins(p.params.get("bins")));
+            let by_combo = policy.is_some_and(|p| {
+                p.params
+                    .get("combos")
+                    .and_then(|v| v.as_array())
+                    .is_some_and(|a| !a.is_empty())
+            });
+            Some(match (by_bin, by_combo) {
+                (true, true) => Driver::SpecialistBoth,
+                (false, true) => Driver::SpecialistCombo,
+                (true, false) => Driver::Specialist,
+                (false, false) => Driver::Generalist,
             })
         }
         _ => None,
@@ -239,6 +252,15 @@ fn rate(o: &Outcomes, made: Made, split: &str, d: Driver) -> String {
     }
 }
 
+/// The specialists' figure of Table I and IIc: the paper's own (per bin and combination)
+/// where they drove, else the specialists per bin.
+fn specialists(rate: impl Fn(Driver) -> String) -> String {
+    match rate(Driver::SpecialistBoth) {
+        r if r != "-" => r,
+        _ => rate(Driver::Specialist),
+    }
+}
+
 /// Table I's rows of one setting: (metrics table, cells of Table I) per source.
 fn setting_rows<'a>(
     snap: &Snapshot,
@@ -292,7 +314,7 @@ pub(crate) fn paper_tables(
         let split = split_of(setting);
         let success = format!(
             "{} / {}",
-            rate(&o, made, split, Driver::Specialist),
+            specialists(|d| rate(&o, made, split, d)),
             rate(&o, made, split, Driver::Generalist)
         );
         let scripted = rate(&o, made, split, Driver::Scripted);
@@ -319,7 +341,7 @@ pub(crate) fn paper_tables(
                 Some(origin) => (
                     format!(
                         "{} / {}",
-                        origin_rate(&by_origin, origin, split, Driver::Specialist),
+                        specialists(|d| origin_rate(&by_origin, origin, split, d)),
                         origin_rate(&by_origin, origin, split, Driver::Generalist)
                     ),
                     origin_rate(&by_origin, origin, split, Driver::Student),
@@ -355,7 +377,7 @@ pub(crate) fn paper_tables(
         .map(String::from)
         .to_vec(),
         rows,
-        note: "(each cell: ours (the paper's); - where not run, ? where the paper's figure is illegible in the copy here. Over dual-object grasps. Q1, PN, Div: Table I's, over the setting's split's grasps that a filter accepted, or all where none judged them; our Div is the mean per-joint standard deviation, the paper's the mean variance. Time: ours CPU seconds per grasp (per accepted one for synthesis) on this machine's cores, the paper's GPU seconds per batch of 256 (synthesis: over 1,200). Success: rollout attempts of the setting's grasps that lifted every object, driven by specialists (policies trained on some of the four bins) / by our generalist (one state-based policy for all bins, the paper's w/o Spe of Table IIb); the paper's second figure is its point-cloud student distilled from the specialists. Student: attempts driven by our point-cloud student (distill_policy, controller = \"student\"), distilled from the teacher its stage names (the scripted controller until a learned one beats it), beside the paper's student. Scripted: our scripted controller, which the paper does not have.)".into(),
+        note: "(each cell: ours (the paper's); - where not run, ? where the paper's figure is illegible in the copy here. Over dual-object grasps. Q1, PN, Div: Table I's, over the setting's split's grasps that a filter accepted, or all where none judged them; our Div is the mean per-joint standard deviation, the paper's the mean variance. Time: ours CPU seconds per grasp (per accepted one for synthesis) on this machine's cores, the paper's GPU seconds per batch of 256 (synthesis: over 1,200). Success: rollout attempts of the setting's grasps that lifted every object, driven by specialists (policies trained on some combinations and some of the four bins, the paper's, where they drove; else on some bins) / by our generalist (one state-based policy for all bins, the paper's w/o Spe of Table IIb); the paper's second figure is its point-cloud student distilled from the specialists. Student: attempts driven by our point-cloud student (distill_policy, controller = \"student\"), distilled from the teacher its stage names (the scripted controller until a learned one beats it), beside the paper's student. Scripted: our scripted controller, which the paper does not have.)".into(),
     }];
 
     // Table II(a): the generative model, on unseen placements. Success by one driver for
@@ -433,16 +455,16 @@ pub(crate) fn paper_tables(
         title: "Table II(b): specialist settings (Gen-Pl)".into(),
         columns: ["setting", "success %"].map(String::from).to_vec(),
         rows: vec![
-            not_built("Ours", &[Some("40.20")]),
-            not_built("w/o Spe-Pl", &[Some("29.09")]),
+            vec!["Ours".into(), cell(&gp(Driver::SpecialistBoth), Some("40.20"))],
+            vec!["w/o Spe-Pl".into(), cell(&gp(Driver::SpecialistCombo), Some("29.09"))],
             vec!["w/o Spe-Com".into(), cell(&gp(Driver::Specialist), Some("26.23"))],
             vec!["w/o Spe".into(), cell(&gp(Driver::Generalist), Some("37.34"))],
         ],
-        note: "(the paper's specialists are per placement bin and combination: Ours; per combination only: w/o Spe-Pl; per placement bin only: w/o Spe-Com, which our bins specialists are; one teacher: w/o Spe, our generalist. Specialists per combination are not built.)".into(),
+        note: "(the paper's specialists are per placement bin and combination: Ours; per combination only: w/o Spe-Pl; per placement bin only: w/o Spe-Com. Ours: policies trained with both `bins` (some of the four) and `combos`; w/o Spe-Pl: with `combos` alone; w/o Spe-Com: with `bins` alone; one teacher: w/o Spe, our generalist.)".into(),
     });
 
     // Table II(c): other RL designs, on Gen-Pl.
-    let ours = match (gp(Driver::Specialist), gp(Driver::Generalist)) {
+    let ours = match (specialists(gp), gp(Driver::Generalist)) {
         (spec, _) if spec != "-" => spec,
         (_, g) => g,
     };

@@ -67,6 +67,11 @@ pub struct TrainPolicyParams {
     /// generalist over every bin, and left out of the stage key.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub bins: Vec<i32>,
+    /// Only grasps of placements of these combinations (as `generate`'s `combos`, e.g.
+    /// `"cube+cylinder"`): a specialist per combination. Empty: all, and left out of the
+    /// stage key.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub combos: Vec<String>,
     /// Only a sample of the grasps, as `rollout`'s `sample`: each kept with this
     /// probability by a hash of its grasp id, before `max_grasps`. Left out: every grasp.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -108,6 +113,7 @@ impl Default for TrainPolicyParams {
             accepted_only: true,
             max_grasps: None,
             bins: Vec::new(),
+            combos: Vec::new(),
             sample: None,
             variants: 4,
             envs: 512,
@@ -135,6 +141,7 @@ impl TrainPolicyParams {
             max_grasps: self.max_grasps,
             splits: self.splits.clone(),
             bins: self.bins.clone(),
+            combos: self.combos.clone(),
             sample: self.sample,
             perturb_mm: self.perturb_mm,
             perturb_rad: self.perturb_rad,
@@ -191,6 +198,7 @@ impl Stage for TrainPolicyStage {
     fn check(&self, p: &TrainPolicyParams) -> Result<(), ParamError> {
         crate::object::check_splits("splits", &p.splits, false)?;
         crate::sim::check_bins(&p.bins)?;
+        crate::sim::check_combos(&p.combos)?;
         crate::sim::check_sample(p.sample)?;
         check_max_grasps(p.max_grasps)?;
         ParamError::check_count("variants", p.variants, 1, 1000)?;

@@ -41,6 +41,11 @@ pub struct DistillParams {
     /// Only grasps in these bins (input `bins`, as in `rollout`); empty: all.
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub bins: Vec<i32>,
+    /// Only grasps of placements of these combinations (as `generate`'s `combos`, e.g.
+    /// `"cube+cylinder"`): a specialist per combination. Empty: all, and left out of the
+    /// stage key.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub combos: Vec<String>,
     /// Only a sample of the grasps, as `rollout`'s `sample`.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub sample: Option<f64>,
@@ -78,6 +83,7 @@ impl Default for DistillParams {
             accepted_only: true,
             max_grasps: None,
             bins: Vec::new(),
+            combos: Vec::new(),
             sample: None,
             attempts: r.attempts,
             seeds: None,
@@ -103,6 +109,7 @@ impl DistillParams {
             max_grasps: self.max_grasps,
             splits: self.splits.clone(),
             bins: self.bins.clone(),
+            combos: self.combos.clone(),
             sample: self.sample,
             seeds: self.seeds.clone(),
             perturb_mm: self.perturb_mm,
