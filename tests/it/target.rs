@@ -194,3 +194,38 @@ fn a_larger_target_optimises_only_the_missing_proposals() {
     assert_eq!(work(&shrunk).0, 0);
     assert!(small.equals(&rows(&ds)));
 }
+
+/// Raising the per-placement maximum (`proposals`) is the other way to grow a capped run
+/// (Grasp'Em's 1,024 kept some pairs under their target): the rerun reuses every row it had
+/// and gives the rows of a fresh run with the larger maximum.
+#[test]
+fn a_larger_proposal_cap_optimises_only_the_missing_proposals() {
+    let s = Scratch::new("target-cap");
+    let shards = "{ over = \"placements\", size = 1 }";
+    let capped = |ds: &Path, cap: usize| {
+        pipeline(ds, 40, shards, "").replace("proposals = 48", &format!("proposals = {cap}"))
+    };
+    let ds = s.join("ds");
+    run(&s.path, "capped", &capped(&ds, 6), 2);
+    let small = rows(&ds);
+    assert_eq!(
+        small.height(),
+        4 * 6,
+        "a quota of 20 spends every proposal of the cap"
+    );
+    let grown = run(&s.path, "uncapped", &capped(&ds, 12), 2);
+    let large = rows(&ds);
+    let (optimised, reused) = work(&grown);
+    assert_eq!(reused, small.height(), "every earlier row is reused");
+    assert_eq!(
+        optimised,
+        large.height() - small.height(),
+        "only the new proposals"
+    );
+    let fresh = s.join("fresh");
+    run(&s.path, "fresh", &capped(&fresh, 12), 2);
+    assert!(
+        large.equals(&rows(&fresh)),
+        "extended and fresh runs differ"
+    );
+}
