@@ -39,7 +39,7 @@ pub use shapes::{Sdf, ShapeSpec};
 pub use stages::{
     Catalog, ObjectsParams, ObjectsStage, PlacementRow, PlacementsParams, PlacementsStage,
     StoredObject, check_splits, decode_placements, load_object_defs, load_objects, load_placements,
-    register,
+    register, unknown_combo,
 };
 pub use winding::{WindingTree, solid_angle};
 

@@ -469,6 +469,20 @@ pub fn load_placements(
     Ok(out)
 }
 
+/// The first of `combos` that no placement has (a typo), with the combinations there are,
+/// sorted: for a stage's refusal that lists them.
+pub fn unknown_combo<'a, 'p>(
+    placements: &'p HashMap<u64, PlacementRow>,
+    combos: impl IntoIterator<Item = &'a String>,
+) -> Option<(&'a String, Vec<&'p str>)> {
+    let bad = combos
+        .into_iter()
+        .find(|c| !placements.values().any(|pl| &pl.combo == *c))?;
+    let known: std::collections::BTreeSet<&str> =
+        placements.values().map(|pl| pl.combo.as_str()).collect();
+    Some((bad, known.into_iter().collect()))
+}
+
 /// The definitions of a committed objects table by id, in table order (compile what you
 /// need with [`StoredObject::compile`]).
 pub fn load_object_defs(

@@ -590,14 +590,7 @@ pub fn rollout_inputs(
         load_object_defs(ctx, "objects")?.into_iter().collect();
     let placements = load_placements(ctx, "placements")?;
     let in_bins = grasps_in_bins(ctx, &p.bins)?;
-    if let Some(c) = p
-        .combos
-        .iter()
-        .find(|c| !placements.values().any(|pl| &pl.combo == *c))
-    {
-        let mut known: Vec<&str> = placements.values().map(|pl| pl.combo.as_str()).collect();
-        known.sort();
-        known.dedup();
+    if let Some((c, known)) = crate::object::unknown_combo(&placements, &p.combos) {
         return Err(StageError::area(RolloutError(format!(
             "combos: no placement of input `placements` is a {c:?} (combinations: {})",
             known.join(", ")

@@ -170,10 +170,8 @@ fn a_scene_turned_90_degrees_about_the_palm_normal_moves_each_grasp_two_bins() {
     // fraction outside (0, 1] is refused.
     let sampled = |sample: &str| {
         format!(
-            "{text}\n[[stage]]\nid = \"half\"\nkind = \"rollout\"\n\
-             inputs = {{ grasps = \"synth\", placements = \"placements\", objects = \"objects\" }}\n\
-             params = {{ attempts = 1, accepted_only = false, sample = {sample} }}\n\
-             outputs = {{ rollouts = \"half\", trajectories = \"half_trajectories\" }}\nshards = {{ count = 3 }}\n"
+            "{text}{}shards = {{ count = 3 }}\n",
+            rollout_of_synth("half", &format!("sample = {sample}"))
         )
     };
     let f = write_pipeline(&s.path, "bad_sample", &sampled("1.5"));
@@ -205,10 +203,8 @@ fn a_scene_turned_90_degrees_about_the_palm_normal_moves_each_grasp_two_bins() {
     // -1); a combination no placement has, or one named twice, is refused by name.
     let by_combo = |combos: &str| {
         format!(
-            "{text}\n[[stage]]\nid = \"cubes\"\nkind = \"rollout\"\n\
-             inputs = {{ grasps = \"synth\", placements = \"placements\", objects = \"objects\" }}\n\
-             params = {{ attempts = 1, accepted_only = false, combos = {combos} }}\n\
-             outputs = {{ rollouts = \"cubes\", trajectories = \"cubes_trajectories\" }}\n"
+            "{text}{}",
+            rollout_of_synth("cubes", &format!("combos = {combos}"))
         )
     };
     for (name, combos, expect) in [
@@ -238,6 +234,17 @@ fn a_scene_turned_90_degrees_about_the_palm_normal_moves_each_grasp_two_bins() {
         .collect();
     assert!(!singles.is_empty() && singles.len() < by_grasp.len());
     assert_eq!(grasp_ids(&ds, "cubes"), singles, "the single cubes' grasps");
+}
+
+/// A rollout stage `id` (tables `id` and `id_trajectories`) of every grasp of `synth`, one
+/// attempt each, with the selection `params`.
+fn rollout_of_synth(id: &str, params: &str) -> String {
+    format!(
+        "\n[[stage]]\nid = \"{id}\"\nkind = \"rollout\"\n\
+         inputs = {{ grasps = \"synth\", placements = \"placements\", objects = \"objects\" }}\n\
+         params = {{ attempts = 1, accepted_only = false, {params} }}\n\
+         outputs = {{ rollouts = \"{id}\", trajectories = \"{id}_trajectories\" }}\n"
+    )
 }
 
 /// The grasp ids of a table's rows.

@@ -200,13 +200,14 @@ fn specialist_bins(bins: Option<&serde_json::Value>) -> bool {
 /// Rollout attempts and successes by (made, split, driver).
 type Outcomes = BTreeMap<(Made, String, Driver), (usize, usize)>;
 
-fn outcomes(snap: &Snapshot, rollouts: &Rollouts) -> Outcomes {
+/// [`ByOrigin`] pooled by what made each origin's grasps.
+fn outcomes(snap: &Snapshot, by_origin: &ByOrigin) -> Outcomes {
     let mut out = Outcomes::new();
-    for ((origin, split, ctrl, table), n, k) in &rollouts.counts {
-        let (Some(made), Some(d)) = (made_by(snap, origin), driver(snap, table, ctrl)) else {
+    for ((origin, split, d), (n, k)) in by_origin {
+        let Some(made) = made_by(snap, origin) else {
             continue;
         };
-        let e = out.entry((made, split.clone(), d)).or_default();
+        let e = out.entry((made, split.clone(), *d)).or_default();
         e.0 += n;
         e.1 += k;
     }
@@ -231,7 +232,12 @@ fn outcomes_by_origin(snap: &Snapshot, rollouts: &Rollouts) -> ByOrigin {
 }
 
 fn origin_rate(o: &ByOrigin, origin: &str, split: &str, d: Driver) -> String {
-    match o.get(&(origin.to_string(), split.to_string(), d)) {
+    percent(o.get(&(origin.to_string(), split.to_string(), d)))
+}
+
+/// Successes in percent of (attempts, successes), "-" where there were none.
+fn percent(counts: Option<&(usize, usize)>) -> String {
+    match counts {
         Some(&(n, k)) if n > 0 => format!("{:.2}", 100.0 * k as f64 / n as f64),
         _ => "-".into(),
     }
@@ -246,10 +252,7 @@ fn cell(ours: &str, paper: Option<&str>) -> String {
 }
 
 fn rate(o: &Outcomes, made: Made, split: &str, d: Driver) -> String {
-    match o.get(&(made, split.to_string(), d)) {
-        Some(&(n, k)) if n > 0 => format!("{:.2}", 100.0 * k as f64 / n as f64),
-        _ => "-".into(),
-    }
+    percent(o.get(&(made, split.to_string(), d)))
 }
 
 /// The specialists' figure of Table I and IIc: the paper's own (per bin and combination)
@@ -294,8 +297,8 @@ pub(crate) fn paper_tables(
     one: &TableOne,
     rollouts: &Rollouts,
 ) -> Vec<PaperTable> {
-    let o = outcomes(snap, rollouts);
     let by_origin = outcomes_by_origin(snap, rollouts);
+    let o = outcomes(snap, &by_origin);
     let split_of = |setting: &str| match setting.rsplit('-').next() {
         Some("Pl") => "test_placement",
         Some("Com") => "test_combination",

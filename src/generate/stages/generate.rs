@@ -156,22 +156,14 @@ impl Stage for GenerateStage {
                 .collect();
         let clouds = object_clouds(ctx, generator.cfg.points_per_object)?;
         // A combination no placement has is a typo: refused, listing the ones there are.
-        if let Some(bad) = p
-            .combos
-            .iter()
-            .flatten()
-            .find(|c| !placements.values().any(|pl| &pl.combo == *c))
+        if let Some((bad, known)) =
+            crate::object::unknown_combo(&placements, p.combos.iter().flatten())
         {
-            let known: std::collections::BTreeSet<&str> =
-                placements.values().map(|pl| pl.combo.as_str()).collect();
             return Err(StageError::UnknownName {
                 field: "combos",
                 what: "combination",
                 name: bad.clone(),
-                known: format!(
-                    "the placements have: {}",
-                    known.into_iter().collect::<Vec<_>>().join(", ")
-                ),
+                known: format!("the placements have: {}", known.join(", ")),
             });
         }
         let chosen = choose_placements(&placements, p);
