@@ -66,10 +66,21 @@ pub struct LiftConfig {
     /// the printed parameters then, as `smooth`).
     #[serde(skip_serializing_if = "is_zero")]
     pub squeeze_rad: f64,
+    /// Goal observations and rewards. `false` (Table IIc's w/o Goal) zeroes the
+    /// observations relative to the goal (q - q_goal, and each object's position - goal
+    /// position) and drops the reward's residue terms (w_rot, w_q, w_obj); the hand's pose
+    /// relative to the pre-grasp stays, as the hand's own displacement since the reach.
+    /// Left out of the printed parameters when true, as `smooth`.
+    #[serde(skip_serializing_if = "is_true")]
+    pub goal: bool,
 }
 
 fn is_zero(v: &f64) -> bool {
     *v == 0.0
+}
+
+fn is_true(v: &bool) -> bool {
+    *v
 }
 
 impl Default for LiftConfig {
@@ -87,6 +98,7 @@ impl Default for LiftConfig {
             bonus_m: 0.15,
             smooth: 0.0,
             squeeze_rad: 0.0,
+            goal: true,
         }
     }
 }

@@ -38,6 +38,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use mujoco_rs::prelude::*;
 use nalgebra::{Matrix3, Rotation3, Vector3};
 
+use super::curriculum::TaskDraw;
 use super::env::{Env, Outcome};
 use super::layout::{LiftConfig, OBJECT_SLOTS, OBJECT_VALUES, act_len, obs_len};
 use super::policy::Policy;
@@ -321,6 +322,9 @@ fn dof_of(model: &MjModel, qadr: usize) -> usize {
 /// The lifting environment over a set of tasks (pre-grasps) of one hand.
 pub struct LiftEnv {
     tasks: Arc<Vec<LiftTask>>,
+    /// How a reset draws its task: uniformly over `tasks` when absent, else by the
+    /// curriculum's pools.
+    draw: Option<Arc<TaskDraw>>,
     cfg: LiftConfig,
     task: usize,
     data: Option<Data>,
@@ -371,6 +375,7 @@ impl LiftEnv {
         let drive = Drive::new(&tasks[0]);
         LiftEnv {
             tasks,
+            draw: None,
             cfg,
             task: 0,
             data: None,
@@ -382,6 +387,16 @@ impl LiftEnv {
             drive,
             applied: vec![0.0; act_len(dofs, &cfg)],
         }
+    }
+
+    /// Resets draw their task from `draw`'s pools (of this environment's task list).
+    pub fn with_draw(mut self, draw: Arc<TaskDraw>) -> LiftEnv {
+        assert!(
+            draw.pools().iter().all(|r| r.end <= self.tasks.len()),
+            "pools within the task list"
+        );
+        self.draw = Some(draw);
+        self
     }
 
     /// The task of the current episode.
@@ -444,6 +459,13 @@ impl LiftEnv {
         let rt = r.transpose();
         let mut out: Vec<f64> = Vec::with_capacity(obs.len());
         t.proprioception(d, 1.0 - self.step as f64 / self.steps as f64, &mut out);
+        if !self.cfg.goal {
+            // q - q_goal: the last dofs values before the time left.
+            let n = out.len();
+            out[n - 1 - self.dofs..n - 1]
+                .iter_mut()
+                .for_each(|v| *v = 0.0);
+        }
         let qvel = d.qvel();
         for j in 0..OBJECT_SLOTS {
             if j >= w.object_body.len() {
@@ -455,7 +477,11 @@ impl LiftEnv {
             let local = rt * (Vector3::new(x[0], x[1], x[2]) - p);
             out.push(1.0);
             out.extend(local.iter());
-            out.extend((local - t.goal_objects[j]).iter());
+            if self.cfg.goal {
+                out.extend((local - t.goal_objects[j]).iter());
+            } else {
+                out.extend([0.0; 3]);
+            }
             // The object's free joint: linear velocity first (world frame).
             let k = t.vel.objects[j];
             let vel = Vector3::new(qvel[k], qvel[k + 1], qvel[k + 2]);
@@ -489,6 +515,10 @@ impl LiftEnv {
         let d = self.data.as_ref().expect("an episode");
         let min_h = h.iter().cloned().fold(f64::INFINITY, f64::min).max(0.0);
         let bonus = h.iter().all(|&x| x > c.bonus_m);
+        let lift = c.w_lift * min_h + if bonus { c.w_succ } else { 0.0 };
+        if !c.goal {
+            return lift;
+        }
         let (p, r) = hand_frame(d, w);
         let rot = Rotation3::from_matrix_unchecked(t.goal_pose.1.transpose() * r).angle();
         let qpos = d.qpos();
@@ -509,10 +539,7 @@ impl LiftEnv {
             })
             .sum::<f64>()
             / w.object_body.len().max(1) as f64;
-        c.w_lift * min_h + if bonus { c.w_succ } else { 0.0 }
-            - c.w_rot * rot
-            - c.w_q * q_res
-            - c.w_obj * obj_res
+        lift - c.w_rot * rot - c.w_q * q_res - c.w_obj * obj_res
     }
 }
 
@@ -526,7 +553,10 @@ impl Env for LiftEnv {
     }
 
     fn reset(&mut self, rng: &mut Rng, obs: &mut [f32]) {
-        let task = (rng.next_u64() % self.tasks.len() as u64) as usize;
+        let task = match &self.draw {
+            None => (rng.next_u64() % self.tasks.len() as u64) as usize,
+            Some(d) => d.pick(rng),
+        };
         self.reset_to(task, obs);
     }
 

@@ -5,6 +5,7 @@
 //! observation and action layout ([`layout`]) are shared by the environment and the trained
 //! policy ([`policy`]).
 
+pub mod curriculum;
 pub mod decide;
 pub mod env;
 pub mod layout;
@@ -14,6 +15,7 @@ pub mod ppo;
 mod stages;
 pub mod student;
 
+pub use curriculum::{Curriculum, TaskDraw};
 pub use decide::{DecideConfig, DecisionLift, DecisionModel, FitOptions};
 pub use env::{Env, Envs, Episodes, Outcome, PointReach};
 pub use layout::{LAYOUT, LiftConfig};

@@ -23,6 +23,6 @@ pub use rollout::{
 pub use stages::{
     AttemptRow, LiftPolicy, PolicyLoader, RolloutError, RolloutInputs, RolloutParams, RolloutStage,
     attempt_seed, check_bins, check_combos, check_sample, perturbed, register, rollout_grasp,
-    rollout_inputs, rollout_setup, sampled,
+    rollout_inputs, rollout_inputs_of, rollout_setup, sampled,
 };
 pub use world::{SimError, World};

@@ -586,6 +586,17 @@ pub fn rollout_inputs(
     p: &RolloutParams,
     syn: &HandSetup,
 ) -> Result<RolloutInputs, StageError> {
+    rollout_inputs_of(ctx, p, syn, "grasps")
+}
+
+/// [`rollout_inputs`] with the grasps of input slot `slot`: this shard's rows of slot
+/// `grasps`, every row of any other (a second grasps table of the same placements).
+pub fn rollout_inputs_of(
+    ctx: &ShardContext<'_>,
+    p: &RolloutParams,
+    syn: &HandSetup,
+    slot: &str,
+) -> Result<RolloutInputs, StageError> {
     let objects: BTreeMap<u64, StoredObject> =
         load_object_defs(ctx, "objects")?.into_iter().collect();
     let placements = load_placements(ctx, "placements")?;
@@ -596,8 +607,12 @@ pub fn rollout_inputs(
             known.join(", ")
         ))));
     }
-    let input = ctx.input("grasps")?;
-    let range = ctx.shard.rows_of(input.rows);
+    let input = ctx.input(slot)?;
+    let range = if slot == "grasps" {
+        ctx.shard.rows_of(input.rows)
+    } else {
+        0..input.rows
+    };
     // The grasps to roll out: (grasp id, placement id, state).
     let mut grasps: Vec<(u64, u64, Vec<f64>)> = Vec::new();
     for b in input.read_rows(range)? {

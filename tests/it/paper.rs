@@ -142,7 +142,37 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
          outputs = {{ policy = \"student_policy\" }}\n\n\
          [[stage]]\nid = \"by_student\"\nkind = \"rollout\"\ninputs = {{ grasps = \"generated\", {objs}, policy = \"student.policy\" }}\n\
          params = {{ attempts = 2, controller = \"student\", seeds = \"scripted\" }}\n\
-         outputs = {{ rollouts = \"by_student\", trajectories = \"by_student_trajectories\" }}\n"
+         outputs = {{ rollouts = \"by_student\", trajectories = \"by_student_trajectories\" }}\n\n\
+         [[stage]]\nid = \"gen_train\"\nkind = \"generate\"\n\
+         inputs = {{ model = \"generator\", {objs}, object_points = \"objects\" }}\n\
+         params = {{ splits = [\"train\"], per_placement = 2 }}\n\
+         outputs = {{ generated = \"gen_train\" }}\n{curricula}",
+        curricula = [
+            ("cur", "", true),
+            ("cur_no_goal", ", env = { goal = false }", true),
+            ("cur_no_adapt", "", false),
+            ("cur_mixed", ", curriculum = { exact = 1, imprecise = 1, mixed = true }", true),
+        ]
+        .iter()
+        .map(|(id, extra, generated)| {
+            let curriculum = if extra.contains("curriculum") {
+                ""
+            } else {
+                ", curriculum = { exact = 1, imprecise = 1 }"
+            };
+            let gen_input = if *generated { ", generated = \"gen_train\"" } else { "" };
+            format!(
+                "\n[[stage]]\nid = \"{id}\"\nkind = \"train_policy\"\n\
+                 inputs = {{ grasps = \"filter\", {objs}{gen_input} }}\n\
+                 params = {{ max_grasps = 2, variants = 1, envs = 2, iterations = 3{curriculum}{extra} }}\n\
+                 outputs = {{ policy = \"{id}\", policy_log = \"{id}_log\" }}\n\n\
+                 [[stage]]\nid = \"gen_by_{id}\"\nkind = \"rollout\"\n\
+                 inputs = {{ grasps = \"generated\", {objs}, policy = \"{id}\" }}\n\
+                 params = {{ attempts = 2, controller = \"policy\", seeds = \"scripted\" }}\n\
+                 outputs = {{ rollouts = \"gen_by_{id}\", trajectories = \"gen_by_{id}_trajectories\" }}\n"
+            )
+        })
+        .collect::<String>()
     );
     let file = write_pipeline(&s.path, "paper", &text);
     let out = cli(&s.path, &["run", file.to_str().unwrap(), "--quiet"]);
@@ -179,9 +209,9 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
         ("Ours*", "(45.25)"),
         ("w/o RL", "(1.37)"),
         ("w/o RL, no squeeze", ""),
-        ("w/o Goal", "- (16.79)"),
-        ("w/o Adpt.", "- (25.05)"),
-        ("w/o Curr.", "- (24.88)"),
+        ("w/o Goal", "(16.79)"),
+        ("w/o Adpt.", "(25.05)"),
+        ("w/o Curr.", "(24.88)"),
     ] {
         assert!(
             row(&text, label).contains(paper),
@@ -256,11 +286,17 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
     assert_eq!(last("w/o Spe"), format!("{generalist} (37.34)"));
     assert_eq!(last("w/o RL"), format!("{scripted} (1.37)"));
     assert_eq!(last("w/o RL, no squeeze"), no_squeeze);
-    assert_eq!(
-        last("Ours*"),
-        format!("{both} (45.25)"),
-        "the specialists first, the paper's kind (by bin and combination) before those by bin"
-    );
+    // Table IIc: the curriculum's policy is Ours*, each ablation its own row.
+    for (label, table, paper) in [
+        ("Ours*", "gen_by_cur", "45.25"),
+        ("w/o Goal", "gen_by_cur_no_goal", "16.79"),
+        ("w/o Adpt.", "gen_by_cur_no_adapt", "25.05"),
+        ("w/o Curr.", "gen_by_cur_mixed", "24.88"),
+    ] {
+        let ours = success(&ds, table, placement);
+        assert_ne!(ours, "-", "{table} rolled out");
+        assert_eq!(last(label), format!("{ours} ({paper})"), "{label}");
+    }
     // Table IIb: specialists by bin and combination (Ours), by combination (w/o Spe-Pl).
     let iib = |label: &str| {
         let t = &text[text.find("Table II(b)").unwrap()..];

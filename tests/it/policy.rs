@@ -392,3 +392,102 @@ fn a_smoothing_factor_squeeze_or_seed_stream_out_of_range_is_refused_naming_the_
         assert!(!ds.join("policy").exists(), "nothing written");
     }
 }
+
+/// The policy stage's inputs in [`pipeline`], and the same with a `generated` grasps table.
+const POLICY_INPUTS: &str = "inputs = { grasps = \"synth\", placements = \"placements\", objects = \"objects\" }\nparams = { splits";
+
+#[test]
+fn a_curriculum_draws_from_its_three_pools_and_a_generated_input_needs_one() {
+    let s = Scratch::new("policy_curriculum");
+    let ds = s.join("ds");
+    // A second synthesis stage's grasps stand in for generated ones (any grasps table of the
+    // same placements).
+    let with_generated = |train: &str| {
+        pipeline(&ds, train, "controller = \"policy\", max_grasps = 1").replace(
+            POLICY_INPUTS,
+            &POLICY_INPUTS.replace(" }\n", ", generated = \"synth2\" }\n"),
+        ) + "\n[[stage]]\nid = \"synth2\"\nkind = \"synthesize\"\n\
+             inputs = { placements = \"placements\", objects = \"objects\" }\n\
+             params = { proposals = 3, steps = 400, mala_steps = 300 }\n\
+             outputs = { grasps = \"grasps2\" }\n"
+    };
+    // Refused by name, exit 2, nothing of the policy written: generated grasps without a
+    // curriculum, with specialist bins, and a share outside [0, 1].
+    for (train, says) in [
+        ("iterations = 2", "input `generated`: only the curriculum"),
+        (
+            "iterations = 2, bins = [0], curriculum = { exact = 1 }",
+            "input `generated` with params.bins",
+        ),
+        (
+            "iterations = 2, curriculum = { generated_fraction = 1.5 }",
+            "curriculum.generated_fraction",
+        ),
+    ] {
+        let text = with_generated(train);
+        let text = if train.contains("bins") {
+            text.replace(
+                "objects = \"objects\", generated",
+                "objects = \"objects\", bins = \"bins\", generated",
+            ) + "\n[[stage]]\nid = \"bins\"\nkind = \"bins\"\ninputs = { grasps = \"synth\", placements = \"placements\" }\n"
+        } else {
+            text
+        };
+        let file = write_pipeline(&s.path, "p", &text);
+        let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(2), "{train}: {err}");
+        assert!(err.contains(says), "{train}: {err}");
+        assert!(!ds.join("policy").exists(), "{train}: no policy written");
+    }
+
+    // The curriculum: period 1 on the exact reaches (one per synthetic grasp), period 2 on
+    // the perturbed synthetic and generated ones, period 3 mostly generated.
+    let file = write_pipeline(
+        &s.path,
+        "p",
+        &with_generated(
+            "iterations = 4, curriculum = { exact = 1, imprecise = 2, generated_fraction = 0.75 }",
+        ),
+    );
+    let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(0), "{err}");
+    let d = Dataset::open(&ds).unwrap();
+    let synth = query_count(&d, "SELECT count(*) AS n FROM grasps");
+    let generated = query_count(&d, "SELECT count(*) AS n FROM grasps2");
+    let line = err
+        .lines()
+        .find(|l| l.contains("curriculum: "))
+        .unwrap_or_else(|| panic!("no curriculum line: {err}"));
+    // One reach per grasp, each stable here (variants = 1).
+    assert!(
+        line.contains(&format!(
+            "{synth} tasks ({synth} grasps x 1 reaches, 0 unstable dropped), 4 environments; curriculum: {synth} exact synthetic, {synth} perturbed synthetic, {generated} generated tasks ({generated} generated grasps x 1 reaches); periods of 1 and 2 iterations, then 75% generated"
+        )),
+        "{line}"
+    );
+    // Each iteration's line says its period and the pools' shares.
+    for (k, period, draws) in [
+        (1, 1, "[1.00, 0.00, 0.00]"),
+        (2, 2, "[0.00, 0.50, 0.50]"),
+        (3, 2, "[0.00, 0.50, 0.50]"),
+        (4, 3, "[0.00, 0.25, 0.75]"),
+    ] {
+        let want =
+            format!("curriculum period {period} (draws {draws} of exact, synthetic, generated)");
+        let line = err
+            .lines()
+            .find(|l| l.contains(&format!("policy  shard 0: {k}/4 ")))
+            .unwrap_or_else(|| panic!("no line of iteration {k}: {err}"));
+        assert!(line.contains(&want), "{line}");
+    }
+    assert_eq!(query_count(&d, "SELECT count(*) AS n FROM policy_log"), 4);
+    // The policy drove its rollouts.
+    assert!(
+        query_count(
+            &d,
+            "SELECT count(*) AS n FROM rollouts WHERE controller = 'policy'"
+        ) > 0
+    );
+}

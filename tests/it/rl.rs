@@ -316,6 +316,67 @@ fn smoothed_residuals_follow_the_low_pass_filter_and_are_observed() {
 }
 
 #[test]
+fn without_goal_the_goal_observations_are_zero_and_the_reward_is_the_lift_alone() {
+    let no_goal = LiftConfig {
+        goal: false,
+        ..LiftConfig::default()
+    };
+    let (mut plain, mut blind) = (cylinder_env(LiftConfig::default()), cylinder_env(no_goal));
+    assert_eq!(plain.obs_len(), blind.obs_len(), "the same layout");
+    let dofs = plain.act_len() - 6;
+    // q - q_goal, and the object's position - goal position (slot 0: after its mask and
+    // position).
+    let q_goal = 12 + 2 * dofs..12 + 3 * dofs;
+    let slot = multigrasp::rl::layout::proprio_len(dofs);
+    let obj_goal = slot + 4..slot + 7;
+    let goal_index = |i: usize| q_goal.contains(&i) || obj_goal.contains(&i);
+    let (mut o1, mut o2) = (vec![0.0; plain.obs_len()], vec![0.0; blind.obs_len()]);
+    plain.reset_to(0, &mut o1);
+    blind.reset_to(0, &mut o2);
+    // Zero actions: the same simulation; every observation but the goal's is the same.
+    let zero = vec![0.0; plain.act_len()];
+    let (mut residue, mut lift) = (0.0f64, 0.0f64);
+    for _ in 0..30 {
+        let a = plain.step(&zero, &mut o1);
+        let b = blind.step(&zero, &mut o2);
+        assert_eq!(plain.state().unwrap().qpos, blind.state().unwrap().qpos);
+        for i in 0..o1.len() {
+            if goal_index(i) {
+                assert_eq!(o2[i], 0.0, "goal observation {i}");
+            } else {
+                assert_eq!(o1[i], o2[i], "observation {i}");
+            }
+        }
+        // Without goal, the reward is w_lift * min h + the bonus: never below the one
+        // with the residue terms.
+        let h = blind.heights();
+        let c = LiftConfig::default();
+        let min_h = h.iter().cloned().fold(f64::INFINITY, f64::min).max(0.0);
+        let want = c.w_lift * min_h
+            + if h.iter().all(|&x| x > c.bonus_m) {
+                c.w_succ
+            } else {
+                0.0
+            };
+        assert!(
+            (f64::from(b.reward) - want).abs() < 1e-5,
+            "{} vs {want}",
+            b.reward
+        );
+        residue += f64::from(b.reward - a.reward);
+        lift += want;
+    }
+    // ... and with the goal the residue terms were there (the hand moves off its goal).
+    assert!(residue > 1e-3, "residue terms {residue}, lift {lift}");
+    assert!(
+        o1.iter()
+            .enumerate()
+            .any(|(i, v)| goal_index(i) && *v != 0.0),
+        "the plain environment observes its goal"
+    );
+}
+
+#[test]
 fn squeeze_actions_move_the_fingers_along_the_plans_squeeze_of_each_object() {
     let (scene, state) = cylinder_grasp();
     let (_, _, plan) = task(scene, state);

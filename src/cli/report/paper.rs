@@ -13,7 +13,10 @@
 //!   the generalist when by a policy trained on all bins and combinations or with no selection (whatever bins the rollout itself selected), for "w/o RL" when the scripted controller drove it, and for
 //!   "w/o RL, no squeeze" when that controller had `plan.squeeze_rad = 0`; an attempt driven
 //!   by the point-cloud student (`controller = "student"`, a `distill_policy` table) counts
-//!   for Table I's student column, the paper's second success figure.
+//!   for Table I's student column, the paper's second success figure;
+//! - Table IIc's rows by the driving policy's training: `env.goal = false` is w/o Goal;
+//!   with `curriculum`, `mixed = true` is w/o Curr., no `generated` input w/o Adpt., and
+//!   the rest Ours* (such policies count for no specialist or generalist cell).
 
 use std::collections::BTreeMap;
 
@@ -143,6 +146,14 @@ enum Driver {
     /// Of some bins, every combination (w/o Spe-Com).
     Specialist,
     Generalist,
+    /// A policy trained with the curriculum and its generated grasps (Table IIc's Ours*).
+    Curriculum,
+    /// Trained without goal observations and rewards (`env.goal = false`: w/o Goal).
+    NoGoal,
+    /// With the curriculum's periods but no generated grasps (w/o Adpt.).
+    NoAdaptation,
+    /// With every pool at once (`curriculum.mixed`: w/o Curr.).
+    NoCurriculum,
     Student,
     Scripted,
     ScriptedNoSqueeze,
@@ -169,6 +180,9 @@ fn driver(snap: &Snapshot, rollouts: &str, controller: &str) -> Option<Driver> {
                 .inputs
                 .get("policy")
                 .and_then(|i| stage_of(snap, &i.table));
+            if let Some(d) = policy.and_then(curriculum_driver) {
+                return Some(d);
+            }
             let by_bin = policy.is_some_and(|p| specialist_bins(p.params.get("bins")));
             let by_combo = policy.is_some_and(|p| {
                 p.params
@@ -185,6 +199,27 @@ fn driver(snap: &Snapshot, rollouts: &str, controller: &str) -> Option<Driver> {
         }
         _ => None,
     }
+}
+
+/// Table IIc's driver of a policy's training stage, where its curriculum or goal settings
+/// make it one of the rows: w/o Goal before the curriculum's own.
+fn curriculum_driver(policy: &StageRecord) -> Option<Driver> {
+    let p = &policy.params;
+    if p.get("env")
+        .and_then(|e| e.get("goal"))
+        .and_then(|v| v.as_bool())
+        == Some(false)
+    {
+        return Some(Driver::NoGoal);
+    }
+    let c = p.get("curriculum")?;
+    Some(if c.get("mixed").and_then(|v| v.as_bool()) == Some(true) {
+        Driver::NoCurriculum
+    } else if policy.inputs.contains_key("generated") {
+        Driver::Curriculum
+    } else {
+        Driver::NoAdaptation
+    })
 }
 
 /// Whether a policy's training `bins` make it a specialist: some bins, not all four of the
@@ -418,11 +453,6 @@ pub(crate) fn paper_tables(
             cell(&rate(&o, made, split, iia_driver), paper[2]),
         ]
     };
-    let not_built = |label: &str, paper: &[Option<&str>]| {
-        let mut r = vec![label.to_string()];
-        r.extend(paper.iter().map(|p| cell("-", *p)));
-        r
-    };
     tables.push(PaperTable {
         title: "Table II(a): the generative model (Gen-Pl)".into(),
         columns: vec![
@@ -467,9 +497,14 @@ pub(crate) fn paper_tables(
     });
 
     // Table II(c): other RL designs, on Gen-Pl.
-    let ours = match (specialists(gp), gp(Driver::Generalist)) {
-        (spec, _) if spec != "-" => spec,
-        (_, g) => g,
+    let ours = match (
+        gp(Driver::Curriculum),
+        specialists(gp),
+        gp(Driver::Generalist),
+    ) {
+        (c, _, _) if c != "-" => c,
+        (_, spec, _) if spec != "-" => spec,
+        (_, _, g) => g,
     };
     tables.push(PaperTable {
         title: "Table II(c): other RL designs (Gen-Pl)".into(),
@@ -481,11 +516,11 @@ pub(crate) fn paper_tables(
                 "w/o RL, no squeeze".into(),
                 cell(&gp(Driver::ScriptedNoSqueeze), None),
             ],
-            not_built("w/o Goal", &[Some("16.79")]),
-            not_built("w/o Adpt.", &[Some("25.05")]),
-            not_built("w/o Curr.", &[Some("24.88")]),
+            vec!["w/o Goal".into(), cell(&gp(Driver::NoGoal), Some("16.79"))],
+            vec!["w/o Adpt.".into(), cell(&gp(Driver::NoAdaptation), Some("25.05"))],
+            vec!["w/o Curr.".into(), cell(&gp(Driver::NoCurriculum), Some("24.88"))],
         ],
-        note: "(Ours*: the specialists' success, as the paper's four specialists, where they were rolled out, else the generalist's; the paper's on a subset of objects. w/o RL: our scripted controller (reach, squeeze, lift), and without its squeeze (plan.squeeze_rad = 0: reach, close to the pre-grasp, lift), which is nearer the paper's. w/o Goal, w/o Adpt. and w/o Curr. need the curriculum, not built.)".into(),
+        note: "(Ours*: a policy trained with the curriculum (train_policy's `curriculum` and its `generated` grasps) where one drove, else the specialists', as the paper's four, else the generalist's; the paper's on a subset of objects. w/o RL: our scripted controller (reach, squeeze, lift), and without its squeeze (plan.squeeze_rad = 0: reach, close to the pre-grasp, lift), which is nearer the paper's. w/o Goal: a policy trained with env.goal = false; w/o Adpt.: with the curriculum's periods but no generated grasps; w/o Curr.: with curriculum.mixed = true, every pool from the start. Policies of these rows count for no other cell.)".into(),
     });
     tables
 }

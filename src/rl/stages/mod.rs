@@ -25,6 +25,7 @@ use arrow_array::{ArrayRef, Float32Array, Int32Array, Int64Array};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+use super::curriculum::{Curriculum, TaskDraw};
 use super::env::Envs;
 use super::layout::{LAYOUT, LiftConfig, act_len, obs_len};
 use super::lift::{LiftEnv, LiftTask, policy_attempt};
@@ -39,7 +40,7 @@ use crate::pipeline::{
 use crate::scene::{HandSetup, PlacedBody, Scene, grasp_scene_inputs};
 use crate::sim::{
     LiftPolicy, Outcome, Plan, PlanOptions, Protocol, RolloutInputs, RolloutParams, SimOptions,
-    World, perturbed, rollout_inputs, rollout_setup,
+    World, perturbed, rollout_inputs, rollout_inputs_of, rollout_setup,
 };
 use crate::store::{SchemaSet, TableWriter, read_parquet_files, write_atomic};
 
@@ -102,6 +103,12 @@ pub struct TrainPolicyParams {
     pub plan: PlanOptions,
     /// Timing and success threshold (as `rollout`).
     pub protocol: Protocol,
+    /// The curriculum of Table IIc (module [`crate::rl::curriculum`]): periods on exact
+    /// synthetic pre-grasps, imprecise poses, then mostly generated grasps (input
+    /// `generated`). Left out: every task a perturbed synthetic reach, and left out of the
+    /// stage key.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub curriculum: Option<Curriculum>,
 }
 
 impl Default for TrainPolicyParams {
@@ -128,6 +135,7 @@ impl Default for TrainPolicyParams {
             sim: r.sim,
             plan: r.plan,
             protocol: r.protocol,
+            curriculum: None,
         }
     }
 }
@@ -171,6 +179,9 @@ pub enum TrainPolicyError {
     /// Every reach diverged.
     #[error("none of the {0} reaches of the selected grasps stayed stable: nothing to learn on")]
     NoTasks(usize),
+    /// Input `generated` without a curriculum to use it, or with specialist bins.
+    #[error("{0}")]
+    Generated(String),
 }
 
 /// Stage kind `train_policy`.
@@ -185,7 +196,10 @@ impl Stage for TrainPolicyStage {
         "trains the lifting policy with PPO over parallel MuJoCo environments";
 
     fn inputs(&self) -> Vec<InputSlot> {
-        learning_inputs()
+        let mut slots = learning_inputs();
+        // The curriculum's generated grasps (of the same placements).
+        slots.push(InputSlot::optional("generated", "grasps"));
+        slots
     }
 
     fn outputs(&self, _: &TrainPolicyParams) -> Vec<OutputDecl> {
@@ -235,6 +249,16 @@ impl Stage for TrainPolicyStage {
         ParamError::check_closed("env.bonus_m", e.bonus_m, 0.0, 10.0)?;
         ParamError::check_below("env.smooth", e.smooth, 0.0, 1.0)?;
         ParamError::check_closed("env.squeeze_rad", e.squeeze_rad, 0.0, 1.0)?;
+        if let Some(c) = &p.curriculum {
+            ParamError::check_closed(
+                "curriculum.generated_fraction",
+                c.generated_fraction,
+                0.0,
+                1.0,
+            )?;
+            ParamError::check_count("curriculum.exact", c.exact, 0, 10_000_000)?;
+            ParamError::check_count("curriculum.imprecise", c.imprecise, 0, 10_000_000)?;
+        }
         // The physics, reach and protocol as the rollout stage checks them.
         crate::sim::RolloutStage { policy: None }.check(&p.rollout())
     }
@@ -251,13 +275,16 @@ impl Stage for TrainPolicyStage {
         let rp = p.rollout();
         let syn = rp.planning_hand()?;
         let exec = rp.execution_hand(&syn.model)?;
-        let RolloutInputs { grasps, scenes, .. } = rollout_inputs(ctx, &rp, &syn)?;
+        let RolloutInputs {
+            grasps, mut scenes, ..
+        } = rollout_inputs(ctx, &rp, &syn)?;
         if grasps.is_empty() {
             return Err(StageError::area(TrainPolicyError::NoGrasps {
                 splits: p.splits.clone(),
                 accepted: if p.accepted_only { ", accepted" } else { "" }.into(),
             }));
         }
+        let generated = generated_grasps(ctx, p, &rp, &syn, &mut scenes)?;
         // The tasks: every grasp's perturbed reaches, in grasp and variant order.
         let jobs: Vec<(usize, u64)> = (0..grasps.len())
             .flat_map(|g| (0..p.variants).map(move |v| (g, v)))
@@ -277,23 +304,88 @@ impl Stage for TrainPolicyStage {
         if tasks.is_empty() {
             return Err(StageError::area(TrainPolicyError::NoTasks(jobs.len())));
         }
-        ctx.progress(
-            0,
-            p.iterations as u64,
-            format!(
-                "{} tasks ({} grasps x {} reaches, {} unstable dropped), {} environments",
-                tasks.len(),
-                grasps.len(),
-                p.variants,
-                jobs.len() - tasks.len(),
-                p.envs
-            ),
+        let tasks_line = format!(
+            "{} tasks ({} grasps x {} reaches, {} unstable dropped), {} environments",
+            tasks.len(),
+            grasps.len(),
+            p.variants,
+            jobs.len() - tasks.len(),
+            p.envs
         );
+        // With a curriculum, the pools: exact synthetic reaches, the perturbed ones above,
+        // perturbed reaches of the generated grasps.
+        let (tasks, draw) = match &p.curriculum {
+            None => {
+                ctx.progress(0, p.iterations as u64, tasks_line);
+                (tasks, None)
+            }
+            Some(c) => {
+                let exact_rp = RolloutParams {
+                    perturb_mm: 0.0,
+                    perturb_rad: 0.0,
+                    perturb_rot_rad: 0.0,
+                    ..rp.clone()
+                };
+                let exact: Vec<LiftTask> = (0..grasps.len())
+                    .into_par_iter()
+                    .with_max_len(1)
+                    .filter_map(|g| {
+                        let (_, pid, state) = &grasps[g];
+                        reached(&exec, &syn, &scenes[pid], state, &exact_rp, 0).map(|t| t.0)
+                    })
+                    .collect();
+                let gen_jobs: Vec<(usize, u64)> = (0..generated.len())
+                    .flat_map(|g| (0..p.variants).map(move |v| (g, v)))
+                    .map(|(g, v)| {
+                        let key = format!("generated {}/{v}", generated[g].0);
+                        (g, ctx.item_seed(content_id("train_policy", &key)))
+                    })
+                    .collect();
+                let gen_tasks: Vec<LiftTask> = gen_jobs
+                    .par_iter()
+                    .with_max_len(1)
+                    .filter_map(|&(g, seed)| {
+                        let (_, pid, state) = &generated[g];
+                        reached(&exec, &syn, &scenes[pid], state, &rp, seed).map(|t| t.0)
+                    })
+                    .collect();
+                let (ne, ns, ng) = (exact.len(), tasks.len(), gen_tasks.len());
+                ctx.progress(
+                    0,
+                    p.iterations as u64,
+                    format!(
+                        "{tasks_line}; curriculum: {ne} exact synthetic, {ns} perturbed synthetic, {ng} generated tasks ({} generated grasps x {} reaches); {}",
+                        generated.len(),
+                        p.variants,
+                        if c.mixed {
+                            "all pools at once".to_string()
+                        } else {
+                            format!(
+                                "periods of {} and {} iterations, then {:.0}% generated",
+                                c.exact,
+                                c.imprecise,
+                                100.0 * c.generated_fraction
+                            )
+                        }
+                    ),
+                );
+                let draw = Arc::new(TaskDraw::new([0..ne, ne..ne + ns, ne + ns..ne + ns + ng]));
+                draw.set_weights(c.weights(0));
+                let all: Vec<LiftTask> = exact.into_iter().chain(tasks).chain(gen_tasks).collect();
+                (all, Some((draw, *c)))
+            }
+        };
         let dofs = exec.dofs.len();
         let tasks = Arc::new(tasks);
         let diverged = Arc::new(AtomicU64::new(0));
         let envs: Vec<LiftEnv> = (0..p.envs)
-            .map(|_| LiftEnv::new(tasks.clone(), p.env, diverged.clone()))
+            .map(|_| {
+                let env = LiftEnv::new(tasks.clone(), p.env, diverged.clone());
+                match &draw {
+                    Some((d, _)) => env.with_draw(d.clone()),
+                    None => env,
+                }
+            })
             .collect();
         let ppo_cfg = PpoConfig {
             seed: crate::math::mix_seed(ctx.item_seed(1), p.ppo.seed),
@@ -355,6 +447,9 @@ impl Stage for TrainPolicyStage {
             if ctx.cancelled() {
                 return Err(StageError::Cancelled);
             }
+            if let Some((d, c)) = &draw {
+                d.set_weights(c.weights(ppo.iterations()));
+            }
             let started = std::time::Instant::now();
             let it = ppo.iterate();
             let secs = started.elapsed().as_secs_f64();
@@ -378,10 +473,15 @@ impl Stage for TrainPolicyStage {
                 it.iteration as u64,
                 p.iterations as u64,
                 format!(
-                    "success {}, return {}, {:.0} steps/s",
+                    "success {}, return {}, {:.0} steps/s{}",
                     last.map_or("-".into(), |r| format!("{:.1}%", 100.0 * r.success_rate)),
                     last.map_or("-".into(), |r| format!("{:.2}", r.mean_return)),
-                    (p.envs * p.ppo.horizon) as f64 / secs.max(1e-9)
+                    (p.envs * p.ppo.horizon) as f64 / secs.max(1e-9),
+                    draw.as_ref().map_or(String::new(), |(d, c)| format!(
+                        ", curriculum period {} (draws {:.2?} of exact, synthetic, generated)",
+                        c.period(it.iteration - 1),
+                        d.effective_weights()
+                    ))
                 ),
             );
             if it.iteration.is_multiple_of(p.checkpoint_every) && it.iteration < p.iterations {
@@ -549,6 +649,41 @@ impl LogRows {
         }
         Ok(LogRows { rows })
     }
+}
+
+/// The curriculum's generated grasps (input `generated`, with the same splits, filter and
+/// combinations as the synthetic ones; every row, neither bins nor a sample), their scenes
+/// added to `scenes`; none when the input is not connected.
+fn generated_grasps(
+    ctx: &ShardContext<'_>,
+    p: &TrainPolicyParams,
+    rp: &RolloutParams,
+    syn: &HandSetup,
+    scenes: &mut std::collections::HashMap<u64, Scene>,
+) -> Result<Vec<(u64, u64, Vec<f64>)>, StageError> {
+    if ctx.input("generated").is_err() {
+        return Ok(Vec::new());
+    }
+    let refuse = |m: &str| Err(StageError::area(TrainPolicyError::Generated(m.into())));
+    if p.curriculum.is_none() {
+        return refuse(
+            "input `generated`: only the curriculum draws generated grasps; set params.curriculum (or disconnect the input)",
+        );
+    }
+    if !p.bins.is_empty() {
+        return refuse(
+            "input `generated` with params.bins: the generated grasps have no bins here; train the curriculum without bins (a generalist)",
+        );
+    }
+    let gp = RolloutParams {
+        bins: Vec::new(),
+        sample: None,
+        max_grasps: None,
+        ..rp.clone()
+    };
+    let g = rollout_inputs_of(ctx, &gp, syn, "generated")?;
+    scenes.extend(g.scenes);
+    Ok(g.grasps)
 }
 
 /// One training task: the attempt of seed `seed` on a grasp (`state` in `scene`), reached
