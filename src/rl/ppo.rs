@@ -57,6 +57,33 @@ pub struct PpoConfig {
     pub scale_rewards: bool,
     /// Seed of the weights, the action noise and the minibatch order.
     pub seed: u64,
+    /// Start the action mean's layer at zero (weights and biases; Residual Policy Learning):
+    /// the untrained policy's mean action is 0, the scripted baseline exactly. Left out of
+    /// the printed parameters when false.
+    #[serde(skip_serializing_if = "is_false")]
+    pub zero_init: bool,
+    /// Critic burn-in: the first this many iterations update the critic alone (the actor's
+    /// weights and log standard deviation stay as they are), so that the values are the
+    /// base controller's before the actor follows their advantages. Left out when 0.
+    #[serde(skip_serializing_if = "is_zero_usize")]
+    pub burn_in: usize,
+    /// KL-adaptive learning rate: after each iteration the rate is divided by 1.5 when the
+    /// mean approximate KL exceeded twice this target and multiplied by 1.5 when it was under
+    /// half of it, within [lr / 100, lr * 10] (`lr` the start). 0: a fixed rate, and left out.
+    #[serde(skip_serializing_if = "is_zero_f64")]
+    pub target_kl: f64,
+}
+
+fn is_false(v: &bool) -> bool {
+    !*v
+}
+
+fn is_zero_usize(v: &usize) -> bool {
+    *v == 0
+}
+
+fn is_zero_f64(v: &f64) -> bool {
+    *v == 0.0
 }
 
 impl Default for PpoConfig {
@@ -79,6 +106,9 @@ impl Default for PpoConfig {
             init_log_std: -1.6,
             scale_rewards: true,
             seed: 0,
+            zero_init: false,
+            burn_in: 0,
+            target_kl: 0.0,
         }
     }
 }
@@ -178,11 +208,17 @@ impl ActorCritic {
             value: LinearConfig::new(h, 1).init(device),
             log_std: Param::from_tensor(Tensor::<1>::zeros([act], device)),
         };
-        seeded(
+        let net = seeded(
             net,
             mix_seed(cfg.seed, 0x0061_6374_6f72),
             cfg.init_log_std as f32,
-        )
+        );
+        if cfg.zero_init {
+            // After the seeded draw, so that every other weight is the same as without.
+            net.map(&mut ZeroMean { path: Vec::new() })
+        } else {
+            net
+        }
     }
 
     /// Action means `[B, A]` and values `[B, 1]` of normalised observations `[B, O]`.
@@ -249,6 +285,31 @@ impl ModuleMapper for Init {
     }
 }
 
+/// Zeroes the action mean's layer (`zero_init`).
+struct ZeroMean {
+    path: Vec<String>,
+}
+
+impl ModuleMapper for ZeroMean {
+    fn enter_module(&mut self, name: &str, _: &str) {
+        self.path.push(name.to_string());
+    }
+
+    fn exit_module(&mut self, _: &str, _: &str) {
+        self.path.pop();
+    }
+
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        if self.path.first().map(String::as_str) != Some("mean") {
+            return param;
+        }
+        param.map(|t| {
+            let grad = t.is_require_grad();
+            t.zeros_like().set_require_grad(grad)
+        })
+    }
+}
+
 /// What a checkpoint holds for [`Ppo::restore`].
 pub struct Restore<'a> {
     /// The network's tensors by path.
@@ -280,6 +341,10 @@ pub struct Iteration {
     pub entropy: f64,
     /// Mean approximate KL divergence old -> new over the updates.
     pub approx_kl: f64,
+    /// The learning rate of this iteration's updates (`target_kl` adapts it).
+    pub lr: f64,
+    /// Whether this iteration was a critic burn-in (the actor unchanged).
+    pub burn_in: bool,
     /// Seconds collecting the rollout (environments and policy inference).
     pub rollout_s: f64,
     /// Seconds of the minibatch updates.
@@ -301,6 +366,8 @@ pub struct Ppo<E: Env> {
     rng: Rng,
     iteration: usize,
     env_steps: u64,
+    /// The current learning rate (`cfg.lr` unless `target_kl` adapts it).
+    lr: f64,
 }
 
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
@@ -329,7 +396,13 @@ impl<E: Env> Ppo<E> {
             rng: Rng::new(mix_seed(cfg.seed, 0x0070_706f)),
             iteration: 0,
             env_steps: 0,
+            lr: cfg.lr,
         }
+    }
+
+    /// The learning rate of the next iteration.
+    pub fn lr(&self) -> f64 {
+        self.lr
     }
 
     /// The observation normaliser.
@@ -509,6 +582,8 @@ impl<E: Env> Ppo<E> {
         let mb = (total / self.cfg.minibatches.max(1)).max(1);
         let mut model = model;
         let (mut pl, mut vl, mut kl, mut updates) = (0.0f64, 0.0f64, 0.0f64, 0usize);
+        // Critic burn-in: the loss is the value's alone, so the actor gets no gradient.
+        let burn_in = self.iteration < self.cfg.burn_in;
         for _ in 0..self.cfg.epochs {
             let mut order: Vec<usize> = (0..total).collect();
             for i in (1..total).rev() {
@@ -552,8 +627,12 @@ impl<E: Env> Ppo<E> {
                     .log_std()
                     .sum()
                     .add_scalar(0.5 * a as f64 * (1.0 + LN_2PI));
-                let loss = policy.clone() + value.clone().mul_scalar(self.cfg.value_coef)
-                    - entropy.mul_scalar(self.cfg.entropy_coef);
+                let loss = if burn_in {
+                    value.clone().mul_scalar(self.cfg.value_coef)
+                } else {
+                    policy.clone() + value.clone().mul_scalar(self.cfg.value_coef)
+                        - entropy.mul_scalar(self.cfg.entropy_coef)
+                };
                 // Approximate KL (Schulman's k3 estimator): mean((r - 1) - log r).
                 let k3 = (ratio.sub_scalar(1.0) - log_ratio).mean();
                 pl += f64::from(scalar(policy.clone()));
@@ -561,7 +640,7 @@ impl<E: Env> Ppo<E> {
                 kl += f64::from(scalar(k3));
                 updates += 1;
                 let grads = GradientsParams::from_grads(loss.backward(), &model);
-                model = self.optim.step(self.cfg.lr, model, grads);
+                model = self.optim.step(self.lr, model, grads);
             }
         }
         let entropy = scalar(
@@ -573,6 +652,17 @@ impl<E: Env> Ppo<E> {
         self.model = Some(model);
         self.iteration += 1;
         let u = updates.max(1) as f64;
+        let lr = self.lr;
+        let target = self.cfg.target_kl;
+        if target > 0.0 && !burn_in {
+            let mean_kl = kl / u;
+            if mean_kl > 2.0 * target {
+                self.lr /= 1.5;
+            } else if mean_kl < 0.5 * target {
+                self.lr *= 1.5;
+            }
+            self.lr = self.lr.clamp(self.cfg.lr / 100.0, self.cfg.lr * 10.0);
+        }
         Iteration {
             iteration: self.iteration,
             env_steps: self.env_steps,
@@ -581,6 +671,8 @@ impl<E: Env> Ppo<E> {
             value_loss: vl / u,
             entropy: f64::from(entropy),
             approx_kl: kl / u,
+            lr,
+            burn_in,
             rollout_s,
             update_s: started.elapsed().as_secs_f64(),
         }

@@ -86,6 +86,136 @@ fn the_same_seed_gives_the_same_policy() {
     assert_ne!(a.0, c.0, "another seed, another run");
 }
 
+/// The network's tensors by name.
+fn tensors(ppo: &Ppo<PointReach>) -> std::collections::BTreeMap<String, Vec<f32>> {
+    ppo.parameters()
+        .into_iter()
+        .map(|(name, _, values)| (name, values))
+        .collect()
+}
+
+fn is_actor(name: &str) -> bool {
+    name.starts_with("actor") || name.starts_with("mean") || name == "log_std"
+}
+
+#[test]
+fn a_critic_burn_in_leaves_the_actor_unchanged_then_the_actor_learns() {
+    let mut ppo = Ppo::new(
+        envs(8, 2),
+        PpoConfig {
+            burn_in: 2,
+            ..config(2)
+        },
+    );
+    let start = tensors(&ppo);
+    for k in 0..2 {
+        let it = ppo.iterate();
+        assert!(it.burn_in, "iteration {k} is a burn-in");
+        let now = tensors(&ppo);
+        for (name, v) in &now {
+            if is_actor(name) {
+                assert_eq!(v, &start[name], "{name} after burn-in iteration {k}");
+            } else {
+                assert_ne!(
+                    v, &start[name],
+                    "{name}: the critic learns during the burn-in"
+                );
+            }
+        }
+    }
+    let it = ppo.iterate();
+    assert!(!it.burn_in);
+    let now = tensors(&ppo);
+    for name in ["actor1.weight", "mean.weight", "log_std"] {
+        assert_ne!(now[name], start[name], "{name} moves after the burn-in");
+    }
+    // Without a burn-in the first iteration moves the actor already.
+    let mut plain = Ppo::new(envs(8, 2), config(2));
+    plain.iterate();
+    assert_ne!(tensors(&plain)["mean.weight"], start["mean.weight"]);
+}
+
+#[test]
+fn zero_init_starts_the_action_mean_at_zero_and_keeps_every_other_weight() {
+    let net = |zero_init: bool| {
+        tensors(&Ppo::new(
+            envs(4, 3),
+            PpoConfig {
+                zero_init,
+                ..config(3)
+            },
+        ))
+    };
+    let (plain, zero) = (net(false), net(true));
+    for (name, v) in &zero {
+        if name.starts_with("mean.") {
+            assert!(v.iter().all(|x| *x == 0.0), "{name}");
+            assert!(name == "mean.bias" || plain[name].iter().any(|x| *x != 0.0));
+        } else {
+            assert_eq!(v, &plain[name], "{name}");
+        }
+    }
+    // Its mean action is zero for any observation: the residual policy is the baseline
+    // (a_zero_action_policy_is_the_scripted_rollout_... below runs that policy).
+    let mut ppo = Ppo::new(
+        envs(4, 3),
+        PpoConfig {
+            zero_init: true,
+            ..config(3)
+        },
+    );
+    let obs = burn::tensor::Tensor::<2>::from_data(
+        burn::tensor::TensorData::new(vec![0.3f32, -2.0, 0.7, 5.0, 1.0, -1.0], [2, 3]),
+        &burn::tensor::Device::flex(),
+    );
+    let (mu, _) = burn::module::Module::valid(ppo.model()).forward(obs);
+    assert!(
+        mu.into_data()
+            .try_into_vec::<f32>()
+            .unwrap()
+            .iter()
+            .all(|v| *v == 0.0)
+    );
+    // ... and it learns: the mean layer gets a gradient.
+    ppo.iterate();
+    assert!(tensors(&ppo)["mean.weight"].iter().any(|v| *v != 0.0));
+}
+
+#[test]
+fn a_kl_target_adapts_the_learning_rate_within_its_bounds() {
+    let lrs = |target_kl: f64, iterations: usize| {
+        let mut ppo = Ppo::new(
+            envs(8, 4),
+            PpoConfig {
+                target_kl,
+                ..config(4)
+            },
+        );
+        let mut seen = vec![ppo.lr()];
+        for _ in 0..iterations {
+            let it = ppo.iterate();
+            assert_eq!(
+                it.lr,
+                *seen.last().unwrap(),
+                "the iteration reports its rate"
+            );
+            seen.push(ppo.lr());
+        }
+        seen
+    };
+    let lr = config(4).lr;
+    // A target no update stays under: the rate falls by 1.5 each time, to lr / 100.
+    let low = lrs(1e-12, 14);
+    assert!((low[1] - lr / 1.5).abs() < 1e-15, "{low:?}");
+    assert!((low[14] - lr / 100.0).abs() < 1e-15, "{low:?}");
+    // A target every update stays far under: it rises by 1.5, to lr * 10.
+    let high = lrs(1e3, 7);
+    assert!((high[1] - lr * 1.5).abs() < 1e-15, "{high:?}");
+    assert!((high[7] - lr * 10.0).abs() < 1e-12, "{high:?}");
+    // Off: fixed.
+    assert!(lrs(0.0, 3).iter().all(|v| *v == lr));
+}
+
 #[test]
 fn environments_step_alike_on_one_and_many_threads() {
     let go = |threads: usize| {
@@ -476,13 +606,17 @@ fn constant_policy(dofs: usize, bias: f32) -> Policy {
         multigrasp::rl::layout::obs_len(dofs, &LiftConfig::default()),
         multigrasp::rl::layout::act_len(dofs, &LiftConfig::default()),
     );
-    let cfg = PpoConfig::default();
+    // The zero-action policy is the network `zero_init` makes; a constant one has biases.
+    let cfg = PpoConfig {
+        zero_init: true,
+        ..PpoConfig::default()
+    };
     let device = burn::tensor::Device::flex();
     let net = ActorCritic::new(obs, act, &cfg, &device);
     let mut tensors = BTreeMap::new();
     for (name, shape, mut values) in multigrasp::nn::parameters(&net) {
-        if name == "mean.weight" {
-            values.iter_mut().for_each(|v| *v = 0.0);
+        if name.starts_with("mean.") {
+            assert!(values.iter().all(|v| *v == 0.0), "{name} starts at zero");
         }
         if name == "mean.bias" {
             values.iter_mut().for_each(|v| *v = bias);

@@ -232,6 +232,8 @@ impl Stage for TrainPolicyStage {
         ParamError::check_above("ppo.lr", q.lr, 0.0, 1.0)?;
         ParamError::check_closed("ppo.max_grad_norm", q.max_grad_norm, 0.0, 1e6)?;
         ParamError::check_closed("ppo.init_log_std", q.init_log_std, -20.0, 5.0)?;
+        ParamError::check_closed("ppo.target_kl", q.target_kl, 0.0, 10.0)?;
+        ParamError::check_count("ppo.burn_in", q.burn_in, 0, 10_000_000)?;
         let e = &p.env;
         ParamError::check_above("env.control_hz", e.control_hz, 0.0, 1000.0)?;
         ParamError::check_closed("env.move_m", e.move_m, 0.0, 1.0)?;
@@ -473,10 +475,16 @@ impl Stage for TrainPolicyStage {
                 it.iteration as u64,
                 p.iterations as u64,
                 format!(
-                    "success {}, return {}, {:.0} steps/s{}",
+                    "success {}, return {}, {:.0} steps/s{}{}{}",
                     last.map_or("-".into(), |r| format!("{:.1}%", 100.0 * r.success_rate)),
                     last.map_or("-".into(), |r| format!("{:.2}", r.mean_return)),
                     (p.envs * p.ppo.horizon) as f64 / secs.max(1e-9),
+                    if it.burn_in { ", critic burn-in" } else { "" },
+                    if p.ppo.target_kl > 0.0 {
+                        format!(", kl {:.4}, lr {:.2e}", it.approx_kl, it.lr)
+                    } else {
+                        String::new()
+                    },
                     draw.as_ref().map_or(String::new(), |(d, c)| format!(
                         ", curriculum period {} (draws {:.2?} of exact, synthetic, generated)",
                         c.period(it.iteration - 1),
