@@ -6,7 +6,8 @@
 //!   with a horizon of 16 control steps (25 Hz, 8 MuJoCo steps of 5 ms each);
 //! - control steps per second of environments + policy inference (the rollouts of at least
 //!   7 iterations, two whole episodes: total steps over total time), and the update time
-//!   (4 epochs x 4 minibatches, median); peak resident memory;
+//!   (4 epochs x 4 minibatches, median), and the training loop's own rate (rollouts and
+//!   updates); peak resident memory;
 //!   environments reset after a diverging simulation (counted).
 
 use std::sync::Arc;
@@ -92,12 +93,13 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
     // more than the hold): the rate is taken over at least two whole episodes (7 iterations
     // of 16 steps), as total steps over total rollout time.
     let (mut rates, mut updates) = (Vec::new(), Vec::new());
-    let (mut steps, mut rollout_s) = (0usize, 0.0f64);
+    let (mut steps, mut rollout_s, mut update_s) = (0usize, 0.0f64, 0.0f64);
     for run in 0..opts.runs.max(7) {
         let it = ppo.iterate();
         let rate = (n * cfg.horizon) as f64 / it.rollout_s;
         steps += n * cfg.horizon;
         rollout_s += it.rollout_s;
+        update_s += it.update_s;
         if opts.verbose {
             eprintln!(
                 "iteration {}: {rate:.0} control steps/s, update {:.2} s, {} episodes ended, \
@@ -124,6 +126,13 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
             "1/s",
         ),
         Figure::new("rl", "update_s_per_iteration", median(&mut updates), "s"),
+        // The whole loop as `train_policy` runs it: rollouts and updates.
+        Figure::new(
+            "rl",
+            "training_steps_per_s",
+            steps as f64 / (rollout_s + update_s),
+            "1/s",
+        ),
         Figure::new(
             "rl",
             "diverged_episodes",
