@@ -321,11 +321,12 @@ impl Observer for Progress {
                     .insert(*shard, (*done, *total, unit));
                 if let Some((bar, ..)) = bars.get(stage) {
                     if self.multi.is_hidden() {
-                        // Logs: a line at every tenth of the way.
+                        // Logs: a line at every tenth of the way, and every line at the
+                        // end (a stage's summary lines: what it fitted, pooled, dropped).
                         let tenth = *done * 10 / (*total).max(1);
                         let mut printed = self.tenths.lock().expect("not poisoned");
                         let last = printed.insert(format!("{stage}/{shard}"), tenth);
-                        if last != Some(tenth) {
+                        if last != Some(tenth) || *done == *total {
                             drop(printed);
                             drop(bars);
                             self.println(format!(

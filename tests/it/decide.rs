@@ -234,3 +234,97 @@ fn bad_decision_settings_are_refused_naming_the_field() {
         assert!(!ds.join("policy").exists(), "nothing written");
     }
 }
+
+/// A `train_decision` stage `id` that pools the `decision_data` tables `pooled` (slot ->
+/// stage output) with its own `attempts`.
+fn pooled_stage(id: &str, attempts: usize, pooled: &[&str], decide: &str) -> String {
+    let inputs: String = pooled
+        .iter()
+        .enumerate()
+        .map(|(k, t)| format!(", pooled_{} = \"{t}\"", k + 1))
+        .collect();
+    format!(
+        "\n[[stage]]\nid = \"{id}\"\nkind = \"train_decision\"\n\
+         inputs = {{ grasps = \"synth\", placements = \"placements\", objects = \"objects\"{inputs} }}\n\
+         params = {{ splits = [\"train\", \"test_placement\", \"test_combination\", \"test_geometry\"], accepted_only = false, attempts = {attempts}, fit = {{ iterations = 300, log_every = 50 }}, {decide} }}\n\
+         outputs = {{ policy = \"{id}_policy\", decision_log = \"{id}_log\", decision_data = \"{id}_data\" }}\n"
+    )
+}
+
+#[test]
+fn a_decision_fits_on_branches_pooled_from_earlier_stages() {
+    let s = Scratch::new("decide_pooled");
+    let ds = s.join("ds");
+    let text = pipeline(&ds, ARMS)
+        + &pooled_stage("pooled", 0, &["decide.decision_data"], ARMS)
+        + &pooled_stage(
+            "twice",
+            1,
+            &["decide.decision_data", "decide.decision_data"],
+            ARMS,
+        )
+        + "\n[[stage]]\nid = \"pooled_rollouts\"\nkind = \"rollout\"\n\
+           inputs = { grasps = \"synth\", placements = \"placements\", objects = \"objects\", policy = \"pooled.policy\" }\n\
+           params = { attempts = 3, accepted_only = false, controller = \"decision\", seeds = \"scripted\" }\n\
+           outputs = { rollouts = \"pooled_rollouts\", trajectories = \"pooled_trajectories\" }\n";
+    let file = write_pipeline(&s.path, "p", &text);
+    let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(0), "{err}");
+    // The source's 12 attempts (4 grasps x 3), once and twice, beside each stage's own.
+    assert!(
+        err.contains("0 attempts of this stage and 12 pooled (decision_data: 12)"),
+        "{err}"
+    );
+    assert!(
+        err.contains(
+            "4 attempts of this stage and 24 pooled (decision_data: 12, decision_data: 12)"
+        ),
+        "{err}"
+    );
+    assert_eq!(branches(&ds, "pooled_data").len(), 0, "nothing branched");
+    assert_eq!(
+        branches(&ds, "twice_data").len(),
+        4,
+        "its own attempt per grasp"
+    );
+    // Fitted on the same attempts (features as stored, at f32), the pooled model is the
+    // source's to within the rounding, and decides as it does, attempt for attempt.
+    let tensors = |table: &str| {
+        multigrasp::pipeline::read_tensor_table(&read_table(&ds, table), table, |m| panic!("{m}"))
+            .unwrap()
+            .2
+    };
+    let (a, b) = (tensors("policy"), tensors("pooled_policy"));
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>());
+    for (name, (_, va)) in &a {
+        let worst = va
+            .iter()
+            .zip(&b[name].1)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max);
+        assert!(worst < 1e-3, "{name}: {worst}");
+    }
+    assert_eq!(
+        attempts(&ds, "pooled_rollouts"),
+        attempts(&ds, "decided_rollouts")
+    );
+
+    // Refused by name, exit 2: nothing to fit on, and branches of other arms.
+    for (stage, says) in [
+        (
+            pooled_stage("empty", 0, &[], ARMS),
+            "attempts = 0 branches nothing",
+        ),
+        (
+            pooled_stage("mixed", 1, &["one_arm.decision_data"], ARMS),
+            "input pooled_1 (table \"one_arm_data\"): 1 arms per attempt, this stage's decide settings have 8",
+        ),
+    ] {
+        let file = write_pipeline(&s.path, "bad", &(pipeline(&ds, ARMS) + &stage));
+        let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert!(err.contains(says), "{says}: {err}");
+    }
+}

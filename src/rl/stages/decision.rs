@@ -141,7 +141,15 @@ pub enum TrainDecisionError {
         "none of the {0} attempts of the selected grasps reached the decision: nothing to learn from"
     )]
     NoTasks(usize),
+    /// A pooled `decision_data` table that does not fit this stage's arms and features, or
+    /// `attempts = 0` with nothing pooled.
+    #[error("{0}")]
+    Pooled(String),
 }
+
+/// Input slots of earlier stages' branches (`decision_data`) that the fit pools with this
+/// stage's own: draws of the same grasps, arms and decision instant made once.
+const POOLED: [&str; 4] = ["pooled_1", "pooled_2", "pooled_3", "pooled_4"];
 
 /// Stage kind `train_decision`.
 pub struct TrainDecisionStage;
@@ -153,7 +161,13 @@ impl Stage for TrainDecisionStage {
     const ABOUT: &'static str = "learns a one-step lifting decision (an extra squeeze per object, chosen once the lift has started) from branched rollouts";
 
     fn inputs(&self) -> Vec<InputSlot> {
-        super::learning_inputs()
+        let mut slots = super::learning_inputs();
+        slots.extend(
+            POOLED
+                .iter()
+                .map(|s| InputSlot::optional(s, "decision_data")),
+        );
+        slots
     }
 
     fn outputs(&self, _: &TrainDecisionParams) -> Vec<OutputDecl> {
@@ -167,15 +181,20 @@ impl Stage for TrainDecisionStage {
     fn check(&self, p: &TrainDecisionParams) -> Result<(), ParamError> {
         crate::object::check_splits("splits", &p.splits, false)?;
         super::check_max_grasps(p.max_grasps)?;
-        ParamError::check_count("attempts", p.attempts, 1, 1000)?;
+        ParamError::check_count("attempts", p.attempts, 0, 1000)?;
         if let Some((field, message)) = p.decide.problem(&p.protocol) {
             return Err(ParamError::new(field, message));
         }
         ParamError::check_count("fit.iterations", p.fit.iterations, 1, 1_000_000)?;
         ParamError::check_above("fit.lr", p.fit.lr, 0.0, 100.0)?;
         ParamError::check_closed("fit.l2", p.fit.l2, 0.0, 1e6)?;
-        // Grasps, physics, reach and protocol as the rollout stage checks them.
-        crate::sim::RolloutStage { policy: None }.check(&p.rollout())
+        // Grasps, physics, reach and protocol as the rollout stage checks them (attempts
+        // may be 0 here, where the fit pools other stages' branches).
+        let rp = RolloutParams {
+            attempts: p.attempts.max(1),
+            ..p.rollout()
+        };
+        crate::sim::RolloutStage { policy: None }.check(&rp)
     }
 
     fn external_files(&self, p: &TrainDecisionParams) -> Vec<std::path::PathBuf> {
@@ -289,6 +308,24 @@ impl Stage for TrainDecisionStage {
                 ys.push(b.outcomes.iter().map(|o| o.success).collect::<Vec<bool>>());
             }
         }
+        let own = xs.len();
+        let pooled = pooled_data(ctx, arms, &mut xs, &mut ys)?;
+        if p.attempts == 0 && pooled.is_empty() {
+            return Err(StageError::area(TrainDecisionError::Pooled(
+                "attempts = 0 branches nothing: connect pooled_1 .. pooled_4 to earlier train_decision stages' decision_data, or set attempts".into(),
+            )));
+        }
+        if !pooled.is_empty() {
+            ctx.progress(
+                grasps.len() as u64,
+                grasps.len() as u64,
+                format!(
+                    "{own} attempts of this stage and {} pooled ({})",
+                    xs.len() - own,
+                    pooled.join(", ")
+                ),
+            );
+        }
         if xs.is_empty() {
             return Err(StageError::area(TrainDecisionError::NoTasks(
                 grasps.len() * p.attempts,
@@ -352,6 +389,70 @@ impl Stage for TrainDecisionStage {
             &data_batch(&grasps, &per_grasp, &model, arms)?,
         )
     }
+}
+
+/// Appends the branches of the connected `pooled_*` inputs (their attempts that reached the
+/// decision; features as stored, at f32) to `xs` and `ys`; returns "table: attempts" per
+/// input. A table of other arms or features is refused, naming it.
+fn pooled_data(
+    ctx: &ShardContext<'_>,
+    arms: usize,
+    xs: &mut Vec<[f64; FEATURES]>,
+    ys: &mut Vec<Vec<bool>>,
+) -> Result<Vec<String>, StageError> {
+    use arrow_array::{Array, FixedSizeListArray};
+    let mut out = Vec::new();
+    for slot in POOLED {
+        let Ok(input) = ctx.input(slot) else {
+            continue;
+        };
+        let table = input.table.clone();
+        let refuse = |m: String| {
+            StageError::area(TrainDecisionError::Pooled(format!(
+                "input {slot} (table {table:?}): {m}"
+            )))
+        };
+        let mut n = 0usize;
+        for b in input.read_all()? {
+            let reached = crate::pipeline::column::<BooleanArray>(&b, "reached")?;
+            let feats = crate::pipeline::column::<FixedSizeListArray>(&b, "features")?;
+            let lifted = crate::pipeline::column::<FixedSizeListArray>(&b, "lifted")?;
+            if feats.value_length() as usize != FEATURES {
+                return Err(refuse(format!(
+                    "{} features per attempt, this build's layout {DECISION_LAYOUT:?} has {FEATURES}",
+                    feats.value_length()
+                )));
+            }
+            if lifted.value_length() as usize != arms {
+                return Err(refuse(format!(
+                    "{} arms per attempt, this stage's decide settings have {arms} (pool draws with the same decide settings)",
+                    lifted.value_length()
+                )));
+            }
+            let row = |list: &FixedSizeListArray, i: usize| -> Result<Vec<f32>, StageError> {
+                let v = list.value(i);
+                v.as_any()
+                    .downcast_ref::<Float32Array>()
+                    .map(|a| a.values().to_vec())
+                    .ok_or_else(|| refuse("its lists are not f32 values".into()))
+            };
+            for i in 0..b.num_rows() {
+                if !reached.value(i) {
+                    continue;
+                }
+                let (f, l) = (row(feats, i)?, row(lifted, i)?);
+                let mut x = [0.0; FEATURES];
+                for (v, s) in x.iter_mut().zip(&f) {
+                    *v = f64::from(*s);
+                }
+                xs.push(x);
+                ys.push(l.iter().map(|v| *v > 0.5).collect());
+                n += 1;
+            }
+        }
+        out.push(format!("{table}: {n}"));
+    }
+    Ok(out)
 }
 
 fn data_batch(
