@@ -208,17 +208,12 @@ impl ActorCritic {
             value: LinearConfig::new(h, 1).init(device),
             log_std: Param::from_tensor(Tensor::<1>::zeros([act], device)),
         };
-        let net = seeded(
-            net,
-            mix_seed(cfg.seed, 0x0061_6374_6f72),
-            cfg.init_log_std as f32,
-        );
-        if cfg.zero_init {
-            // After the seeded draw, so that every other weight is the same as without.
-            net.map(&mut ZeroMean { path: Vec::new() })
-        } else {
-            net
-        }
+        net.map(&mut Init {
+            rng: Rng::new(mix_seed(cfg.seed, 0x0061_6374_6f72)),
+            path: Vec::new(),
+            log_std: cfg.init_log_std as f32,
+            zero_mean: cfg.zero_init,
+        })
     }
 
     /// Action means `[B, A]` and values `[B, 1]` of normalised observations `[B, O]`.
@@ -240,16 +235,20 @@ pub(super) fn seeded<M: Module>(m: M, seed: u64, log_std: f32) -> M {
         rng: Rng::new(seed),
         path: Vec::new(),
         log_std,
+        zero_mean: false,
     })
 }
 
 /// Seeded weights: linear weights uniform in +-gain * sqrt(3 / fan-in) (unit variance
 /// outputs for unit inputs), gain 0.01 for the action mean (actions start near zero), biases
-/// zero, the log standard deviation constant.
+/// zero, the log standard deviation constant. With `zero_mean` (`zero_init`) the action
+/// mean's weights are zero too, drawn and then dropped so that every other weight is the
+/// same as without.
 struct Init {
     rng: Rng,
     path: Vec<String>,
     log_std: f32,
+    zero_mean: bool,
 }
 
 impl ModuleMapper for Init {
@@ -264,7 +263,7 @@ impl ModuleMapper for Init {
     fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
         let last = self.path.last().cloned().unwrap_or_default();
         let parent = self.path.iter().rev().nth(1).cloned().unwrap_or_default();
-        let (rng, log_std) = (&mut self.rng, self.log_std);
+        let (rng, log_std, zero_mean) = (&mut self.rng, self.log_std, self.zero_mean);
         param.map(|t| {
             let dims: Vec<usize> = t.shape().iter().copied().collect();
             let n: usize = dims.iter().product();
@@ -273,7 +272,12 @@ impl ModuleMapper for Init {
             } else if last == "weight" && D == 2 {
                 let gain = if parent == "mean" { 0.01 } else { 1.0 };
                 let bound = gain * (3.0 / dims[0] as f64).sqrt();
-                (0..n).map(|_| rng.range(-bound, bound) as f32).collect()
+                let drawn: Vec<f32> = (0..n).map(|_| rng.range(-bound, bound) as f32).collect();
+                if zero_mean && parent == "mean" {
+                    vec![0.0; n]
+                } else {
+                    drawn
+                }
             } else {
                 vec![0.0; n]
             };
@@ -281,31 +285,6 @@ impl ModuleMapper for Init {
             let grad = t.is_require_grad();
             Tensor::<D>::from_data(TensorData::new(values, dims.clone()), &device)
                 .set_require_grad(grad)
-        })
-    }
-}
-
-/// Zeroes the action mean's layer (`zero_init`).
-struct ZeroMean {
-    path: Vec<String>,
-}
-
-impl ModuleMapper for ZeroMean {
-    fn enter_module(&mut self, name: &str, _: &str) {
-        self.path.push(name.to_string());
-    }
-
-    fn exit_module(&mut self, _: &str, _: &str) {
-        self.path.pop();
-    }
-
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        if self.path.first().map(String::as_str) != Some("mean") {
-            return param;
-        }
-        param.map(|t| {
-            let grad = t.is_require_grad();
-            t.zeros_like().set_require_grad(grad)
         })
     }
 }

@@ -287,31 +287,35 @@ impl Stage for TrainPolicyStage {
             }));
         }
         let generated = generated_grasps(ctx, p, &rp, &syn, &mut scenes)?;
-        // The tasks: every grasp's perturbed reaches, in grasp and variant order.
-        let jobs: Vec<(usize, u64)> = (0..grasps.len())
-            .flat_map(|g| (0..p.variants).map(move |v| (g, v)))
-            .map(|(g, v)| {
-                let key = format!("{}/{v}", grasps[g].0);
-                (g, ctx.item_seed(content_id("train_policy", &key)))
-            })
-            .collect();
-        let tasks: Vec<LiftTask> = jobs
-            .par_iter()
-            .with_max_len(1)
-            .filter_map(|&(g, seed)| {
-                let (_, pid, state) = &grasps[g];
-                reached(&exec, &syn, &scenes[pid], state, &rp, seed).map(|(task, _)| task)
-            })
-            .collect();
+        // Every grasp's perturbed reaches, in grasp and variant order, each seeded by its
+        // key (`prefix` + grasp id / variant); unstable reaches dropped.
+        let perturbed_tasks = |list: &[(u64, u64, Vec<f64>)], prefix: &str| -> Vec<LiftTask> {
+            let jobs: Vec<(usize, u64)> = (0..list.len())
+                .flat_map(|g| (0..p.variants).map(move |v| (g, v)))
+                .map(|(g, v)| {
+                    let key = format!("{prefix}{}/{v}", list[g].0);
+                    (g, ctx.item_seed(content_id("train_policy", &key)))
+                })
+                .collect();
+            jobs.par_iter()
+                .with_max_len(1)
+                .filter_map(|&(g, seed)| {
+                    let (_, pid, state) = &list[g];
+                    reached(&exec, &syn, &scenes[pid], state, &rp, seed).map(|(task, _)| task)
+                })
+                .collect()
+        };
+        let tasks = perturbed_tasks(&grasps, "");
+        let reaches = grasps.len() * p.variants;
         if tasks.is_empty() {
-            return Err(StageError::area(TrainPolicyError::NoTasks(jobs.len())));
+            return Err(StageError::area(TrainPolicyError::NoTasks(reaches)));
         }
         let tasks_line = format!(
             "{} tasks ({} grasps x {} reaches, {} unstable dropped), {} environments",
             tasks.len(),
             grasps.len(),
             p.variants,
-            jobs.len() - tasks.len(),
+            reaches - tasks.len(),
             p.envs
         );
         // With a curriculum, the pools: exact synthetic reaches, the perturbed ones above,
@@ -336,21 +340,7 @@ impl Stage for TrainPolicyStage {
                         reached(&exec, &syn, &scenes[pid], state, &exact_rp, 0).map(|t| t.0)
                     })
                     .collect();
-                let gen_jobs: Vec<(usize, u64)> = (0..generated.len())
-                    .flat_map(|g| (0..p.variants).map(move |v| (g, v)))
-                    .map(|(g, v)| {
-                        let key = format!("generated {}/{v}", generated[g].0);
-                        (g, ctx.item_seed(content_id("train_policy", &key)))
-                    })
-                    .collect();
-                let gen_tasks: Vec<LiftTask> = gen_jobs
-                    .par_iter()
-                    .with_max_len(1)
-                    .filter_map(|&(g, seed)| {
-                        let (_, pid, state) = &generated[g];
-                        reached(&exec, &syn, &scenes[pid], state, &rp, seed).map(|t| t.0)
-                    })
-                    .collect();
+                let gen_tasks = perturbed_tasks(&generated, "generated ");
                 let (ne, ns, ng) = (exact.len(), tasks.len(), gen_tasks.len());
                 ctx.progress(
                     0,
