@@ -118,7 +118,7 @@ pub const BENCHES: &[(&str, &str)] = &[
     ),
     (
         "rl",
-        "lifting environment + PPO: control steps/s of 512 environments, update time, memory",
+        "lifting environment + PPO: control steps/s of 512 environments, update time, memory; evaluation and training geometry",
     ),
 ];
 

@@ -8,7 +8,11 @@
 //!   7 iterations, two whole episodes: total steps over total time), and the update time
 //!   (4 epochs x 4 minibatches, median), and the training loop's own rate (rollouts and
 //!   updates); peak resident memory;
-//!   environments reset after a diverging simulation (counted).
+//!   environments reset after a diverging simulation (counted);
+//! - both geometries on the same pre-grasps: the evaluation geometry of every rollout stage
+//!   (each non-convex object in up to `sim.hull_pieces` = 8 convex pieces) and the training
+//!   geometry a `train_policy` stage may choose with `sim = { hull_pieces = 1 }` (one convex
+//!   hull per object; figures prefixed `train_geometry_`).
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -20,22 +24,43 @@ use super::sim::{PreGrasps, pregrasps};
 use super::synth::{peak_rss_mb, reset_peak_rss};
 use super::{BenchOptions, Figure, median};
 use crate::rl::{Env, Envs, LiftConfig, LiftEnv, LiftTask, Ppo, PpoConfig};
-use crate::sim::rollout_setup;
+use crate::sim::{RolloutParams, rollout_setup};
 
 pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
+    let pre = pregrasps(opts.verbose)?;
+    let mut figures = Vec::new();
+    for (prefix, pieces) in [("", pre.rp.sim.hull_pieces), ("train_geometry_", 1)] {
+        let mut rp = pre.rp.clone();
+        rp.sim.hull_pieces = pieces;
+        if opts.verbose {
+            eprintln!("geometry: up to {pieces} convex pieces per non-convex object");
+        }
+        figures.extend(measure(opts, &pre, &rp, prefix)?);
+    }
+    Ok(figures)
+}
+
+/// The environments and PPO on the pre-grasps compiled with `rp`'s physics; figure names
+/// start with `prefix`.
+fn measure(
+    opts: &BenchOptions,
+    pre: &PreGrasps,
+    rp: &RolloutParams,
+    prefix: &str,
+) -> anyhow::Result<Vec<Figure>> {
     let PreGrasps {
-        scenes,
-        syn,
-        exec,
-        rp,
-        pre,
-    } = pregrasps(opts.verbose)?;
+        scenes, syn, exec, ..
+    } = pre;
+    let fig = |metric: &str, value: f64, unit: &str| {
+        Figure::new("rl", &format!("{prefix}{metric}"), value, unit)
+    };
     let t = Instant::now();
     let tasks: Vec<LiftTask> = pre
+        .pre
         .par_iter()
         .filter_map(|(s, state)| {
             let scene = &scenes[*s];
-            let (world, plan) = rollout_setup(&exec, &syn, scene, state, &rp).ok()?;
+            let (world, plan) = rollout_setup(exec, syn, scene, state, rp).ok()?;
             LiftTask::new(Arc::new(world), &plan, &rp.protocol, &scene.bodies).ok()
         })
         .collect();
@@ -115,33 +140,30 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
         updates.push(it.update_s);
     }
     let mut figures = vec![
-        Figure::new("rl", "tasks", tasks.len() as f64, "pre-grasps"),
-        Figure::new("rl", "environments", n as f64, "envs"),
-        Figure::new("rl", "scripted_success", scripted, "fraction"),
-        Figure::new("rl", "control_steps_per_s", steps as f64 / rollout_s, "1/s"),
-        Figure::new(
-            "rl",
+        fig("tasks", tasks.len() as f64, "pre-grasps"),
+        fig("environments", n as f64, "envs"),
+        fig("scripted_success", scripted, "fraction"),
+        fig("control_steps_per_s", steps as f64 / rollout_s, "1/s"),
+        fig(
             "control_steps_per_s_median_iteration",
             median(&mut rates),
             "1/s",
         ),
-        Figure::new("rl", "update_s_per_iteration", median(&mut updates), "s"),
+        fig("update_s_per_iteration", median(&mut updates), "s"),
         // The whole loop as `train_policy` runs it: rollouts and updates.
-        Figure::new(
-            "rl",
+        fig(
             "training_steps_per_s",
             steps as f64 / (rollout_s + update_s),
             "1/s",
         ),
-        Figure::new(
-            "rl",
+        fig(
             "diverged_episodes",
             diverged.load(Ordering::Relaxed) as f64,
             "episodes",
         ),
     ];
     if let Some(mb) = peak_rss_mb() {
-        figures.push(Figure::new("rl", "peak_rss_mb", mb, "MB"));
+        figures.push(fig("peak_rss_mb", mb, "MB"));
     }
     Ok(figures)
 }

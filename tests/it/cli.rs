@@ -380,6 +380,51 @@ fn bench_store_prints_one_json_object_per_figure() {
 }
 
 #[test]
+fn bench_rl_times_the_evaluation_and_the_training_geometry() {
+    let s = Scratch::new("benchrl");
+    let out = cli(
+        &s.path,
+        &["bench", "rl", "--json", "--size", "8", "--runs", "1"],
+    );
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let figures: Vec<serde_json::Value> = stdout(&out)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let metric = |m: &str| {
+        figures
+            .iter()
+            .find(|f| f["metric"] == m)
+            .unwrap_or_else(|| panic!("no figure {m} in {figures:?}"))["value"]
+            .as_f64()
+            .unwrap()
+    };
+    // Every figure of the evaluation geometry has its training-geometry twin.
+    let plain: Vec<&str> = figures
+        .iter()
+        .filter_map(|f| f["metric"].as_str())
+        .filter(|m| !m.starts_with("train_geometry_"))
+        .collect();
+    assert!(plain.contains(&"control_steps_per_s"), "{plain:?}");
+    for m in &plain {
+        let twin = metric(&format!("train_geometry_{m}"));
+        assert!(twin.is_finite(), "{m}: {twin}");
+    }
+    for prefix in ["", "train_geometry_"] {
+        assert_eq!(metric(&format!("{prefix}environments")), 8.0);
+        assert!(metric(&format!("{prefix}tasks")) >= 1.0);
+        let success = metric(&format!("{prefix}scripted_success"));
+        assert!((0.0..=1.0).contains(&success), "{success}");
+        let env = metric(&format!("{prefix}control_steps_per_s"));
+        let loop_rate = metric(&format!("{prefix}training_steps_per_s"));
+        assert!(
+            env > 0.0 && loop_rate > 0.0 && loop_rate < env,
+            "{env} {loop_rate}"
+        );
+    }
+}
+
+#[test]
 fn the_shipped_pipelines_load_and_quick_ends_in_rollouts() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("pipelines");
     let mut names = Vec::new();
