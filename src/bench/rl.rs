@@ -27,15 +27,15 @@ use crate::rl::{Env, Envs, LiftConfig, LiftEnv, LiftTask, Ppo, PpoConfig};
 use crate::sim::{RolloutParams, rollout_setup};
 
 pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
-    let pre = pregrasps(opts.verbose)?;
+    let setup = pregrasps(opts.verbose)?;
     let mut figures = Vec::new();
-    for (prefix, pieces) in [("", pre.rp.sim.hull_pieces), ("train_geometry_", 1)] {
-        let mut rp = pre.rp.clone();
+    for (prefix, pieces) in [("", setup.rp.sim.hull_pieces), ("train_geometry_", 1)] {
+        let mut rp = setup.rp.clone();
         rp.sim.hull_pieces = pieces;
         if opts.verbose {
             eprintln!("geometry: up to {pieces} convex pieces per non-convex object");
         }
-        figures.extend(measure(opts, &pre, &rp, prefix)?);
+        figures.extend(measure(opts, &setup, &rp, prefix)?);
     }
     Ok(figures)
 }
@@ -44,19 +44,22 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
 /// start with `prefix`.
 fn measure(
     opts: &BenchOptions,
-    pre: &PreGrasps,
+    setup: &PreGrasps,
     rp: &RolloutParams,
     prefix: &str,
 ) -> anyhow::Result<Vec<Figure>> {
     let PreGrasps {
-        scenes, syn, exec, ..
-    } = pre;
+        scenes,
+        syn,
+        exec,
+        pre,
+        ..
+    } = setup;
     let fig = |metric: &str, value: f64, unit: &str| {
         Figure::new("rl", &format!("{prefix}{metric}"), value, unit)
     };
     let t = Instant::now();
     let tasks: Vec<LiftTask> = pre
-        .pre
         .par_iter()
         .filter_map(|(s, state)| {
             let scene = &scenes[*s];
