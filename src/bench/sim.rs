@@ -142,7 +142,8 @@ pub(super) fn bench(opts: &BenchOptions) -> anyhow::Result<Vec<Figure>> {
                 let seeds: Vec<u64> = (0..rp.attempts as u64)
                     .map(|a| (g as u64) << 8 | a)
                     .collect();
-                let out = rollout_grasp(&exec, &syn, &scenes[*s], state, &rp, &seeds, None);
+                let out =
+                    rollout_grasp(&exec, &syn, &scenes[*s], state, g as u64, &rp, &seeds, None);
                 let d = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
                 if opts.verbose && d.is_multiple_of(64) {
                     eprintln!(

@@ -396,6 +396,7 @@ impl QualityContext {
                     &self.syn,
                     &self.scenes[*s],
                     st,
+                    *g as u64,
                     &self.rollout,
                     &seeds,
                     None,

@@ -475,6 +475,12 @@ pub struct DecisionConfig {
     pub attempts: usize,
     /// Fitting iterations.
     pub iterations: usize,
+    /// Per-grasp arms (`fit.per_grasp`), sorted by grasp id: each grasp the fit saw
+    /// branched, with the arm that lifted most of its attempts. A listed grasp takes its arm
+    /// whatever the features show; any other grasp the feature model's. Empty: the feature
+    /// model for every grasp.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub grasp_arms: Vec<(u64, usize)>,
 }
 
 /// A trained decision: a feature standardisation and one logistic model per arm, its
@@ -510,6 +516,23 @@ impl DecisionModel {
             .iter()
             .map(|w| w[0] + z.iter().zip(&w[1..]).map(|(a, b)| a * b).sum::<f64>())
             .collect()
+    }
+
+    /// The arm for an attempt of grasp `grasp`: its own arm when the model lists it
+    /// (`fit.per_grasp`), else the feature model's choice for `x`.
+    pub fn choose_for(&self, grasp: u64, x: &[f64; FEATURES]) -> usize {
+        match self.grasp_arm(grasp) {
+            Some(a) => a,
+            None => self.choose(x),
+        }
+    }
+
+    /// The arm the model lists for grasp `grasp`, if it lists one.
+    pub fn grasp_arm(&self, grasp: u64) -> Option<usize> {
+        let g = &self.config.grasp_arms;
+        g.binary_search_by_key(&grasp, |(id, _)| *id)
+            .ok()
+            .map(|i| g[i].1)
     }
 
     /// The arm of highest predicted success (the lowest of equals).
@@ -551,6 +574,12 @@ impl DecisionModel {
             Ok(v.iter().map(|x| *x as f64).collect())
         };
         let arms = config.decide.arms().len();
+        let g = &config.grasp_arms;
+        if g.windows(2).any(|w| w[1].0 <= w[0].0) || g.iter().any(|(_, a)| *a >= arms) {
+            return Err(format!(
+                "its grasp_arms must be sorted by grasp id, each once, with an arm below {arms}"
+            ));
+        }
         let mean = get("decision.mean", &[FEATURES])?;
         let std = get("decision.std", &[FEATURES])?;
         if std.iter().any(|s| !(s.is_finite() && *s > 0.0)) || mean.iter().any(|m| !m.is_finite()) {
@@ -585,6 +614,11 @@ pub struct FitOptions {
     pub l2: f64,
     /// Record the loss every this many steps.
     pub log_every: usize,
+    /// Also give every branched grasp the arm that lifted most of its attempts (ties: the
+    /// lower arm), which it then takes whatever the features show ([`grasp_arms`]): a
+    /// teacher that rehearses the very grasps it will lift, on attempts of its own stream.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub per_grasp: bool,
 }
 
 impl Default for FitOptions {
@@ -594,6 +628,7 @@ impl Default for FitOptions {
             lr: 0.5,
             l2: 0.05,
             log_every: 100,
+            per_grasp: false,
         }
     }
 }
@@ -712,6 +747,31 @@ pub fn fit(
     (model, log)
 }
 
+/// Per grasp of `grasps` (one id per attempt, beside its `labels`), the arm that lifted
+/// most of its attempts, the lowest of equals (arm 0, the scripted controller, where none
+/// lifts more); sorted by grasp id.
+pub fn grasp_arms(grasps: &[u64], labels: &[Vec<bool>]) -> Vec<(u64, usize)> {
+    let mut counts: std::collections::BTreeMap<u64, Vec<usize>> = Default::default();
+    for (g, y) in grasps.iter().zip(labels) {
+        let c = counts.entry(*g).or_insert_with(|| vec![0; y.len()]);
+        for (n, l) in c.iter_mut().zip(y) {
+            *n += usize::from(*l);
+        }
+    }
+    counts
+        .into_iter()
+        .map(|(g, c)| {
+            let mut best = 0;
+            for (a, n) in c.iter().enumerate() {
+                if *n > c[best] {
+                    best = a;
+                }
+            }
+            (g, best)
+        })
+        .collect()
+}
+
 /// The decision as the `rollout` stage runs it (`controller = "decision"`).
 pub struct DecisionLift(pub DecisionModel);
 
@@ -722,6 +782,7 @@ pub fn decision_attempt(
     plan: &Plan,
     protocol: &Protocol,
     model: &DecisionModel,
+    grasp: u64,
 ) -> Outcome {
     let cfg = &model.config.decide;
     let arms = cfg.arms();
@@ -735,7 +796,7 @@ pub fn decision_attempt(
         protocol,
         cfg,
     ) {
-        ctrl.arm = arms[model.choose(&x)];
+        ctrl.arm = arms[model.choose_for(grasp, &x)];
     }
     let steps = run.steps;
     run.advance(world, &mut ctrl, steps);
@@ -749,8 +810,9 @@ impl LiftPolicy for DecisionLift {
         plan: &Plan,
         protocol: &Protocol,
         _: &[PlacedBody],
+        grasp: u64,
     ) -> Outcome {
-        decision_attempt(world, plan, protocol, &self.0)
+        decision_attempt(world, plan, protocol, &self.0, grasp)
     }
 }
 
@@ -772,6 +834,7 @@ mod tests {
             },
             attempts: 0,
             iterations: 0,
+            grasp_arms: Vec::new(),
         }
     }
 
@@ -825,6 +888,71 @@ mod tests {
             .collect();
         let back = DecisionModel::from_tensors(model.config.clone(), &t).unwrap();
         assert_eq!(back, model);
+    }
+
+    /// Per grasp, the arm that lifted most of its attempts (ties: the lower); a listed grasp
+    /// takes it whatever the features, another grasp the feature model's choice; the list
+    /// survives the configuration's JSON, and a list out of order or naming a missing arm is
+    /// refused.
+    #[test]
+    fn per_grasp_arms_are_the_most_lifting_and_override_the_features() {
+        let y = |v: [u8; 3]| v.iter().map(|b| *b == 1).collect::<Vec<bool>>();
+        let ids = [9, 9, 9, 4, 4, 7];
+        let labels = [
+            y([0, 1, 1]),
+            y([0, 0, 1]),
+            y([1, 1, 0]),
+            y([1, 0, 1]),
+            y([0, 1, 0]),
+            y([0, 0, 0]),
+        ];
+        let arms = grasp_arms(&ids, &labels);
+        // Grasp 9: arm 1 and arm 2 lift twice each, the lower wins; grasp 4: arms 0, 1
+        // and 2 once each; grasp 7: nothing lifts, the scripted arm.
+        assert_eq!(arms, vec![(4, 0), (7, 0), (9, 1)]);
+        let mut cfg = config(vec![0.0]);
+        cfg.decide.scales = vec![1.0, 2.0, 3.0];
+        cfg.grasp_arms = vec![(4, 2), (9, 1)];
+        let mut w = vec![vec![0.0; FEATURES + 1]; 3];
+        w[0][0] = 1.0; // the feature model always picks arm 0
+        let model = DecisionModel {
+            config: serde_json::from_str(&serde_json::to_string(&cfg).unwrap()).unwrap(),
+            mean: vec![0.0; FEATURES],
+            std: vec![1.0; FEATURES],
+            weights: w,
+        };
+        let x = [0.5; FEATURES];
+        assert_eq!(model.config.grasp_arms, cfg.grasp_arms, "through JSON");
+        assert_eq!(model.choose(&x), 0);
+        assert_eq!(model.choose_for(4, &x), 2);
+        assert_eq!(model.choose_for(9, &x), 1);
+        assert_eq!(
+            model.choose_for(5, &x),
+            0,
+            "an unlisted grasp: the features"
+        );
+        let t: crate::nn::Tensors = model
+            .tensors()
+            .into_iter()
+            .map(|(n, s, v)| (n, (s, v)))
+            .collect();
+        assert_eq!(
+            DecisionModel::from_tensors(model.config.clone(), &t).unwrap(),
+            model
+        );
+        for bad in [vec![(9, 1), (4, 2)], vec![(4, 3)], vec![(4, 1), (4, 2)]] {
+            let c = DecisionConfig {
+                grasp_arms: bad.clone(),
+                ..model.config.clone()
+            };
+            let e = DecisionModel::from_tensors(c, &t).unwrap_err();
+            assert!(e.contains("grasp_arms"), "{bad:?}: {e}");
+        }
+        // Without per-grasp arms the configuration's JSON is as before (stage keys hold).
+        let plain = serde_json::to_string(&config(vec![0.0])).unwrap();
+        assert!(!plain.contains("grasp_arms"), "{plain}");
+        let fit = serde_json::to_string(&FitOptions::default()).unwrap();
+        assert!(!fit.contains("per_grasp"), "{fit}");
     }
 
     #[test]

@@ -953,6 +953,7 @@ impl LiftPolicy for StudentLift {
         plan: &Plan,
         protocol: &Protocol,
         bodies: &[PlacedBody],
+        _: u64,
     ) -> Outcome {
         let task = match LiftTask::new(world.clone(), plan, protocol, bodies) {
             Ok(t) => t,

@@ -164,13 +164,15 @@ pub struct AttemptRow {
 pub trait LiftPolicy: Send + Sync {
     /// One attempt: the scripted reach of `plan` in `world` (exactly as the scripted
     /// rollout's first `protocol.reach_s`), then the policy for the squeeze, lift and hold;
-    /// judged by [`super::rollout::judge`] like every rollout.
+    /// judged by [`super::rollout::judge`] like every rollout. `grasp`: the grasp's id (a
+    /// policy may hold a choice per grasp).
     fn attempt(
         &self,
         world: &Arc<World>,
         plan: &Plan,
         protocol: &Protocol,
         bodies: &[crate::scene::PlacedBody],
+        grasp: u64,
     ) -> Outcome;
 }
 
@@ -214,12 +216,15 @@ pub fn perturbed(base: &Plan, p: &RolloutParams, seed: u64) -> (Start, Scripted)
 }
 
 /// Runs the attempts of one grasp (the kernel of the stage and of the benchmark), with the
-/// scripted controller or, when given, a learned lifting policy.
+/// scripted controller or, when given, a learned lifting policy (`grasp`: the grasp's id,
+/// for a policy that holds a choice per grasp).
+#[allow(clippy::too_many_arguments)]
 pub fn rollout_grasp(
     exec: &HandModel,
     syn: &HandSetup,
     scene: &Scene,
     state: &[f64],
+    grasp: u64,
     p: &RolloutParams,
     seeds: &[u64],
     policy: Option<&dyn LiftPolicy>,
@@ -262,7 +267,7 @@ pub fn rollout_grasp(
                         contact_links: base.contact_links,
                         object_squeeze: base.object_squeeze.clone(),
                     };
-                    pol.attempt(&world, &plan, &p.protocol, objects)
+                    pol.attempt(&world, &plan, &p.protocol, objects, grasp)
                 }
             };
             (seed, outcome)
@@ -461,12 +466,13 @@ impl Stage for RolloutStage {
             .zip(seeds.par_iter())
             .enumerate()
             .with_max_len(1)
-            .map(|(gi, ((_, pid, state), seeds))| {
+            .map(|(gi, ((gid, pid, state), seeds))| {
                 rollout_grasp(
                     &exec,
                     &syn,
                     &scenes[pid],
                     state,
+                    *gid,
                     p,
                     seeds,
                     policy.as_deref(),

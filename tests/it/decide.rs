@@ -328,3 +328,89 @@ fn a_decision_fits_on_branches_pooled_from_earlier_stages() {
         assert!(err.contains(says), "{says}: {err}");
     }
 }
+
+/// `fit.per_grasp`: a teacher that rehearses the grasps it will lift. Branched on a stream of
+/// its own, each grasp gets the arm that lifted most of its attempts (ties: the lower), the
+/// policy table lists it, and the rollouts from the scripted starts take that arm whatever
+/// the features show: each lifts exactly when the scripted-start branch of that arm did. A
+/// fit on the same branches pooled lists the same arms.
+#[test]
+fn a_per_grasp_decision_takes_each_grasps_most_lifting_arm() {
+    let s = Scratch::new("decide_per_grasp");
+    let ds = s.join("ds");
+    let per_grasp = |id: &str, attempts: usize, pooled: &[&str]| {
+        pooled_stage(id, attempts, pooled, ARMS).replace(
+            "fit = { iterations = 300, log_every = 50 }",
+            "fit = { iterations = 300, log_every = 50, per_grasp = true }",
+        )
+    };
+    let text = pipeline(&ds, ARMS)
+        + &per_grasp("rehearse", 3, &[])
+        + &per_grasp("rehearse_pooled", 0, &["rehearse.decision_data"])
+        + "\n[[stage]]\nid = \"rehearsed\"\nkind = \"rollout\"\n\
+           inputs = { grasps = \"synth\", placements = \"placements\", objects = \"objects\", policy = \"rehearse.policy\" }\n\
+           params = { attempts = 3, accepted_only = false, controller = \"decision\", seeds = \"scripted\" }\n\
+           outputs = { rollouts = \"rehearsed_rollouts\", trajectories = \"rehearsed_trajectories\" }\n";
+    let file = write_pipeline(&s.path, "p", &text);
+    let out = cli(&s.path, &["run", file.to_str().unwrap()]);
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(0), "{err}");
+    assert!(err.contains("per grasp: 4 grasps"), "{err}");
+    // The arms as the branches of its own stream say (3 attempts of each of 4 grasps).
+    let own = branches(&ds, "rehearse_data");
+    let scripted_starts = branches(&ds, "decision_data");
+    assert_eq!(own.len(), 12);
+    let mut want: BTreeMap<u64, Vec<f32>> = BTreeMap::new();
+    for ((g, _), (seed, reached, lifted, _)) in &own {
+        assert!(*reached);
+        assert!(
+            scripted_starts.values().all(|b| b.0 != *seed),
+            "a stream of its own"
+        );
+        let c = want.entry(*g).or_insert_with(|| vec![0.0; lifted.len()]);
+        for (n, l) in c.iter_mut().zip(lifted) {
+            *n += l;
+        }
+    }
+    let most = |c: &Vec<f32>| {
+        let mut best = 0;
+        for (a, n) in c.iter().enumerate() {
+            if *n > c[best] {
+                best = a;
+            }
+        }
+        best
+    };
+    let want: Vec<(u64, usize)> = want.iter().map(|(g, c)| (*g, most(c))).collect();
+    let listed = |table: &str| -> Vec<(u64, usize)> {
+        let (config, _, _) =
+            multigrasp::pipeline::read_tensor_table(&read_table(&ds, table), table, |m| {
+                panic!("{m}")
+            })
+            .unwrap();
+        let v: serde_json::Value = serde_json::from_str(&config).unwrap();
+        serde_json::from_value(v["grasp_arms"].clone()).unwrap()
+    };
+    assert!(
+        want.iter().any(|(_, a)| *a != 0),
+        "some grasp leaves the scripted arm: {want:?}"
+    );
+    assert_eq!(listed("rehearse_policy"), want);
+    assert_eq!(listed("rehearse_pooled_policy"), want, "pooled: the same");
+    for ((g, _), (_, _, _, chosen)) in &own {
+        let arm = want.iter().find(|(id, _)| id == g).unwrap().1;
+        assert_eq!(*chosen as usize, arm, "grasp {g}: its arm on every attempt");
+    }
+    // From the scripted starts, each rollout lifts exactly when its grasp's arm did there.
+    let rehearsed = attempts(&ds, "rehearsed_rollouts");
+    assert_eq!(rehearsed.len(), 12);
+    for ((g, a), (_, _, lifted, _)) in &scripted_starts {
+        let arm = want.iter().find(|(id, _)| id == g).unwrap().1;
+        assert_eq!(
+            rehearsed[&(*g, *a)].0,
+            lifted[arm] == 1.0,
+            "grasp {g} attempt {a} arm {arm}"
+        );
+    }
+    eprintln!("per-grasp arms {want:?}");
+}

@@ -594,6 +594,7 @@ impl LiftPolicy for Learned {
         plan: &Plan,
         protocol: &Protocol,
         bodies: &[multigrasp::scene::PlacedBody],
+        _: u64,
     ) -> RolloutOutcome {
         policy_attempt(world, plan, protocol, bodies, &self.0)
     }
@@ -647,9 +648,9 @@ fn a_zero_action_policy_is_the_scripted_rollout_and_a_constant_one_is_not() {
     let syn = SynthParams::default().hand_setup().unwrap();
     let exec = p.execution_hand(&syn.model).unwrap();
     let seeds = [11u64, 12, 13];
-    let scripted = rollout_grasp(&exec, &syn, scene, state, &p, &seeds, None);
+    let scripted = rollout_grasp(&exec, &syn, scene, state, 0, &p, &seeds, None);
     let zero = Learned(constant_policy(exec.dofs.len(), 0.0));
-    let learned = rollout_grasp(&exec, &syn, scene, state, &p, &seeds, Some(&zero));
+    let learned = rollout_grasp(&exec, &syn, scene, state, 0, &p, &seeds, Some(&zero));
     for ((s, a), (_, b)) in scripted.iter().zip(&learned) {
         eprintln!(
             "seed {s}: scripted {} {:?}, zero policy {} {:?}",
@@ -665,7 +666,7 @@ fn a_zero_action_policy_is_the_scripted_rollout_and_a_constant_one_is_not() {
     assert!(scripted.iter().any(|(_, o)| o.success), "the grasp lifts");
     // Fingers opened as far as the residuals go (all joint offsets -1): nothing is held.
     let open = Learned(constant_policy(exec.dofs.len(), -1.0));
-    let opened = rollout_grasp(&exec, &syn, scene, state, &p, &seeds, Some(&open));
+    let opened = rollout_grasp(&exec, &syn, scene, state, 0, &p, &seeds, Some(&open));
     assert!(
         opened.iter().all(|(_, o)| !o.success),
         "{:?}",

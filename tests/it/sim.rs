@@ -213,7 +213,7 @@ fn a_good_power_grasp_lifts_and_a_hand_10_cm_away_never_does() {
     let syn = SynthParams::default().hand_setup().unwrap();
     let exec = p.execution_hand(&syn.model).unwrap();
     let seeds: Vec<u64> = (0..5).collect();
-    let outcomes = rollout_grasp(&exec, &syn, &scene, &state, &p, &seeds, None);
+    let outcomes = rollout_grasp(&exec, &syn, &scene, &state, 0, &p, &seeds, None);
     let ok = outcomes.iter().filter(|o| o.1.success).count();
     assert!(
         ok >= 3,
@@ -226,7 +226,7 @@ fn a_good_power_grasp_lifts_and_a_hand_10_cm_away_never_does() {
     // The same grasp 10 cm above: the hand closes on air and lifts nothing.
     let mut far = state.clone();
     far[2] += 0.10;
-    let outcomes = rollout_grasp(&exec, &syn, &scene, &far, &p, &seeds, None);
+    let outcomes = rollout_grasp(&exec, &syn, &scene, &far, 0, &p, &seeds, None);
     assert!(
         outcomes.iter().all(|o| !o.1.success),
         "a hand 10 cm away lifted something"

@@ -17,7 +17,7 @@ use crate::pipeline::{
 };
 use crate::rl::decide::{
     Branches, DECISION_LAYOUT, DecideConfig, DecisionConfig, DecisionModel, FEATURES, FitOptions,
-    branch, fit,
+    branch, fit, grasp_arms,
 };
 use crate::sim::{
     Plan, PlanOptions, Protocol, RolloutInputs, RolloutParams, SimOptions, attempt_seed, perturbed,
@@ -226,6 +226,7 @@ impl Stage for TrainDecisionStage {
             decide: p.decide.clone(),
             attempts: 0,
             iterations: p.fit.iterations,
+            grasp_arms: Vec::new(),
         };
         let mut config: DecisionConfig =
             serde_json::from_str(&serde_json::to_string(&config).expect("json")).expect("json");
@@ -302,14 +303,18 @@ impl Stage for TrainDecisionStage {
         }
         let mut xs = Vec::new();
         let mut ys = Vec::new();
-        for (_, b) in per_grasp.iter().flatten() {
-            if let Some(x) = b.features {
-                xs.push(x);
-                ys.push(b.outcomes.iter().map(|o| o.success).collect::<Vec<bool>>());
+        let mut ids = Vec::new();
+        for ((gid, _, _), rows) in grasps.iter().zip(&per_grasp) {
+            for (_, b) in rows {
+                if let Some(x) = b.features {
+                    xs.push(x);
+                    ys.push(b.outcomes.iter().map(|o| o.success).collect::<Vec<bool>>());
+                    ids.push(*gid);
+                }
             }
         }
         let own = xs.len();
-        let pooled = pooled_data(ctx, arms, &mut xs, &mut ys)?;
+        let pooled = pooled_data(ctx, arms, &mut xs, &mut ys, &mut ids)?;
         if p.attempts == 0 && pooled.is_empty() {
             return Err(StageError::area(TrainDecisionError::Pooled(
                 "attempts = 0 branches nothing: connect pooled_1 .. pooled_4 to earlier train_decision stages' decision_data, or set attempts".into(),
@@ -349,7 +354,31 @@ impl Stage for TrainDecisionStage {
                 100.0 * any
             ),
         );
-        let (model, log) = fit(config, &xs, &ys, &p.fit);
+        let (mut model, log) = fit(config, &xs, &ys, &p.fit);
+        if p.fit.per_grasp {
+            model.config.grasp_arms = grasp_arms(&ids, &ys);
+            let picked = ids
+                .iter()
+                .zip(&xs)
+                .zip(&ys)
+                .filter(|((g, x), y)| y[model.choose_for(**g, x)])
+                .count();
+            let moved = model
+                .config
+                .grasp_arms
+                .iter()
+                .filter(|(_, a)| *a != 0)
+                .count();
+            ctx.progress(
+                grasps.len() as u64,
+                grasps.len() as u64,
+                format!(
+                    "per grasp: {} grasps, {moved} of them off the scripted arm; their arms lift {:.1}% of these attempts (in sample)",
+                    model.config.grasp_arms.len(),
+                    100.0 * picked as f64 / xs.len() as f64
+                ),
+            );
+        }
         let last = log.last().copied();
         if let Some(r) = last {
             ctx.progress(
@@ -399,6 +428,7 @@ fn pooled_data(
     arms: usize,
     xs: &mut Vec<[f64; FEATURES]>,
     ys: &mut Vec<Vec<bool>>,
+    ids: &mut Vec<u64>,
 ) -> Result<Vec<String>, StageError> {
     use arrow_array::{Array, FixedSizeListArray};
     let mut out = Vec::new();
@@ -415,6 +445,7 @@ fn pooled_data(
         let mut n = 0usize;
         for b in input.read_all()? {
             let reached = crate::pipeline::column::<BooleanArray>(&b, "reached")?;
+            let gid = crate::pipeline::column::<UInt64Array>(&b, "grasp_id")?;
             let feats = crate::pipeline::column::<FixedSizeListArray>(&b, "features")?;
             let lifted = crate::pipeline::column::<FixedSizeListArray>(&b, "lifted")?;
             if feats.value_length() as usize != FEATURES {
@@ -447,6 +478,7 @@ fn pooled_data(
                 }
                 xs.push(x);
                 ys.push(l.iter().map(|v| *v > 0.5).collect());
+                ids.push(gid.value(i));
                 n += 1;
             }
         }
@@ -472,7 +504,7 @@ fn data_batch(
             reached.push(b.features.is_some());
             let x = b.features.unwrap_or([0.0; FEATURES]);
             feats.extend(x.iter().map(|v| *v as f32));
-            chosen.push(b.features.map_or(0, |x| model.choose(&x)) as i32);
+            chosen.push(b.features.map_or(0, |x| model.choose_for(*g, &x)) as i32);
             for k in 0..arms {
                 lifted.push(
                     b.outcomes

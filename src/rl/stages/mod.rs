@@ -735,6 +735,7 @@ impl LiftPolicy for LearnedLift {
         plan: &Plan,
         protocol: &Protocol,
         bodies: &[PlacedBody],
+        _: u64,
     ) -> Outcome {
         policy_attempt(world, plan, protocol, bodies, &self.0)
     }
