@@ -251,6 +251,16 @@ fn pooled_stage(id: &str, attempts: usize, pooled: &[&str], decide: &str) -> Str
     )
 }
 
+/// Rollouts `{name}_rollouts` of the decision model `policy` from the scripted starts.
+fn decided_stage(name: &str, policy: &str) -> String {
+    format!(
+        "\n[[stage]]\nid = \"{name}_rollouts\"\nkind = \"rollout\"\n\
+         inputs = {{ grasps = \"synth\", placements = \"placements\", objects = \"objects\", policy = \"{policy}\" }}\n\
+         params = {{ attempts = 3, accepted_only = false, controller = \"decision\", seeds = \"scripted\" }}\n\
+         outputs = {{ rollouts = \"{name}_rollouts\", trajectories = \"{name}_trajectories\" }}\n"
+    )
+}
+
 #[test]
 fn a_decision_fits_on_branches_pooled_from_earlier_stages() {
     let s = Scratch::new("decide_pooled");
@@ -263,10 +273,7 @@ fn a_decision_fits_on_branches_pooled_from_earlier_stages() {
             &["decide.decision_data", "decide.decision_data"],
             ARMS,
         )
-        + "\n[[stage]]\nid = \"pooled_rollouts\"\nkind = \"rollout\"\n\
-           inputs = { grasps = \"synth\", placements = \"placements\", objects = \"objects\", policy = \"pooled.policy\" }\n\
-           params = { attempts = 3, accepted_only = false, controller = \"decision\", seeds = \"scripted\" }\n\
-           outputs = { rollouts = \"pooled_rollouts\", trajectories = \"pooled_trajectories\" }\n";
+        + &decided_stage("pooled", "pooled.policy");
     let file = write_pipeline(&s.path, "p", &text);
     let out = cli(&s.path, &["run", file.to_str().unwrap()]);
     let err = stderr(&out);
@@ -347,10 +354,7 @@ fn a_per_grasp_decision_takes_each_grasps_most_lifting_arm() {
     let text = pipeline(&ds, ARMS)
         + &per_grasp("rehearse", 3, &[])
         + &per_grasp("rehearse_pooled", 0, &["rehearse.decision_data"])
-        + "\n[[stage]]\nid = \"rehearsed\"\nkind = \"rollout\"\n\
-           inputs = { grasps = \"synth\", placements = \"placements\", objects = \"objects\", policy = \"rehearse.policy\" }\n\
-           params = { attempts = 3, accepted_only = false, controller = \"decision\", seeds = \"scripted\" }\n\
-           outputs = { rollouts = \"rehearsed_rollouts\", trajectories = \"rehearsed_trajectories\" }\n";
+        + &decided_stage("rehearsed", "rehearse.policy");
     let file = write_pipeline(&s.path, "p", &text);
     let out = cli(&s.path, &["run", file.to_str().unwrap()]);
     let err = stderr(&out);
