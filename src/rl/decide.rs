@@ -575,9 +575,15 @@ impl DecisionModel {
         };
         let arms = config.decide.arms().len();
         let g = &config.grasp_arms;
-        if g.windows(2).any(|w| w[1].0 <= w[0].0) || g.iter().any(|(_, a)| *a >= arms) {
+        if let Some(w) = g.windows(2).find(|w| w[1].0 <= w[0].0) {
             return Err(format!(
-                "its grasp_arms must be sorted by grasp id, each once, with an arm below {arms}"
+                "its grasp_arms must be sorted by grasp id, each once: {:?} comes after {:?}",
+                w[1], w[0]
+            ));
+        }
+        if let Some(e) = g.iter().find(|(_, a)| *a >= arms) {
+            return Err(format!(
+                "its grasp_arms entry {e:?} names an arm its {arms} arms do not have"
             ));
         }
         let mean = get("decision.mean", &[FEATURES])?;

@@ -673,3 +673,73 @@ fn a_zero_action_policy_is_the_scripted_rollout_and_a_constant_one_is_not() {
         opened.iter().map(|(_, o)| &o.detail).collect::<Vec<_>>()
     );
 }
+
+/// A decision model that lists an arm for one grasp takes it for that grasp's attempts
+/// only: rolled out as another grasp, its features pick the scripted arm and the rows are
+/// the scripted ones; as the listed grasp, the squeeze undone (scale 0) moves the objects
+/// otherwise. `rollout_grasp` hands the policy the grasp id it rolls out.
+#[test]
+fn a_decision_takes_the_arm_it_lists_for_the_grasp_being_rolled_out() {
+    use multigrasp::rl::decide::{
+        DECISION_LAYOUT, DecideConfig, DecisionConfig, DecisionLift, DecisionModel, FEATURES,
+    };
+    let (scene, state) = cylinder_grasp();
+    let p = RolloutParams::default();
+    let syn = SynthParams::default().hand_setup().unwrap();
+    let exec = p.execution_hand(&syn.model).unwrap();
+    let seeds = [11u64, 12, 13];
+    let mut weights = vec![vec![0.0; FEATURES + 1]; 2];
+    weights[0][0] = 1.0; // the features always pick arm 0
+    let model = DecisionModel {
+        config: DecisionConfig {
+            layout: DECISION_LAYOUT.into(),
+            hand: exec.name.clone(),
+            hand_hash: exec.content_hash(),
+            dofs: exec.dofs.len(),
+            decide: DecideConfig {
+                scales: vec![1.0, 0.0],
+                ..DecideConfig::default()
+            },
+            attempts: 0,
+            iterations: 0,
+            grasp_arms: vec![(7, 1)],
+        },
+        mean: vec![0.0; FEATURES],
+        std: vec![1.0; FEATURES],
+        weights,
+    };
+    let lift = DecisionLift(model);
+    let scripted = rollout_grasp(&exec, &syn, scene, state, 0, &p, &seeds, None);
+    let unlisted = rollout_grasp(&exec, &syn, scene, state, 8, &p, &seeds, Some(&lift));
+    let listed = rollout_grasp(&exec, &syn, scene, state, 7, &p, &seeds, Some(&lift));
+    let lifts = |r: &[(u64, RolloutOutcome)]| -> Vec<(bool, Vec<f64>)> {
+        r.iter()
+            .map(|(_, o)| (o.success, o.lifts.clone()))
+            .collect()
+    };
+    assert_eq!(
+        lifts(&unlisted),
+        lifts(&scripted),
+        "another grasp: scripted"
+    );
+    let moved = scripted
+        .iter()
+        .zip(&listed)
+        .filter(|((_, a), (_, b))| {
+            a.lifts
+                .iter()
+                .zip(&b.lifts)
+                .any(|(x, y)| (x - y).abs() > 1e-4)
+        })
+        .count();
+    eprintln!(
+        "scripted {:?}, listed grasp {:?}",
+        lifts(&scripted),
+        lifts(&listed)
+    );
+    assert_eq!(
+        moved,
+        seeds.len(),
+        "the listed grasp's arm on every attempt"
+    );
+}

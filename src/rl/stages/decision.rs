@@ -1,5 +1,5 @@
 //! Stage kind `train_decision`: the one-step lifting decision of [`crate::rl::decide`], learnt
-//! from branches of the training grasps' attempts. Writes the model as a table of schema
+//! from branches of the grasps' attempts. Writes the model as a table of schema
 //! `policy` (its tensors, and its configuration with the hand's model hash and the feature
 //! layout), the branches as `decision_data` and the fitting as `decision_log`. The rollout
 //! stage runs it with `controller = "decision"` and input `policy`.
@@ -283,7 +283,7 @@ impl Stage for TrainDecisionStage {
                 }
             };
         // In blocks, so that progress shows and a cancel is heard between them.
-        let mut per_grasp: Vec<Vec<(u64, Branches)>> = Vec::with_capacity(grasps.len());
+        let mut branched: Vec<Vec<(u64, Branches)>> = Vec::with_capacity(grasps.len());
         for (gs, ss) in grasps.chunks(32).zip(seeds.chunks(32)) {
             if ctx.cancelled() {
                 return Err(StageError::Cancelled);
@@ -294,9 +294,9 @@ impl Stage for TrainDecisionStage {
                 .with_max_len(1)
                 .map(branch_grasp)
                 .collect();
-            per_grasp.extend(block);
+            branched.extend(block);
             ctx.progress(
-                per_grasp.len() as u64,
+                branched.len() as u64,
                 grasps.len() as u64,
                 "grasps branched".to_string(),
             );
@@ -304,7 +304,7 @@ impl Stage for TrainDecisionStage {
         let mut xs = Vec::new();
         let mut ys = Vec::new();
         let mut ids = Vec::new();
-        for ((gid, _, _), rows) in grasps.iter().zip(&per_grasp) {
+        for ((gid, _, _), rows) in grasps.iter().zip(&branched) {
             for (_, b) in rows {
                 if let Some(x) = b.features {
                     xs.push(x);
@@ -385,7 +385,12 @@ impl Stage for TrainDecisionStage {
                 grasps.len() as u64,
                 grasps.len() as u64,
                 format!(
-                    "fitted: loss {:.4} (from {:.4}), the picked arms lift {:.1}% of the training attempts",
+                    "fitted{}: loss {:.4} (from {:.4}), the picked arms lift {:.1}% of the training attempts",
+                    if p.fit.per_grasp {
+                        " the feature model (for grasps not listed)"
+                    } else {
+                        ""
+                    },
                     r.loss,
                     log[0].loss,
                     100.0 * r.picked
@@ -415,7 +420,7 @@ impl Stage for TrainDecisionStage {
         ctx.write("decision_log", &lb)?;
         ctx.write(
             "decision_data",
-            &data_batch(&grasps, &per_grasp, &model, arms)?,
+            &data_batch(&grasps, &branched, &model, arms)?,
         )
     }
 }
@@ -489,14 +494,14 @@ fn pooled_data(
 
 fn data_batch(
     grasps: &[(u64, u64, Vec<f64>)],
-    per_grasp: &[Vec<(u64, Branches)>],
+    branched: &[Vec<(u64, Branches)>],
     model: &DecisionModel,
     arms: usize,
 ) -> Result<RecordBatch, StageError> {
     let (mut gid, mut attempt, mut seed, mut reached, mut chosen) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let (mut feats, mut lifted) = (Vec::new(), Vec::new());
-    for ((g, _, _), rows) in grasps.iter().zip(per_grasp) {
+    for ((g, _, _), rows) in grasps.iter().zip(branched) {
         for (a, (s, b)) in rows.iter().enumerate() {
             gid.push(*g);
             attempt.push(a as i32);
