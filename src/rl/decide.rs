@@ -537,14 +537,7 @@ impl DecisionModel {
 
     /// The arm of highest predicted success (the lowest of equals).
     pub fn choose(&self, x: &[f64; FEATURES]) -> usize {
-        let s = self.scores(x);
-        let mut best = 0;
-        for (a, v) in s.iter().enumerate() {
-            if *v > s[best] {
-                best = a;
-            }
-        }
-        best
+        first_max(&self.scores(x))
     }
 
     /// The model as named tensors (the `policy` table's rows).
@@ -766,16 +759,19 @@ pub fn grasp_arms(grasps: &[u64], labels: &[Vec<bool>]) -> Vec<(u64, usize)> {
     }
     counts
         .into_iter()
-        .map(|(g, c)| {
-            let mut best = 0;
-            for (a, n) in c.iter().enumerate() {
-                if *n > c[best] {
-                    best = a;
-                }
-            }
-            (g, best)
-        })
+        .map(|(g, c)| (g, first_max(&c)))
         .collect()
+}
+
+/// The index of the largest value, the lowest of equals (0 for an empty slice).
+fn first_max<T: PartialOrd>(v: &[T]) -> usize {
+    let mut best = 0;
+    for (a, x) in v.iter().enumerate() {
+        if *x > v[best] {
+            best = a;
+        }
+    }
+    best
 }
 
 /// The decision as the `rollout` stage runs it (`controller = "decision"`).
