@@ -166,6 +166,19 @@ impl PipelineArg {
     }
 }
 
+/// Formats a duration in milliseconds for people: seconds below two minutes, minutes below
+/// two hours, hours above.
+pub(crate) fn human_duration(ms: u64) -> String {
+    let s = ms as f64 / 1e3;
+    if s < 120.0 {
+        format!("{s:.1} s")
+    } else if s < 7200.0 {
+        format!("{:.1} min", s / 60.0)
+    } else {
+        format!("{:.2} h", s / 3600.0)
+    }
+}
+
 /// Formats a byte count for people.
 pub(crate) fn human_bytes(bytes: u64) -> String {
     let b = bytes as f64;

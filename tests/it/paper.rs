@@ -143,6 +143,12 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
          [[stage]]\nid = \"by_student\"\nkind = \"rollout\"\ninputs = {{ grasps = \"generated\", {objs}, policy = \"student.policy\" }}\n\
          params = {{ attempts = 2, controller = \"student\", seeds = \"scripted\" }}\n\
          outputs = {{ rollouts = \"by_student\", trajectories = \"by_student_trajectories\" }}\n\n\
+         [[stage]]\nid = \"rehearse\"\nkind = \"train_decision\"\ninputs = {{ grasps = \"generated\", {objs} }}\n\
+         params = {{ splits = [\"test_placement\"], attempts = 1, fit = {{ per_grasp = true }} }}\n\
+         outputs = {{ policy = \"rehearse_policy\", decision_data = \"rehearse_data\", decision_log = \"rehearse_log\" }}\n\n\
+         [[stage]]\nid = \"by_rehearsal\"\nkind = \"rollout\"\ninputs = {{ grasps = \"generated\", {objs}, policy = \"rehearse.policy\" }}\n\
+         params = {{ attempts = 2, controller = \"decision\", seeds = \"scripted\" }}\n\
+         outputs = {{ rollouts = \"by_rehearsal\", trajectories = \"by_rehearsal_trajectories\" }}\n\n\
          [[stage]]\nid = \"gen_train\"\nkind = \"generate\"\n\
          inputs = {{ model = \"generator\", {objs}, object_points = \"objects\" }}\n\
          params = {{ splits = [\"train\"], per_placement = 2 }}\n\
@@ -240,7 +246,7 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
         ],
         "{syn_row:?}"
     );
-    assert_eq!(syn_row[8], "metrics: filtered");
+    assert_eq!(syn_row[9], "metrics: filtered");
     let generated = table_one("generated*");
     let gen_row = cells(row(&text, "Gen-Pl"));
     assert_eq!(
@@ -248,11 +254,14 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
         format!("{} (0.29)", generated[4]),
         "{gen_row:?}"
     );
-    assert_eq!(gen_row[8], "generated_metrics: generated");
+    assert_eq!(gen_row[9], "generated_metrics: generated");
     // Unrun settings: ours is "-".
     for label in ["Gen-Com", "Gen-Geo"] {
         let r = cells(row(&text, label));
-        assert!(r[1].starts_with("- (") && r[8] == "-", "{r:?}");
+        assert!(
+            r[1].starts_with("- (") && r[8] == "-" && r[9] == "-",
+            "{r:?}"
+        );
     }
     for (label, source, paper) in [
         ("Joint Pos.", "joint_pos*", ["(0.18)", "(5.50)"]),
@@ -328,6 +337,34 @@ fn report_paper_lists_every_row_with_ours_where_run_and_dashes_where_not() {
     assert_eq!(gen_row[6], format!("{student} (30.24)"), "{gen_row:?}");
     assert_eq!(syn_row[6], "- (44.13)", "{syn_row:?}");
     assert_eq!(cells(row(&text, "Gen-Geo"))[6], "- (15.65)");
+    // The rehearsed column: the decision that rehearsed each grasp drove Gen-Pl only.
+    let rehearsed = success(&ds, "by_rehearsal", placement);
+    assert_eq!(gen_row[8], rehearsed, "{gen_row:?}");
+    assert_eq!(syn_row[8], "-", "{syn_row:?}");
+
+    // The wall time of each part: every committed stage, by kind.
+    let wall = &text[text.find("Wall time of each part").unwrap()..];
+    let snap = multigrasp::store::Dataset::open(&ds)
+        .unwrap()
+        .latest()
+        .unwrap();
+    let of_kind = |kind: &str| snap.stages.values().filter(|r| r.kind == kind).count();
+    for kind in [
+        "synthesize",
+        "generate",
+        "train_policy",
+        "train_decision",
+        "rollout",
+    ] {
+        let r = cells(row(wall, kind));
+        assert_eq!(r[1], of_kind(kind).to_string(), "{kind}: {r:?}");
+        assert!(
+            r[2].ends_with(" s") || r[2].ends_with(" min"),
+            "{kind}: {r:?}"
+        );
+    }
+    assert_eq!(of_kind("rollout"), 14);
+    assert_eq!(cells(row(wall, "all"))[1], snap.stages.len().to_string());
 
     // The HTML report holds the same tables.
     let page = std::fs::read_to_string(html.join("index.html")).unwrap();

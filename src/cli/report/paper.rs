@@ -13,10 +13,13 @@
 //!   the generalist when by a policy trained on all bins and combinations or with no selection (whatever bins the rollout itself selected), for "w/o RL" when the scripted controller drove it, and for
 //!   "w/o RL, no squeeze" when that controller had `plan.squeeze_rad = 0`; an attempt driven
 //!   by the point-cloud student (`controller = "student"`, a `distill_policy` table) counts
-//!   for Table I's student column, the paper's second success figure;
+//!   for Table I's student column, the paper's second success figure; one driven by a
+//!   decision that rehearsed each grasp (`controller = "decision"`, a `train_decision` with
+//!   `fit.per_grasp`) for its "rehearsed" column, which the paper does not have;
 //! - Table IIc's rows by the driving policy's training: `env.goal = false` is w/o Goal;
 //!   with `curriculum`, `mixed = true` is w/o Curr., no `generated` input w/o Adpt., and
-//!   the rest Ours* (such policies count for no specialist or generalist cell).
+//!   the rest Ours* (such policies count for no specialist or generalist cell);
+//! - and the wall time of each part: the committed stages by kind.
 
 use std::collections::BTreeMap;
 
@@ -155,6 +158,9 @@ enum Driver {
     /// With every pool at once (`curriculum.mixed`: w/o Curr.).
     NoCurriculum,
     Student,
+    /// A one-step decision that rehearsed each grasp (`train_decision` with
+    /// `fit.per_grasp`): issue 37's privileged teacher.
+    Rehearsed,
     Scripted,
     ScriptedNoSqueeze,
 }
@@ -175,6 +181,17 @@ fn driver(snap: &Snapshot, rollouts: &str, controller: &str) -> Option<Driver> {
             })
         }
         "student" => Some(Driver::Student),
+        // A decision learned across grasps is none of the paper's drivers.
+        "decision" => {
+            let per_grasp = rec
+                .inputs
+                .get("policy")
+                .and_then(|i| stage_of(snap, &i.table))
+                .and_then(|p| p.params.get("fit"))
+                .and_then(|f| f.get("per_grasp"))
+                .and_then(|v| v.as_bool());
+            (per_grasp == Some(true)).then_some(Driver::Rehearsed)
+        }
         "policy" => {
             let policy = rec
                 .inputs
@@ -357,6 +374,7 @@ pub(crate) fn paper_tables(
         );
         let scripted = rate(&o, made, split, Driver::Scripted);
         let student = rate(&o, made, split, Driver::Student);
+        let rehearsed = rate(&o, made, split, Driver::Rehearsed);
         // The paper's second figure is its student's.
         let paper_student = paper[4].map(|p| p.rsplit(" / ").next().unwrap_or(p));
         let found = setting_rows(snap, one, made, split);
@@ -366,6 +384,7 @@ pub(crate) fn paper_tables(
             r.push(cell(&success, paper[4]));
             r.push(cell(&student, paper_student));
             r.push(scripted.clone());
+            r.push(rehearsed.clone());
             r.push("-".into());
             rows.push(r);
         }
@@ -375,7 +394,7 @@ pub(crate) fn paper_tables(
             let origin = stage_of(snap, metrics)
                 .and_then(|rec| rec.inputs.get("grasps"))
                 .map(|g| grasps_origin(snap, &g.table));
-            let (success, student, scripted) = match &origin {
+            let (success, student, scripted, rehearsed) = match &origin {
                 Some(origin) => (
                     format!(
                         "{} / {}",
@@ -384,8 +403,14 @@ pub(crate) fn paper_tables(
                     ),
                     origin_rate(&by_origin, origin, split, Driver::Student),
                     origin_rate(&by_origin, origin, split, Driver::Scripted),
+                    origin_rate(&by_origin, origin, split, Driver::Rehearsed),
                 ),
-                None => (success.clone(), student.clone(), scripted.clone()),
+                None => (
+                    success.clone(),
+                    student.clone(),
+                    scripted.clone(),
+                    rehearsed.clone(),
+                ),
             };
             let mut r = vec![setting.to_string()];
             r.push(cell(&row[4], paper[0]));
@@ -395,6 +420,7 @@ pub(crate) fn paper_tables(
             r.push(cell(&success, paper[4]));
             r.push(cell(&student, paper_student));
             r.push(scripted);
+            r.push(rehearsed);
             r.push(format!("{metrics}: {}", row[0].trim_end_matches('*')));
             rows.push(r);
         }
@@ -410,12 +436,13 @@ pub(crate) fn paper_tables(
             "success % spec / gen (paper: spec / student)",
             "student %",
             "scripted %",
+            "rehearsed %",
             "from",
         ]
         .map(String::from)
         .to_vec(),
         rows,
-        note: "(each cell: ours (the paper's); - where not run, ? where the paper's figure is illegible in the copy here. Over dual-object grasps. Q1, PN, Div: Table I's, over the setting's split's grasps that a filter accepted, or all where none judged them; our Div is the mean per-joint standard deviation, the paper's the mean variance. Time: ours CPU seconds per grasp (per accepted one for synthesis) on this machine's cores, the paper's GPU seconds per batch of 256 (synthesis: over 1,200). Success: rollout attempts of the setting's grasps that lifted every object, driven by specialists (policies trained on some combinations and some of the four bins, the paper's, where they drove; else on some bins) / by our generalist (one state-based policy for all bins, the paper's w/o Spe of Table IIb); the paper's second figure is its point-cloud student distilled from the specialists. Student: attempts driven by our point-cloud student (distill_policy, controller = \"student\"), distilled from the teacher its stage names (the scripted controller until a learned one beats it), beside the paper's student. Scripted: our scripted controller, which the paper does not have.)".into(),
+        note: "(each cell: ours (the paper's); - where not run, ? where the paper's figure is illegible in the copy here. Over dual-object grasps. Q1, PN, Div: Table I's, over the setting's split's grasps that a filter accepted, or all where none judged them; our Div is the mean per-joint standard deviation, the paper's the mean variance. Time: ours CPU seconds per grasp (per accepted one for synthesis) on this machine's cores, the paper's GPU seconds per batch of 256 (synthesis: over 1,200). Success: rollout attempts of the setting's grasps that lifted every object, driven by specialists (policies trained on some combinations and some of the four bins, the paper's, where they drove; else on some bins) / by our generalist (one state-based policy for all bins, the paper's w/o Spe of Table IIb); the paper's second figure is its point-cloud student distilled from the specialists. Student: attempts driven by our point-cloud student (distill_policy, controller = \"student\"), distilled from the teacher its stage names (the scripted controller until a learned one beats it), beside the paper's student. Scripted: our scripted controller, which the paper does not have. Rehearsed: a one-step squeeze decision that rehearsed each of the setting's grasps in simulation before its attempts (train_decision with fit.per_grasp, controller = \"decision\"; README \"One-step decision\"): a privileged teacher, which the paper does not have.)".into(),
     }];
 
     // Table II(a): the generative model, on unseen placements. Success by one driver for
@@ -522,5 +549,74 @@ pub(crate) fn paper_tables(
         ],
         note: "(Ours*: a policy trained with the curriculum (train_policy's `curriculum` and its `generated` grasps) where one drove, else the specialists', as the paper's four, else the generalist's; the paper's on a subset of objects. w/o RL: our scripted controller (reach, squeeze, lift), and without its squeeze (plan.squeeze_rad = 0: reach, close to the pre-grasp, lift), which is nearer the paper's. w/o Goal: a policy trained with env.goal = false; w/o Adpt.: with the curriculum's periods but no generated grasps; w/o Curr.: with curriculum.mixed = true, every pool from the start. Policies of these rows count for no other cell.)".into(),
     });
+    tables.push(wall_times(snap));
     tables
+}
+
+/// The wall time of each part: the dataset's committed stages by kind, in the order that
+/// each kind first committed.
+fn wall_times(snap: &Snapshot) -> PaperTable {
+    struct Part<'a> {
+        kind: &'a str,
+        first: u64,
+        stages: usize,
+        elapsed_ms: u64,
+        untimed: usize,
+        cpu_ms: Option<u64>,
+    }
+    let mut parts: Vec<Part> = Vec::new();
+    for rec in snap.stages.values() {
+        let i = match parts.iter().position(|p| p.kind == rec.kind) {
+            Some(i) => i,
+            None => {
+                parts.push(Part {
+                    kind: &rec.kind,
+                    first: rec.committed_in,
+                    stages: 0,
+                    elapsed_ms: 0,
+                    untimed: 0,
+                    cpu_ms: Some(0),
+                });
+                parts.len() - 1
+            }
+        };
+        let p = &mut parts[i];
+        p.first = p.first.min(rec.committed_in);
+        p.stages += 1;
+        match rec.elapsed_ms {
+            Some(ms) => p.elapsed_ms += ms,
+            None => p.untimed += 1,
+        }
+        p.cpu_ms = p.cpu_ms.zip(rec.cpu_ms).map(|(a, b)| a + b);
+    }
+    parts.sort_by_key(|p| (p.first, p.kind));
+    let total: u64 = parts.iter().map(|p| p.elapsed_ms).sum();
+    let total_cpu: Option<u64> = parts.iter().map(|p| p.cpu_ms).sum();
+    let mut rows: Vec<Vec<String>> = parts
+        .iter()
+        .map(|p| {
+            let mut wall = crate::cli::human_duration(p.elapsed_ms);
+            if p.untimed > 0 {
+                wall = format!("{wall} ({} untimed)", p.untimed);
+            }
+            vec![
+                p.kind.to_string(),
+                p.stages.to_string(),
+                wall,
+                p.cpu_ms.map_or("-".into(), crate::cli::human_duration),
+            ]
+        })
+        .collect();
+    rows.push(vec![
+        "all".into(),
+        snap.stages.len().to_string(),
+        crate::cli::human_duration(total),
+        total_cpu.map_or("-".into(), crate::cli::human_duration),
+    ]);
+    PaperTable {
+        title: "Wall time of each part".into(),
+        columns: ["stage kind", "stages", "wall", "CPU"].map(String::from).to_vec(),
+        rows,
+        note: "(every committed stage of the dataset by kind, in the order each kind first committed: wall, the stages' elapsed time in the run that committed each, from its start to its commit; a stage resumed across runs counts only its last run's (its CPU counts every shard it kept). CPU: user + system time of the shards' process, summed over its threads; - where some shard came from a process that did not record it.)".into(),
+    }
 }
