@@ -556,67 +556,74 @@ pub(crate) fn paper_tables(
 /// The wall time of each part: the dataset's committed stages by kind, in the order that
 /// each kind first committed.
 fn wall_times(snap: &Snapshot) -> PaperTable {
+    /// A kind's stages: first snapshot, count, elapsed (and how many untimed), the shards'
+    /// wall times summed, CPU (`None` where some shard did not record it).
     struct Part<'a> {
         kind: &'a str,
         first: u64,
         stages: usize,
         elapsed_ms: u64,
         untimed: usize,
+        shard_wall_ms: u64,
         cpu_ms: Option<u64>,
     }
+    impl Part<'_> {
+        fn add(&mut self, rec: &StageRecord) {
+            self.first = self.first.min(rec.committed_in);
+            self.stages += 1;
+            match rec.elapsed_ms {
+                Some(ms) => self.elapsed_ms += ms,
+                None => self.untimed += 1,
+            }
+            self.shard_wall_ms += rec.shard_wall_ms;
+            self.cpu_ms = self.cpu_ms.zip(rec.cpu_ms).map(|(a, b)| a + b);
+        }
+        fn row(&self) -> Vec<String> {
+            let human = crate::cli::human_duration;
+            let mut elapsed = human(self.elapsed_ms);
+            if self.untimed > 0 {
+                elapsed = format!("{elapsed} ({} untimed)", self.untimed);
+            }
+            vec![
+                self.kind.to_string(),
+                self.stages.to_string(),
+                elapsed,
+                human(self.shard_wall_ms),
+                self.cpu_ms.map_or("-".into(), human),
+            ]
+        }
+    }
+    let part = |kind| Part {
+        kind,
+        first: u64::MAX,
+        stages: 0,
+        elapsed_ms: 0,
+        untimed: 0,
+        shard_wall_ms: 0,
+        cpu_ms: Some(0),
+    };
     let mut parts: Vec<Part> = Vec::new();
+    let mut all = part("all");
     for rec in snap.stages.values() {
         let i = match parts.iter().position(|p| p.kind == rec.kind) {
             Some(i) => i,
             None => {
-                parts.push(Part {
-                    kind: &rec.kind,
-                    first: rec.committed_in,
-                    stages: 0,
-                    elapsed_ms: 0,
-                    untimed: 0,
-                    cpu_ms: Some(0),
-                });
+                parts.push(part(&rec.kind));
                 parts.len() - 1
             }
         };
-        let p = &mut parts[i];
-        p.first = p.first.min(rec.committed_in);
-        p.stages += 1;
-        match rec.elapsed_ms {
-            Some(ms) => p.elapsed_ms += ms,
-            None => p.untimed += 1,
-        }
-        p.cpu_ms = p.cpu_ms.zip(rec.cpu_ms).map(|(a, b)| a + b);
+        parts[i].add(rec);
+        all.add(rec);
     }
     parts.sort_by_key(|p| (p.first, p.kind));
-    let total: u64 = parts.iter().map(|p| p.elapsed_ms).sum();
-    let total_cpu: Option<u64> = parts.iter().map(|p| p.cpu_ms).sum();
-    let mut rows: Vec<Vec<String>> = parts
-        .iter()
-        .map(|p| {
-            let mut wall = crate::cli::human_duration(p.elapsed_ms);
-            if p.untimed > 0 {
-                wall = format!("{wall} ({} untimed)", p.untimed);
-            }
-            vec![
-                p.kind.to_string(),
-                p.stages.to_string(),
-                wall,
-                p.cpu_ms.map_or("-".into(), crate::cli::human_duration),
-            ]
-        })
-        .collect();
-    rows.push(vec![
-        "all".into(),
-        snap.stages.len().to_string(),
-        crate::cli::human_duration(total),
-        total_cpu.map_or("-".into(), crate::cli::human_duration),
-    ]);
+    let mut rows: Vec<Vec<String>> = parts.iter().map(Part::row).collect();
+    rows.push(all.row());
     PaperTable {
         title: "Wall time of each part".into(),
-        columns: ["stage kind", "stages", "wall", "CPU"].map(String::from).to_vec(),
+        columns: ["stage kind", "stages", "elapsed", "shards' wall", "CPU"]
+            .map(String::from)
+            .to_vec(),
         rows,
-        note: "(every committed stage of the dataset by kind, in the order each kind first committed: wall, the stages' elapsed time in the run that committed each, from its start to its commit; a stage resumed across runs counts only its last run's (its CPU counts every shard it kept). CPU: user + system time of the shards' process, summed over its threads; - where some shard came from a process that did not record it.)".into(),
+        note: "(every committed stage of the dataset by kind, in the order each kind first committed. Elapsed: each stage's time in the run that committed it, from its start to its commit, so a stage resumed across runs counts its last run only, and one whose shards all came from `run-shard` counts its commit; shards' wall: every shard's own wall time, summed, wherever and whenever it ran (over the real time where shards ran side by side); CPU: user + system time of the shards' processes, summed over their threads, - where some shard did not record it.)".into(),
     }
 }
