@@ -367,24 +367,27 @@ pub(crate) fn paper_tables(
             Made::Generated
         };
         let split = split_of(setting);
-        let success = format!(
-            "{} / {}",
-            specialists(|d| rate(&o, made, split, d)),
-            rate(&o, made, split, Driver::Generalist)
-        );
-        let scripted = rate(&o, made, split, Driver::Scripted);
-        let student = rate(&o, made, split, Driver::Student);
-        let rehearsed = rate(&o, made, split, Driver::Rehearsed);
         // The paper's second figure is its student's.
         let paper_student = paper[4].map(|p| p.rsplit(" / ").next().unwrap_or(p));
+        // Table I's success cells (spec / gen, student, scripted, rehearsed) from one way of
+        // counting a driver's attempts.
+        let success_cells = |rate: &dyn Fn(Driver) -> String| {
+            [
+                cell(
+                    &format!("{} / {}", specialists(rate), rate(Driver::Generalist)),
+                    paper[4],
+                ),
+                cell(&rate(Driver::Student), paper_student),
+                rate(Driver::Scripted),
+                rate(Driver::Rehearsed),
+            ]
+        };
+        let pooled = success_cells(&|d| rate(&o, made, split, d));
         let found = setting_rows(snap, one, made, split);
         if found.is_empty() {
             let mut r = vec![setting.to_string()];
             r.extend(paper[..4].iter().map(|p| cell("-", *p)));
-            r.push(cell(&success, paper[4]));
-            r.push(cell(&student, paper_student));
-            r.push(scripted.clone());
-            r.push(rehearsed.clone());
+            r.extend(pooled.iter().cloned());
             r.push("-".into());
             rows.push(r);
         }
@@ -394,33 +397,16 @@ pub(crate) fn paper_tables(
             let origin = stage_of(snap, metrics)
                 .and_then(|rec| rec.inputs.get("grasps"))
                 .map(|g| grasps_origin(snap, &g.table));
-            let (success, student, scripted, rehearsed) = match &origin {
-                Some(origin) => (
-                    format!(
-                        "{} / {}",
-                        specialists(|d| origin_rate(&by_origin, origin, split, d)),
-                        origin_rate(&by_origin, origin, split, Driver::Generalist)
-                    ),
-                    origin_rate(&by_origin, origin, split, Driver::Student),
-                    origin_rate(&by_origin, origin, split, Driver::Scripted),
-                    origin_rate(&by_origin, origin, split, Driver::Rehearsed),
-                ),
-                None => (
-                    success.clone(),
-                    student.clone(),
-                    scripted.clone(),
-                    rehearsed.clone(),
-                ),
+            let success = match &origin {
+                Some(origin) => success_cells(&|d| origin_rate(&by_origin, origin, split, d)),
+                None => pooled.clone(),
             };
             let mut r = vec![setting.to_string()];
             r.push(cell(&row[4], paper[0]));
             r.push(cell(&row[5], paper[1]));
             r.push(cell(&row[6], paper[2]));
             r.push(cell(time_of(row), paper[3]));
-            r.push(cell(&success, paper[4]));
-            r.push(cell(&student, paper_student));
-            r.push(scripted);
-            r.push(rehearsed);
+            r.extend(success);
             r.push(format!("{metrics}: {}", row[0].trim_end_matches('*')));
             rows.push(r);
         }
