@@ -440,3 +440,152 @@ fn report_paper_gives_each_row_its_own_pairs_success() {
         "{figures:?}"
     );
 }
+
+/// A second filter with a Q1 floor (`min_q1`, input `metrics`): it accepts exactly the grasps
+/// whose Q1 is above the floor, says "q1" for the others, and Table I's Syn-Pl row is then
+/// the metrics of its output, not those of the grasps before it. `min_q1` without a metrics
+/// input, or in synthesis, is refused with exit status 2, naming the field, the dataset
+/// unchanged.
+#[test]
+fn a_q1_floor_accepts_exactly_the_grasps_above_it_and_table_one_reads_its_metrics() {
+    let s = Scratch::new("paper_fc");
+    let ds = s.join("ds");
+    let loose =
+        "fc_max = 1e6, contact_mm = 1e6, pen_mm = 1e6, table_mm = 1e6, spen_mm = 1e6, joints = 1e6";
+    let objs = "placements = \"placements\", objects = \"objects\"";
+    let base = format!(
+        "{header}[[stage]]\nid = \"objects\"\nkind = \"objects\"\nparams = {{ names = [\"cube\", \"cylinder\"] }}\n\n\
+         [[stage]]\nid = \"placements\"\nkind = \"placements\"\ninputs = {{ objects = \"objects\" }}\n\
+         params = {{ combos = [[\"cube\", \"cylinder\"]], per_combo = 2, test_fraction = 0.5, held_out_pairs = [] }}\n\n\
+         [[stage]]\nid = \"synth\"\nkind = \"synthesize\"\ninputs = {{ {objs} }}\n\
+         params = {{ proposals = 6, steps = 600, mala_steps = 500 }}\n\n\
+         [[stage]]\nid = \"filter\"\nkind = \"filter\"\ninputs = {{ grasps = \"synth\" }}\nparams = {{ {loose} }}\n\n\
+         [[stage]]\nid = \"metrics\"\nkind = \"metrics\"\ninputs = {{ grasps = \"filter\", {objs} }}\n",
+        header = header("paper_fc", &ds, 4)
+    );
+    let file = write_pipeline(&s.path, "paper_fc", &base);
+    let out = cli(&s.path, &["run", file.to_str().unwrap(), "--quiet"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let q1s: Vec<(u64, f32)> = {
+        let mut v = Vec::new();
+        for b in read_table(&ds, "metrics") {
+            let ids = b.column_by_name("grasp_id").unwrap();
+            let ids = ids
+                .as_any()
+                .downcast_ref::<arrow_array::UInt64Array>()
+                .unwrap();
+            let q = b.column_by_name("q1").unwrap();
+            let q = q
+                .as_any()
+                .downcast_ref::<arrow_array::Float32Array>()
+                .unwrap();
+            for i in 0..b.num_rows() {
+                let null = arrow_array::Array::is_null(q, i);
+                v.push((ids.value(i), if null { f32::NAN } else { q.value(i) }));
+            }
+        }
+        v
+    };
+    // A floor between the measured values, so that grasps fall on both sides of it.
+    let mut values: Vec<f32> = q1s.iter().map(|r| r.1).filter(|v| v.is_finite()).collect();
+    values.sort_by(f32::total_cmp);
+    values.dedup();
+    assert!(values.len() >= 2, "too few distinct Q1 values: {q1s:?}");
+    let floor = f64::from(values[values.len() / 2 - 1]);
+
+    // Bad settings first: each refused, exit 2, nothing committed (a stage that fails as it
+    // runs leaves its event log).
+    let committed = |ds: &std::path::Path| {
+        let mut t = tree_digest(ds);
+        t.retain(|k, _| !k.starts_with("_meta/runs/"));
+        t
+    };
+    let before = committed(&ds);
+    let no_metrics = format!(
+        "{base}\n[[stage]]\nid = \"filter_fc\"\nkind = \"filter\"\ninputs = {{ grasps = \"filter\" }}\n\
+         params = {{ min_q1 = {floor} }}\noutputs = {{ filtered = \"filtered_fc\" }}\n"
+    );
+    let bad = write_pipeline(&s.path, "paper_fc_bad", &no_metrics);
+    let out = cli(&s.path, &["run", bad.to_str().unwrap(), "--quiet"]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("min_q1"), "{}", stderr(&out));
+    let in_synth = base.replace(
+        "mala_steps = 500 }",
+        "mala_steps = 500, accepted_per_combo = 2, accept = { min_q1 = 0.0 } }",
+    );
+    let bad = write_pipeline(&s.path, "paper_fc_bad2", &in_synth);
+    let out = cli(&s.path, &["run", bad.to_str().unwrap(), "--quiet"]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+    assert!(stderr(&out).contains("accept.min_q1"), "{}", stderr(&out));
+    assert_eq!(committed(&ds), before, "a refused run changed the dataset");
+
+    let text = format!(
+        "{base}\n[[stage]]\nid = \"filter_fc\"\nkind = \"filter\"\ninputs = {{ grasps = \"filter\", metrics = \"metrics\" }}\n\
+         params = {{ {loose}, min_q1 = {floor} }}\noutputs = {{ filtered = \"filtered_fc\" }}\n\n\
+         [[stage]]\nid = \"metrics_fc\"\nkind = \"metrics\"\ninputs = {{ grasps = \"filter_fc\", {objs} }}\n\
+         outputs = {{ metrics = \"metrics_fc\", grasp_contacts = \"contacts_fc\" }}\n"
+    );
+    let file = write_pipeline(&s.path, "paper_fc", &text);
+    let out = cli(&s.path, &["run", file.to_str().unwrap(), "--quiet"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let mut verdicts = std::collections::BTreeMap::new();
+    for b in read_table(&ds, "filtered_fc") {
+        let ids = b.column_by_name("grasp_id").unwrap();
+        let ids = ids
+            .as_any()
+            .downcast_ref::<arrow_array::UInt64Array>()
+            .unwrap();
+        let acc = b.column_by_name("accepted").unwrap();
+        let acc = acc
+            .as_any()
+            .downcast_ref::<arrow_array::BooleanArray>()
+            .unwrap();
+        let why = b.column_by_name("reject_reason").unwrap();
+        let why = why
+            .as_any()
+            .downcast_ref::<arrow_array::StringArray>()
+            .unwrap();
+        for i in 0..b.num_rows() {
+            verdicts.insert(ids.value(i), (acc.value(i), why.value(i).to_string()));
+        }
+    }
+    assert_eq!(verdicts.len(), q1s.len());
+    let (mut kept, mut dropped) = (0, 0);
+    for (id, q1) in &q1s {
+        let (accepted, why) = &verdicts[id];
+        let above = f64::from(*q1) > floor;
+        assert_eq!(*accepted, above, "grasp {id}: Q1 {q1}, floor {floor}");
+        if above {
+            kept += 1;
+            assert_eq!(why, "");
+        } else {
+            dropped += 1;
+            assert_eq!(why, "q1", "grasp {id}");
+        }
+    }
+    assert!(kept > 0 && dropped > 0, "kept {kept}, dropped {dropped}");
+
+    // Table I's Syn-Pl row is the Q1-filtered grasps' metrics alone, and its Q1 is theirs.
+    let out = cli(&s.path, &["report", ds.to_str().unwrap(), "--paper"]);
+    assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
+    let report = stdout(&out);
+    let syn: Vec<Vec<String>> = report
+        .lines()
+        .filter(|l| l.starts_with("Syn-Pl  "))
+        .map(cells)
+        .collect();
+    assert_eq!(syn.len(), 1, "{report}");
+    assert_eq!(
+        syn[0].last().unwrap(),
+        "metrics_fc: filtered_fc",
+        "{report}"
+    );
+    let d = multigrasp::store::Dataset::open(&ds).unwrap();
+    let below = query_count(
+        &d,
+        &format!(
+            "SELECT count(*) AS n FROM metrics_fc WHERE accepted AND split = 'test_placement' AND n_objects = 2 AND NOT (q1 > {floor})"
+        ),
+    );
+    assert_eq!(below, 0, "an accepted grasp at or below the floor");
+}

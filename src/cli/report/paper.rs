@@ -328,6 +328,7 @@ fn setting_rows<'a>(
         .zip(&one.tables)
         .filter(|(row, metrics)| {
             row[1] == split
+                && !judged_by_filter(snap, metrics)
                 && stage_of(snap, metrics)
                     .and_then(|rec| rec.inputs.get("grasps"))
                     .and_then(|g| made_by(snap, &grasps_origin(snap, &g.table)))
@@ -335,6 +336,19 @@ fn setting_rows<'a>(
         })
         .map(|(row, metrics)| (metrics.as_str(), row))
         .collect()
+}
+
+/// Whether a filter stage read `metrics` as its `metrics` input (to judge Q1): those are
+/// the measures of the grasps before that filter, and the setting's row is the one of the
+/// metrics of the filter's own output.
+fn judged_by_filter(snap: &Snapshot, metrics: &str) -> bool {
+    snap.stages.values().any(|rec| {
+        rec.kind == "filter"
+            && rec
+                .inputs
+                .get("metrics")
+                .is_some_and(|i| i.table == metrics)
+    })
 }
 
 /// Time per grasp from a Table I row: per accepted grasp where a filter judged them, else

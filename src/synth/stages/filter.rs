@@ -1,13 +1,16 @@
 //! Stage kind `filter`: the acceptance verdict, with thresholds as parameters, so changing
-//! a threshold does not rerun synthesis.
+//! a threshold does not rerun synthesis. With input `metrics` (a metrics table of the same
+//! grasps) and `min_q1`, a grasp must also reach force closure as the metrics measure it.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::sync::Arc;
 
-use arrow_array::{Array, ArrayRef, BooleanArray, Float32Array, RecordBatch, StringArray};
+use arrow_array::{
+    Array, ArrayRef, BooleanArray, Float32Array, RecordBatch, StringArray, UInt64Array,
+};
 
 use super::super::filter::{Measures, Thresholds};
-use crate::pipeline::{InputSlot, OutputDecl, ParamError, ShardContext, Stage, StageError};
+use crate::pipeline::{InputSlot, OutputDecl, ParamError, ShardContext, Stage, StageError, column};
 use crate::store::SchemaSet;
 
 /// The filter's measures of each row of a grasps batch, from its stored (float32) columns:
@@ -34,8 +37,28 @@ pub(super) fn row_measures(b: &RecordBatch) -> Result<Vec<Measures>, StageError>
             table_mm: f64::from(table.value(i)),
             spen_mm: f64::from(spen.value(i)) * 1000.0,
             joints: f64::from(joints.value(i)),
+            q1: None,
         })
         .collect())
+}
+
+/// Every grasp's Q1 (the least over its objects; NaN where it could not be measured) from
+/// input `metrics`.
+fn q1_by_grasp(ctx: &ShardContext<'_>) -> Result<HashMap<u64, f64>, StageError> {
+    let mut out = HashMap::new();
+    for b in ctx.input("metrics")?.read_all()? {
+        let ids = column::<UInt64Array>(&b, "grasp_id")?;
+        let q1 = column::<Float32Array>(&b, "q1")?;
+        for i in 0..b.num_rows() {
+            let v = if q1.is_null(i) {
+                f64::NAN
+            } else {
+                f64::from(q1.value(i))
+            };
+            out.insert(ids.value(i), v);
+        }
+    }
+    Ok(out)
 }
 
 /// Stage kind `filter`.
@@ -46,15 +69,17 @@ impl Stage for FilterStage {
     const KIND: &'static str = "filter";
     // 2: reject_reason is the criterion's name alone (was "fc 0.734 > 0.25").
     const CODE_VERSION: u32 = 2;
-    const ABOUT: &'static str =
-        "marks grasps accepted or rejected by thresholds on their energy terms";
+    const ABOUT: &'static str = "marks grasps accepted or rejected by thresholds on their energy terms (and, with a metrics input and min_q1, on Q1)";
 
     fn inputs(&self) -> Vec<InputSlot> {
-        vec![InputSlot {
-            name: "grasps",
-            schema: Some("grasps"),
-            required: true,
-        }]
+        vec![
+            InputSlot {
+                name: "grasps",
+                schema: Some("grasps"),
+                required: true,
+            },
+            InputSlot::optional("metrics", "metrics"),
+        ]
     }
 
     fn outputs(&self, _: &Thresholds) -> Vec<OutputDecl> {
@@ -66,6 +91,17 @@ impl Stage for FilterStage {
     }
 
     fn run_shard(&self, p: &Thresholds, ctx: &mut ShardContext<'_>) -> Result<(), StageError> {
+        let q1s = match (p.min_q1, ctx.input("metrics").is_ok()) {
+            (Some(_), true) => Some(q1_by_grasp(ctx)?),
+            (Some(_), false) => {
+                return Err(ParamError::new(
+                    "min_q1",
+                    "judges Q1, which the grasps table does not hold: connect input `metrics` to a metrics stage of these grasps",
+                )
+                .into());
+            }
+            (None, _) => None,
+        };
         let input = ctx.input("grasps")?;
         let range = ctx.shard.rows_of(input.rows);
         let schema = SchemaSet::builtin()
@@ -75,7 +111,18 @@ impl Stage for FilterStage {
         for b in input.read_rows(range)? {
             let mut accepted = Vec::with_capacity(b.num_rows());
             let mut reasons = Vec::with_capacity(b.num_rows());
-            for m in row_measures(&b)? {
+            let ids = column::<UInt64Array>(&b, "grasp_id")?;
+            for (i, mut m) in row_measures(&b)?.into_iter().enumerate() {
+                if let Some(q1s) = &q1s {
+                    let id = ids.value(i);
+                    let q1 = q1s.get(&id).ok_or_else(|| StageError::MissingRow {
+                        referrer: "a grasp of input `grasps`".into(),
+                        what: "grasp",
+                        id,
+                        table: "metrics",
+                    })?;
+                    m.q1 = Some(*q1);
+                }
                 let r = p.judge(&m);
                 accepted.push(r.is_none());
                 reasons.push(r.map_or("", |c| c.name()));

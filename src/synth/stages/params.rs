@@ -150,6 +150,12 @@ pub(super) fn check_params(p: &SynthParams) -> Result<(), ParamError> {
         }
         t.validate()
             .map_err(|(f, m)| ParamError::new(&format!("accept.{f}"), m))?;
+        if t.min_q1.is_some() {
+            return Err(ParamError::new(
+                "accept.min_q1",
+                "Q1 is measured by stage `metrics`, after synthesis: set min_q1 on a `filter` stage with a `metrics` input",
+            ));
+        }
     }
     count("steps", p.steps, 1, 1_000_000)?;
     if p.mala_steps > p.steps {
