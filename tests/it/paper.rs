@@ -3,6 +3,7 @@
 //! the scripted controller with and without its squeeze) and not others.
 
 use crate::common::*;
+use multigrasp::pipeline::column;
 
 /// A line of `text` that starts with `label` followed by two spaces (a table row).
 fn row<'a>(text: &'a str, label: &str) -> &'a str {
@@ -469,16 +470,8 @@ fn a_q1_floor_accepts_exactly_the_grasps_above_it_and_table_one_reads_its_metric
     let q1s: Vec<(u64, f32)> = {
         let mut v = Vec::new();
         for b in read_table(&ds, "metrics") {
-            let ids = b.column_by_name("grasp_id").unwrap();
-            let ids = ids
-                .as_any()
-                .downcast_ref::<arrow_array::UInt64Array>()
-                .unwrap();
-            let q = b.column_by_name("q1").unwrap();
-            let q = q
-                .as_any()
-                .downcast_ref::<arrow_array::Float32Array>()
-                .unwrap();
+            let ids = column::<arrow_array::UInt64Array>(&b, "grasp_id").unwrap();
+            let q = column::<arrow_array::Float32Array>(&b, "q1").unwrap();
             for i in 0..b.num_rows() {
                 let null = arrow_array::Array::is_null(q, i);
                 v.push((ids.value(i), if null { f32::NAN } else { q.value(i) }));
@@ -530,21 +523,9 @@ fn a_q1_floor_accepts_exactly_the_grasps_above_it_and_table_one_reads_its_metric
     assert_eq!(out.status.code(), Some(0), "{}", stderr(&out));
     let mut verdicts = std::collections::BTreeMap::new();
     for b in read_table(&ds, "filtered_fc") {
-        let ids = b.column_by_name("grasp_id").unwrap();
-        let ids = ids
-            .as_any()
-            .downcast_ref::<arrow_array::UInt64Array>()
-            .unwrap();
-        let acc = b.column_by_name("accepted").unwrap();
-        let acc = acc
-            .as_any()
-            .downcast_ref::<arrow_array::BooleanArray>()
-            .unwrap();
-        let why = b.column_by_name("reject_reason").unwrap();
-        let why = why
-            .as_any()
-            .downcast_ref::<arrow_array::StringArray>()
-            .unwrap();
+        let ids = column::<arrow_array::UInt64Array>(&b, "grasp_id").unwrap();
+        let acc = column::<arrow_array::BooleanArray>(&b, "accepted").unwrap();
+        let why = column::<arrow_array::StringArray>(&b, "reject_reason").unwrap();
         for i in 0..b.num_rows() {
             verdicts.insert(ids.value(i), (acc.value(i), why.value(i).to_string()));
         }
